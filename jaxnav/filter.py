@@ -1,0 +1,152 @@
+"""The one filter engine shared by every state model: a jitted EKF step scanned over a flight.
+
+Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
+
+1. **update** with the ranges present at step k (``range_mask[k]``): one scalar EKF update per
+   anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``),
+   re-linearising after each; a range whose normalised innovation squared exceeds the χ² gate is
+   rejected (its NIS is still logged).  Missing anchors have K = 0 — no branch, no ``lax.cond``.
+2. **inject** the model's error states if any range was accepted (Algorithm 1, steps 7–8).
+3. **record** the posterior at ``t_k``.
+4. **predict** to ``t_{k+1}`` with the IMU sample ``u_k`` (eqs 58–59, Algorithm 1 steps 1–3):
+   ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised.
+
+Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
+and ``jax.grad`` through :func:`run` work unchanged.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+from jaxnav.flight import Flight, step_lengths
+from jaxnav.models.base import FilterParams, Model
+
+
+class Estimates(NamedTuple):
+    """Outputs of :func:`run`, one row per IMU step (posterior at ``t_k``).
+
+    x : (T, n) state.  P_diag : (T, n) covariance diagonal.  position : (T, 3) [m].
+    innovation, innovation_var, nis : (T, M) range innovation [m], its variance S [m²] and
+        ``y²/S``; zero where no range.  accepted : (T, M) bool, range used.
+    healthy : (T,) bool, state and covariance finite at that step.
+    P : (T, n, n) full covariance, only with ``full_cov=True``; else None.
+    x_pred, P_pred : priors at ``t_{k+1}`` (for smoothing), only with ``store_predictions=True``.
+    F : (T, n, n) transition Jacobians of each step, only with ``store_predictions=True``.
+    """
+
+    x: Array
+    P_diag: Array
+    position: Array
+    innovation: Array
+    innovation_var: Array
+    nis: Array
+    accepted: Array
+    healthy: Array
+    P: Optional[Array] = None
+    x_pred: Optional[Array] = None
+    P_pred: Optional[Array] = None
+    F: Optional[Array] = None
+
+
+def _sym(P):
+    return 0.5 * (P + P.T)
+
+
+def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
+    """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
+
+    z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (3,).
+    Returns ``(x, P, innovation (M,), S (M,), nis (M,), accepted (M,))``.
+    """
+    n = x.shape[0]
+    eye = jnp.eye(n, dtype=x.dtype)
+    sigma_r = jnp.broadcast_to(params.sigma_r, mask.shape).astype(x.dtype)
+
+    def one(carry, inp):
+        x, P = carry
+        zj, mj, aj, sj = inp
+        h = model.measure(x, aj, lever)
+        H = model.measure_jac(x, aj, lever)
+        PHt = P @ H
+        R = sj * sj
+        S = H @ PHt + R
+        y = zj - h
+        nis = y * y / S
+        ok = mj & (nis <= params.gate)
+        K = jnp.where(ok, PHt / S, 0.0)
+        x = x + K * y
+        A = eye - jnp.outer(K, H)
+        P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
+        y = jnp.where(mj, y, 0.0)
+        return (x, P), (y, jnp.where(mj, S, 0.0), jnp.where(mj, nis, 0.0), ok)
+
+    (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, sigma_r))
+    return x, P, y, S, nis, ok
+
+
+def predict(model: Model, params: FilterParams, x, P, u, dt):
+    """EKF prediction (eqs 58–59): ``x ← f(x, u)``, ``P ← F P Fᵀ + G Q Gᵀ``.  Returns (x, P, F)."""
+    F, G = model.jacobians(x, u, dt, params)
+    Qd = model.process_cov(params, dt)
+    x1 = model.transition(x, u, dt, params)
+    P1 = _sym(F @ P @ F.T + G @ Qd @ G.T)
+    return x1, P1, F
+
+
+@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions"))
+def run(
+    model: Model,
+    params: FilterParams,
+    flight: Flight,
+    x0: Array,
+    P0: Array,
+    full_cov: bool = False,
+    store_predictions: bool = False,
+) -> Estimates:
+    """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
+
+    Parameters
+    ----------
+    model : a :class:`~jaxnav.models.base.Model` (static).
+    params : :class:`~jaxnav.models.base.FilterParams` (traced: vmap/grad act here).
+    flight : :class:`~jaxnav.flight.Flight` with T IMU steps and M anchors.
+    x0, P0 : initial state (n,) and covariance (n, n) at ``t_0`` (see :func:`initial_state`).
+    full_cov : also return the (T, n, n) posterior covariances (memory: T·n² floats).
+    store_predictions : also return priors and transition Jacobians for the RTS smoother.
+    """
+    dt = step_lengths(flight.t).astype(x0.dtype)
+    u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(x0.dtype)
+    lever = (jnp.zeros(3, x0.dtype) if flight.lever_arm is None else flight.lever_arm.astype(x0.dtype))
+    anchors = flight.anchors.astype(x0.dtype)
+
+    def step(carry, inp):
+        x, P = carry
+        uk, dtk, zk, mk = inp
+        x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
+        xi, Pi = model.inject(x, P)
+        any_ok = jnp.any(ok)
+        x = jnp.where(any_ok, xi, x)
+        P = jnp.where(any_ok, Pi, P)
+        healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
+        xp, Pp, F = predict(model, params, x, P, uk, dtk)
+        out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
+                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy)
+        if full_cov:
+            out["P"] = P
+        if store_predictions:
+            out.update(x_pred=xp, P_pred=Pp, F=F)
+        return (xp, Pp), out
+
+    _, out = jax.lax.scan(step, (x0, P0), (u, dt, flight.ranges, flight.range_mask))
+    return Estimates(**out)
+
+
+def first_unhealthy(est: Estimates) -> int:
+    """Index of the first step whose state or covariance is non-finite, or −1 if none."""
+    bad = ~jnp.asarray(est.healthy)
+    return int(jnp.argmax(bad)) if bool(jnp.any(bad)) else -1

@@ -1,0 +1,126 @@
+"""The in-memory flight: one pytree holding IMU, UWB ranges on the IMU grid, anchors and truth.
+
+A :class:`Flight` is what every estimator scans over.  It is multi-rate and asynchronous by
+construction: the IMU defines the time grid (``t``, shape ``(T,)``), and each UWB range is placed
+on the grid step nearest to its time stamp, with a boolean mask saying which of the ``M`` anchors
+have a range at that step.  Several anchors may arrive at one step; most steps carry none.
+
+Conventions
+-----------
+* ``accel``: specific force in the body frame [m/s²] (an accelerometer at rest, z up, reads +g on z).
+* ``gyro``: angular rate in the body frame [rad/s].
+* ``anchors``: anchor positions in the navigation frame (z up) [m], shape ``(M, 3)``.
+* ``ranges``: measured tag–anchor distance [m], shape ``(T, M)``; entries where ``range_mask`` is
+  False are ignored (they hold 0, never NaN, so that gradients stay finite).
+* ``truth_pos``: optional truth position on the IMU grid [m], shape ``(T, 3)``; ``truth_valid``
+  ``(T,)`` says where truth exists (outside the truth span, or where no truth was recorded, False).
+* ``lever_arm``: tag position in the body frame [m], shape ``(3,)`` (zero when unknown).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import numpy as np
+import jax.numpy as jnp
+from jax import Array
+
+
+class Flight(NamedTuple):
+    """One flight on the IMU-rate grid (see module docstring for units and shapes)."""
+
+    t: Array  # (T,) s
+    accel: Array  # (T, 3) m/s², specific force, body frame
+    gyro: Array  # (T, 3) rad/s, body frame
+    ranges: Array  # (T, M) m
+    range_mask: Array  # (T, M) bool
+    anchors: Array  # (M, 3) m, navigation frame
+    truth_pos: Optional[Array] = None  # (T, 3) m
+    truth_valid: Optional[Array] = None  # (T,) bool
+    lever_arm: Optional[Array] = None  # (3,) m, body frame
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.t.shape[-1])
+
+    @property
+    def n_anchors(self) -> int:
+        return int(self.anchors.shape[-2])
+
+    @property
+    def dt(self) -> Array:
+        """Step lengths ``dt[k] = t[k+1] - t[k]`` [s], shape ``(T,)``; the last repeats the median."""
+        return step_lengths(self.t)
+
+
+def step_lengths(t: Array) -> Array:
+    """Step lengths of an IMU time grid, shape ``(T,)``; the last entry repeats the median step."""
+    d = jnp.diff(t)
+    return jnp.concatenate([d, jnp.median(d)[None]])
+
+
+def place_ranges(
+    t_imu: np.ndarray,
+    t_range: np.ndarray,
+    anchor_index: np.ndarray,
+    rng: np.ndarray,
+    n_anchors: int,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Put asynchronous range rows on the IMU grid (nearest step).
+
+    Parameters
+    ----------
+    t_imu : (T,) sorted IMU times [s].
+    t_range, anchor_index, rng : (R,) range time [s], anchor index (0..M-1) and range [m] per row.
+    n_anchors : M.
+
+    Returns
+    -------
+    ranges : (T, M) float, range_mask : (T, M) bool, n_collisions : int
+        ``n_collisions`` counts rows that landed on a grid cell already taken by the same anchor
+        (the later row wins); it is reported, never silently dropped.
+    """
+    t_imu = np.asarray(t_imu, dtype=float)
+    T = t_imu.shape[0]
+    idx = np.searchsorted(t_imu, t_range)
+    idx = np.clip(idx, 1, T - 1)
+    left = t_imu[idx - 1]
+    right = t_imu[idx]
+    idx = np.where(np.abs(t_range - left) <= np.abs(right - t_range), idx - 1, idx)
+    inside = (t_range >= t_imu[0] - 0.5 * (t_imu[1] - t_imu[0])) & (
+        t_range <= t_imu[-1] + 0.5 * (t_imu[-1] - t_imu[-2])
+    )
+    ranges = np.zeros((T, n_anchors))
+    mask = np.zeros((T, n_anchors), dtype=bool)
+    collisions = 0
+    for i, a, r, ok in zip(idx, anchor_index, rng, inside):
+        if not ok:
+            continue
+        if mask[i, a]:
+            collisions += 1
+        ranges[i, a] = r
+        mask[i, a] = True
+    return ranges, mask, collisions
+
+
+def interpolate_truth(t_imu: np.ndarray, t_truth: np.ndarray, pos: np.ndarray):
+    """Linearly interpolate truth positions onto the IMU grid.
+
+    Returns ``(truth_pos (T, 3), truth_valid (T,))``; steps outside the truth span are invalid
+    (their position is held at the nearest truth sample, never NaN).
+    """
+    t_imu = np.asarray(t_imu, float)
+    out = np.stack([np.interp(t_imu, t_truth, pos[:, j]) for j in range(3)], axis=-1)
+    valid = (t_imu >= t_truth[0]) & (t_imu <= t_truth[-1])
+    return out, valid
+
+
+def with_dtype(flight: Flight, dtype) -> Flight:
+    """Cast the floating-point leaves of a flight to ``dtype`` (e.g. ``jnp.float32``)."""
+
+    def cast(x):
+        if x is None:
+            return None
+        x = jnp.asarray(x)
+        return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
+
+    return Flight(*[cast(v) for v in flight])

@@ -1,0 +1,117 @@
+"""What a state model is: a value holding static functions, plus the numeric parameters it reads.
+
+A :class:`Model` is closed over by the filter engine (never traced as data); a
+:class:`FilterParams` is a pytree of arrays only, so ``jit``, ``vmap`` and ``grad`` act on it.
+"""
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from jaxnav import rotation as rot
+from jaxnav.mechanization import GRAVITY
+from jaxnav.noise_model import ImuNoise, table1_mpu6000
+
+
+class InitStd(NamedTuple):
+    """Initial 1-σ uncertainties, each (3,): position [m], velocity [m/s], attitude [rad],
+    accelerometer bias [m/s²], gyro bias [rad/s]."""
+
+    pos: Array
+    vel: Array
+    att: Array
+    acc_bias: Array
+    gyr_bias: Array
+
+
+def default_init_std(dtype=float) -> InitStd:
+    """A broad start: 0.5 m, 0.2 m/s, 5° roll/pitch and 20° yaw, 0.1 m/s², 0.01 rad/s."""
+    f = lambda *v: jnp.asarray(v, dtype=dtype)  # noqa: E731
+    return InitStd(
+        pos=f(0.5, 0.5, 0.5),
+        vel=f(0.2, 0.2, 0.2),
+        att=f(0.087, 0.087, 0.35),
+        acc_bias=f(0.1, 0.1, 0.1),
+        gyr_bias=f(0.01, 0.01, 0.01),
+    )
+
+
+class FilterParams(NamedTuple):
+    """Numeric parameters of a filter run (arrays only).
+
+    noise : IMU noise (σ_w, σ_b, τ_b per axis; see :mod:`jaxnav.noise_model` for units).
+    sigma_r : range noise 1-σ [m], scalar or (M,).
+    init : initial uncertainties.
+    g0 : gravity magnitude [m/s²].
+    gate : χ²(1) innovation gate on the normalised squared innovation (NIS); ``inf`` disables.
+    """
+
+    noise: ImuNoise
+    sigma_r: Array
+    init: InitStd
+    g0: Array
+    gate: Array
+
+
+def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
+                   init: InitStd | None = None) -> FilterParams:
+    """Table 1 noise (τ_b = 100 s), σ_r = 0.1 m, the broad initial uncertainty, no gating."""
+    return FilterParams(
+        noise=table1_mpu6000() if noise is None else noise,
+        sigma_r=jnp.asarray(sigma_r, dtype=float),
+        init=default_init_std() if init is None else init,
+        g0=jnp.asarray(GRAVITY),
+        gate=jnp.asarray(gate, dtype=float),
+    )
+
+
+class Model(NamedTuple):
+    """A state model: every function is pure; ``x`` is the (n,) state, ``u = [a_m, w_m]`` (6,).
+
+    transition(x, u, dt, params) -> x'                       discrete f (eq 50)
+    jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
+    process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
+    measure(x, anchor (3,), lever (3,)) -> range [m]           one range (eq 84)
+    measure_jac(x, anchor, lever) -> H row (n,)                analytic (eqs 86–88)
+    inject(x, P) -> (x, P)                                     after an update (Algorithm 1, 7–8)
+    inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
+    init(params, p0, v0, q0) -> (x0, P0)
+    position(x) -> (3,), attitude(x) -> (4,)
+    blocks : (name, start, stop) of each state block, for reports and the Jacobian checker.
+    """
+
+    name: str
+    dim: int
+    noise_dim: int
+    blocks: tuple
+    transition: Callable
+    jacobians: Callable
+    process_cov: Callable
+    measure: Callable
+    measure_jac: Callable
+    inject: Callable
+    inject_jac: Callable
+    init: Callable
+    position: Callable
+    attitude: Callable
+
+
+def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):
+    """Range from the tag at ``p + C(q) ℓ`` to an anchor and its gradients (eqs 84, 87, 88).
+
+    Returns ``(r, dr_dp (3,), dr_dq (4,))``.  The norm is NaN-safe at zero distance.
+    """
+    d = p + rot.rotate(q, lever) - anchor
+    r2 = jnp.sum(d * d)
+    r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
+    u = jnp.where(r2 > 0, d / r, jnp.zeros_like(d))
+    r = jnp.where(r2 > 0, r, 0.0)
+    return r, u, u @ rot.d_rotate_dq(q, lever)
+
+
+def quat_cov_from_att(q: Array, att_std: Array) -> Array:
+    """4×4 covariance of q for attitude 1-σ ``att_std`` [rad] about the body axes (right-perturbed)."""
+    X = rot.xi_matrix(q)  # ∂(q ⊗ q{θ})/∂θ at θ = 0 is ½ L(q)[:, 1:] = Q(q) (eq 29)
+    return X @ jnp.diag(att_std**2) @ X.T

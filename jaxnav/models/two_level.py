@@ -1,0 +1,265 @@
+"""The paper's 26-state two-level error model (Section 3.3.2, eqs 63–88, Appendix A, Algorithm 1).
+
+State (eq 63), shape (26,)::
+
+    x = [p (3), v (3), q (4), δp (3), δv (3), δq (4), δa (3), δw (3)]
+
+Transition (``u = [a_m, w_m]``; ``C = C(q)`` of eq 26, ``Ω`` eq 28, ``Q(q)`` eq 29):
+
+* nominal p, v, q: eqs 70–72 driven by ``a_m + δa``, ``w_m + δw``;
+* ``δv_k = δv + (∂C/∂q · a_m) Δt δq + C δa Δt``            (eq 74)
+* ``δp_k = δp + ½ (δv + δv_k) Δt``                          (eq 73)
+* ``δq_k = δq + (Ω(w_m) δq + Q(q) δw) Δt``                  (eq 75, corrected — see below)
+* ``δa_k = (1 − Δt/τ_b,a) δa``, ``δw_k = (1 − Δt/τ_b,w) δw`` (eqs 76–77)
+
+Deviations from the printed paper (each one needed for the model to work at all):
+
+1. **Eq 75 / Appendix A F_66, F_68.**  Printed: ``δq_k = Q(q) δw + Ω(w_m) δq``, i.e.
+   ``F_66 = Ω(w_m)``, ``F_68 = Q(q)``.  Without the identity and Δt this is not a discretisation of
+   eq 69 (δq would be multiplied by a matrix of norm ~|w|/2 every step and vanish or explode).
+   Euler discretisation of eq 69 gives ``F_66 = I + Ω(w_m) Δt``, ``F_68 = Q(q) Δt``, used here.
+2. **Appendix A F_78.**  Printed ``F_78 = I − Δt/τ_b,a``; eq 81 has no F_78 block but an F_88, and
+   eq 77 gives ``F_88 = I − Δt/τ_b,w``.  F_78 is a typo for F_88.
+3. **The zero blocks of eq 81.**  The trapezoid of eqs 70 and 73 makes p depend on q and δa (and
+   δp on δq, δa, q) at order Δt²; eq 81 drops these (F_13, F_17, F_43, F_46, F_47 = 0) and also
+   omits the second-order couplings of eqs 74–75 on the nominal q (F_63, F_53).  We keep the
+   exact Jacobian of eqs 70–77, so that F is what ``jax.jacfwd`` of the transition gives.
+4. **Algorithm 1, step 7 writes ``q ⊗ δq``**, but δq is defined additively (eq 33, ``q = q_m + δq``)
+   and linearised additively (eqs 42–44), so δq ≈ 0, and ``q ⊗ 0 = 0`` would annihilate the
+   attitude.  We inject additively, ``q ← (q + δq)/|q + δq|``.
+5. **∂g/∂p = 0** (constant gravity over a room), in eqs 68/74.
+
+Two configurations (:class:`TwoLevelConfig`):
+
+* ``verbatim`` — as written: nominal driven by the corrected IMU (eqs 71–72), the lumped noise of
+  eqs 78–79 entering δa, δw through ``G = I Δt`` (eq 82), and step 7 injecting the error states into
+  the nominal after each update while keeping them in the state (step 8).  Step 8 keeps δp, δv, δq
+  after they have been added to p, v, q, so the same error is injected again at every later update,
+  and the covariance never learns of it: on the simulated flights this diverges within ~10 s.
+* ``paper`` — ``verbatim`` with δp, δv, δq reset to zero after the injection (``P ← T P Tᵀ``): the
+  smallest change that works.  The bias estimate still drives both the nominal (eq 71) and δv
+  (eq 74), i.e. it is counted twice; the filter compensates by estimating half the bias.
+* ``sound`` — the same 26-state vector made consistent: the nominal is driven by the raw IMU (the
+  bias acts once, through eqs 74–75), IMU white noise enters through the inputs (σ_w²/Δt, eq 20) and
+  bias increments through δa, δw (Δt·σ_b², eq 19), and after every step the error is injected and
+  reset to zero with the reset Jacobian applied to P (``P ← T P Tᵀ``).  Then δp, δv, δq are identically
+  zero with zero covariance: the 26-state vector is redundant (rank ≤ 16), which is why the
+  error-state filter keeps the covariance on the tangent space instead.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from jaxnav import rotation as rot
+from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
+from jaxnav.models.base import FilterParams, Model, quat_cov_from_att, range_and_jac
+from jaxnav.noise_model import gm_phi
+
+P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
+DP, DV, DQ = slice(10, 13), slice(13, 16), slice(16, 20)
+DA, DW = slice(20, 23), slice(23, 26)
+BLOCKS = (("p", 0, 3), ("v", 3, 6), ("q", 6, 10), ("dp", 10, 13), ("dv", 13, 16), ("dq", 16, 20), ("da", 20, 23), ("dw", 23, 26))
+N = 26
+
+
+class TwoLevelConfig(NamedTuple):
+    """Static switches of the two-level model (hashable; closed over, never traced).
+
+    bias_in_nominal : drive p, v, q with ``a_m + δa``, ``w_m + δw`` (eqs 71–72) rather than raw IMU.
+    reset : inject and zero δp, δv, δq after every step, with ``P ← T P Tᵀ``.
+    noise : ``"paper"`` (eqs 78–79 lumped noise through G = IΔt, eq 82) or ``"split"``
+        (white noise σ_w²/Δt through the IMU inputs, bias increments Δt σ_b² into δa, δw).
+    """
+
+    bias_in_nominal: bool = False
+    reset: bool = True
+    noise: str = "split"
+
+    @staticmethod
+    def verbatim() -> "TwoLevelConfig":
+        """Exactly as printed (errors kept after injection, step 8): diverges — see docs/paper_notes.md."""
+        return TwoLevelConfig(bias_in_nominal=True, reset=False, noise="paper")
+
+    @staticmethod
+    def paper() -> "TwoLevelConfig":
+        """As printed, with the one change needed to work: reset δp, δv, δq after injection."""
+        return TwoLevelConfig(bias_in_nominal=True, reset=True, noise="paper")
+
+    @staticmethod
+    def sound() -> "TwoLevelConfig":
+        return TwoLevelConfig(bias_in_nominal=False, reset=True, noise="split")
+
+
+def _inputs(x, u, cfg):
+    a_m, w_m = u[:3], u[3:]
+    if cfg.bias_in_nominal:
+        return a_m + x[DA], w_m + x[DW]
+    return a_m, w_m
+
+
+def _raw_transition(x, u, dt, params, cfg):
+    a_m, w_m = u[:3], u[3:]
+    a_n, w_n = _inputs(x, u, cfg)
+    q = x[Q]
+    p1, v1, q1 = ins_step(x[P], x[V], q, a_n, w_n, dt, gravity_vector(params.g0, x.dtype))
+    dq, da, dw = x[DQ], x[DA], x[DW]
+    dv1 = x[DV] + (rot.d_rotate_dq(q, a_m) @ dq) * dt + rot.rotate(q, da) * dt  # eq 74
+    dp1 = x[DP] + 0.5 * (x[DV] + dv1) * dt  # eq 73
+    dq1 = dq + (rot.omega_matrix(w_m) @ dq + rot.xi_matrix(q) @ dw) * dt  # eq 75 (corrected)
+    n = params.noise
+    da1 = gm_phi(n.tau_b_acc, dt) * da  # eq 76
+    dw1 = gm_phi(n.tau_b_gyr, dt) * dw  # eq 77
+    return jnp.concatenate([p1, v1, q1, dp1, dv1, dq1, da1, dw1])
+
+
+def _raw_jacobians(x, u, dt, params, cfg):
+    dtype = x.dtype
+    a_m, w_m = u[:3], u[3:]
+    a_n, w_n = _inputs(x, u, cfg)
+    q, dq, da, dw = x[Q], x[DQ], x[DA], x[DW]
+    J = ins_jacobians(q, a_n, w_n, dt)
+    eye3 = jnp.eye(3, dtype=dtype)
+    C = rot.rotation_matrix(q)
+    F = jnp.zeros((N, N), dtype)
+    # nominal (eqs 70–72): F_11, F_12, F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
+    F = F.at[P, P].set(eye3).at[P, V].set(eye3 * dt).at[P, Q].set(0.5 * dt * J.dv_dq)
+    F = F.at[V, V].set(eye3).at[V, Q].set(J.dv_dq)
+    F = F.at[Q, Q].set(J.dq_dq)
+    if cfg.bias_in_nominal:  # F_27, F_38 (+ F_17)
+        F = F.at[P, DA].set(0.5 * dt * J.dv_da).at[V, DA].set(J.dv_da).at[Q, DW].set(J.dq_dw)
+    # δv (eq 74): F_55, F_56, F_57 and the second-order coupling to q
+    dv_q = (rot.d_rotate_dq(dq, a_m) + rot.d_rotate_dq(q, da)) * dt
+    dv_dq = rot.d_rotate_dq(q, a_m) * dt
+    dv_da = C * dt
+    F = F.at[DV, DV].set(eye3).at[DV, Q].set(dv_q).at[DV, DQ].set(dv_dq).at[DV, DA].set(dv_da)
+    # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
+    F = F.at[DP, DP].set(eye3).at[DP, DV].set(eye3 * dt)
+    F = F.at[DP, Q].set(0.5 * dt * dv_q).at[DP, DQ].set(0.5 * dt * dv_dq).at[DP, DA].set(0.5 * dt * dv_da)
+    # δq (eq 75 corrected): F_66 = I + Ω(w_m)Δt, F_68 = Q(q)Δt, and ∂(Q(q)δw)/∂q = Ω(δw)
+    F = F.at[DQ, DQ].set(jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt)
+    F = F.at[DQ, DW].set(rot.xi_matrix(q) * dt).at[DQ, Q].set(rot.omega_matrix(dw) * dt)
+    # mechanism error model (eqs 76–77): F_77, F_88 (Appendix A's "F_78" is F_88)
+    n = params.noise
+    F = F.at[DA, DA].set(jnp.diag(gm_phi(n.tau_b_acc, dt) * jnp.ones(3, dtype)))
+    F = F.at[DW, DW].set(jnp.diag(gm_phi(n.tau_b_gyr, dt) * jnp.ones(3, dtype)))
+
+    if cfg.noise == "paper":  # eq 82: G = [0 … I Δt 0; 0 … 0 I Δt]ᵀ
+        G = jnp.zeros((N, 6), dtype)
+        G = G.at[DA, 0:3].set(eye3 * dt).at[DW, 3:6].set(eye3 * dt)
+    else:
+        G = jnp.zeros((N, 12), dtype)
+        # ∂f/∂a_m: nominal (eq 71) and δv (eq 74: (∂C/∂q · a_m) δq is linear in a_m)
+        M = jnp.einsum("jik,k->ij", rot.d_rotate_dq(jnp.broadcast_to(q, (3, 4)), eye3), dq) * dt
+        G = G.at[P, 0:3].set(0.5 * dt * J.dv_da).at[V, 0:3].set(J.dv_da)
+        G = G.at[DV, 0:3].set(M).at[DP, 0:3].set(0.5 * dt * M)
+        # ∂f/∂w_m: nominal (eq 72) and δq (eq 75: Ω(w_m) δq = Q(δq) w_m)
+        G = G.at[Q, 3:6].set(J.dq_dw).at[DQ, 3:6].set(rot.xi_matrix(dq) * dt)
+        # bias increments (eqs 19, 76–77)
+        G = G.at[DA, 6:9].set(eye3).at[DW, 9:12].set(eye3)
+    return F, G
+
+
+def _reset(x):
+    """Injection of Algorithm 1 step 7 followed by a reset of δp, δv, δq to zero."""
+    qn = rot.quat_normalize(x[Q] + x[DQ])
+    x = x.at[P].add(x[DP]).at[V].add(x[DV]).at[Q].set(qn)
+    return x.at[DP].set(0.0).at[DV].set(0.0).at[DQ].set(0.0)
+
+
+def _reset_jac(x):
+    eye3 = jnp.eye(3, dtype=x.dtype)
+    Nq = normalize_jacobian(x[Q] + x[DQ])
+    T = jnp.eye(N, dtype=x.dtype)
+    T = T.at[P, DP].set(eye3).at[V, DV].set(eye3).at[Q, Q].set(Nq).at[Q, DQ].set(Nq)
+    return T.at[DP, DP].set(0.0).at[DV, DV].set(0.0).at[DQ, DQ].set(0.0)
+
+
+def _inject_keep(x):
+    """Algorithm 1 steps 7–8 as written: add the errors to the nominal and keep them in x."""
+    qn = rot.quat_normalize(x[Q] + x[DQ])
+    return x.at[P].add(x[DP]).at[V].add(x[DV]).at[Q].set(qn)
+
+
+def _inject_keep_jac(x):
+    eye3 = jnp.eye(3, dtype=x.dtype)
+    Nq = normalize_jacobian(x[Q] + x[DQ])
+    T = jnp.eye(N, dtype=x.dtype)
+    return T.at[P, DP].set(eye3).at[V, DV].set(eye3).at[Q, Q].set(Nq).at[Q, DQ].set(Nq)
+
+
+def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = None) -> Model:
+    """Build the two-level :class:`~jaxnav.models.base.Model` for a configuration."""
+
+    def transition(x, u, dt, params: FilterParams):
+        x1 = _raw_transition(x, u, dt, params, cfg)
+        return _reset(x1) if cfg.reset else x1
+
+    def jacobians(x, u, dt, params: FilterParams):
+        F, G = _raw_jacobians(x, u, dt, params, cfg)
+        if cfg.reset:
+            T = _reset_jac(_raw_transition(x, u, dt, params, cfg))
+            return T @ F, T @ G
+        return F, G
+
+    def process_cov(params: FilterParams, dt):
+        n = params.noise
+        if cfg.noise == "paper":  # eqs 78–79
+            var = jnp.concatenate([dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt,
+                                   dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt])
+        else:  # eqs 20 and 19, kept apart
+            var = jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,
+                                   dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+        return jnp.diag(var)
+
+    def measure(x, anchor, lever):
+        return range_and_jac(x[P], x[Q], anchor, lever)[0]
+
+    def measure_jac(x, anchor, lever):  # eq 86 (+ the lever-arm term on q)
+        _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
+        return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
+
+    if cfg.reset:
+        def inject(x, Pm):
+            T = _reset_jac(x)
+            return _reset(x), T @ Pm @ T.T
+
+        inject_jac = _reset_jac
+    else:
+        def inject(x, Pm):  # P̂_k is returned unchanged by Algorithm 1 (step 6 → 9)
+            return _inject_keep(x), Pm
+
+        inject_jac = _inject_keep_jac
+
+    def init(params: FilterParams, p0, v0, q0):
+        s = params.init
+        z = jnp.zeros(3, p0.dtype)
+        x0 = jnp.concatenate([p0, v0, q0, z, z, jnp.zeros(4, p0.dtype), z, z])
+        P0 = jnp.zeros((N, N), p0.dtype)
+        P0 = P0.at[P, P].set(jnp.diag(s.pos**2)).at[V, V].set(jnp.diag(s.vel**2))
+        P0 = P0.at[Q, Q].set(quat_cov_from_att(q0, s.att))
+        P0 = P0.at[DA, DA].set(jnp.diag(s.acc_bias**2)).at[DW, DW].set(jnp.diag(s.gyr_bias**2))
+        return x0, P0
+
+    return Model(
+        name=name or ("two_level" if cfg == TwoLevelConfig.sound() else f"two_level[{cfg}]"),
+        dim=N,
+        noise_dim=6 if cfg.noise == "paper" else 12,
+        blocks=BLOCKS,
+        transition=transition,
+        jacobians=jacobians,
+        process_cov=process_cov,
+        measure=measure,
+        measure_jac=measure_jac,
+        inject=inject,
+        inject_jac=inject_jac,
+        init=init,
+        position=lambda x: x[P],
+        attitude=lambda x: x[Q],
+    )
+
+
+MODEL = make_model(TwoLevelConfig.sound(), "two_level")
+PAPER_MODEL = make_model(TwoLevelConfig.paper(), "two_level_paper")
+VERBATIM_MODEL = make_model(TwoLevelConfig.verbatim(), "two_level_verbatim")

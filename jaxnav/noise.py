@@ -1,0 +1,728 @@
+"""Allan deviation analysis and identification of the mechanism error model (eqs 15–22).
+
+The paper (Section 3.1.2 and Section 4.2, Table 1, Figure 6) identifies, per IMU axis, the
+parameters θ = {σ_w, σ_b, τ_b} of the discrete mechanism error model
+
+    x_{k+1} = (1 − Δt/τ_b)·x_k + w_k,   E[w_k²] = Δt·σ_b²      (eqs 18–19, 22)
+    y_k     = x_k + v_k,                 E[v_k²] = σ_w²/Δt       (eq 20)
+
+from a long static recording: σ_w and σ_b are "read off" the Allan deviation plot (the slope −1/2
+and +1/2 lines), τ_b is "the correlation time of the output signals".  This module implements that
+recipe and a better-conditioned alternative:
+
+* :func:`allan_deviation` — overlapping Allan deviation (``allantools.oadev``, ``data_type="freq"``)
+  on log-spaced τ with χ² confidence intervals whose equivalent degrees of freedom come from
+  Greenhall's algorithm (``allantools.edf_greenhall``, overlapping ADEV, power-law noise type taken
+  from the local slope of the curve) and ``allantools.confidence_interval``.
+* :func:`avar_white`, :func:`avar_gauss_markov`, :func:`avar_rrw`, :func:`avar_flicker`,
+  :func:`avar_model` — closed-form Allan variances of the model's components.
+* :func:`fit_axis` — per-axis identification: the paper's read-off values, τ_b from the
+  autocorrelation of the block-averaged signal (method a) and a weighted least-squares fit of the
+  closed-form AVAR of white + GM (+ RRW) to the whole curve in log space (method b).  The
+  **recommended** values (keys ``sigma_w``, ``sigma_b``, ``tau_b``) are those of the fit (method b);
+  the alternatives are under explicit keys (``*_readoff``, ``tau_b_acf``).
+* :func:`identify_imu`, :func:`to_imu_noise`, :func:`save_noise_json`, :func:`load_noise_json` —
+  the six-axis result as a JSON-able dict, its conversion to :class:`jaxnav.noise_model.ImuNoise`
+  and the noise-file format accepted by the CLI's ``--noise FILE``.
+
+Units (per axis, same as :mod:`jaxnav.noise_model`): accelerometer σ_w [m/s²/√Hz], σ_b [m/s³/√Hz],
+τ_b [s], bias instability [m/s²]; gyroscope σ_w [rad/s/√Hz], σ_b [rad/s²/√Hz], τ_b [s], bias
+instability [rad/s].  The Allan deviation itself has the unit of the signal (m/s² or rad/s).
+
+Everything here is offline analysis in NumPy/SciPy; nothing is differentiated or jitted.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import allantools
+import numpy as np
+from scipy.optimize import least_squares, nnls
+from scipy.special import digamma, polygamma
+
+from jaxnav.errors import InputError
+from jaxnav.noise_model import ImuNoise
+
+AXES = ("x", "y", "z")
+SENSORS = ("accel", "gyro")
+PARAM_KEYS = ("sigma_w", "sigma_b", "tau_b")
+UNITS: dict[str, dict[str, str]] = {
+    "accel": {
+        "signal": "m/s^2",
+        "sigma_w": "m/s^2/sqrt(Hz)",
+        "sigma_b": "m/s^3/sqrt(Hz)",
+        "tau_b": "s",
+        "bias_instability": "m/s^2",
+        "rrw": "m/s^3/sqrt(Hz)",
+    },
+    "gyro": {
+        "signal": "rad/s",
+        "sigma_w": "rad/s/sqrt(Hz)",
+        "sigma_b": "rad/s^2/sqrt(Hz)",
+        "tau_b": "s",
+        "bias_instability": "rad/s",
+        "rrw": "rad/s^2/sqrt(Hz)",
+    },
+}
+#: ADEV of a flicker (bias-instability) floor is sqrt(2 ln2 / π)·B ≈ 0.664·B (IEEE Std 952).
+FLICKER_FACTOR = math.sqrt(2.0 * math.log(2.0) / math.pi)
+#: Minimum GM significance (see :func:`fit_axis`) below which the bias is reported as negligible.
+GM_SIGNIFICANCE_MIN = 3.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Allan deviation of measured data
+# ----------------------------------------------------------------------------------------------
+def default_taus(n: int, rate_hz: float, per_decade: int = 10, max_fraction: float = 0.25) -> np.ndarray:
+    """Log-spaced averaging times τ = m·Δt, m integer, from one sample to ``max_fraction`` of the record.
+
+    Parameters
+    ----------
+    n : number of samples.  rate_hz : sample rate [Hz].
+    per_decade : points per decade of τ.  max_fraction : largest τ as a fraction of the record length.
+
+    Returns
+    -------
+    (M,) strictly increasing τ [s] (integer multiples of Δt, duplicates removed).
+    """
+    m_max = max(1, int(max_fraction * n))
+    m_max = min(m_max, (n - 1) // 2)
+    if m_max < 1:
+        return np.asarray([], dtype=float)
+    k = max(2, int(math.ceil(per_decade * math.log10(max(m_max, 1)))) + 1)
+    m = np.unique(np.round(np.logspace(0.0, math.log10(m_max), k)).astype(np.int64))
+    return m / float(rate_hz)
+
+
+def local_slope(tau: np.ndarray, dev: np.ndarray, half_width: int = 2) -> np.ndarray:
+    """Log-log slope d log(dev)/d log(τ) by local linear regression over ±``half_width`` points.
+
+    Parameters
+    ----------
+    tau, dev : (M,) positive τ [s] and deviation.
+
+    Returns
+    -------
+    (M,) slope (dimensionless); −1/2 for white noise, +1/2 for a random walk.
+    """
+    lt, ld = np.log(tau), np.log(dev)
+    out = np.empty_like(lt)
+    for i in range(lt.size):
+        lo, hi = max(0, i - half_width), min(lt.size, i + half_width + 1)
+        if hi - lo < 2:
+            out[i] = np.nan
+            continue
+        x = lt[lo:hi] - lt[lo:hi].mean()
+        out[i] = float(np.dot(x, ld[lo:hi] - ld[lo:hi].mean()) / np.dot(x, x))
+    return out
+
+
+def _alpha_from_slope(slope: np.ndarray) -> np.ndarray:
+    """Power-law exponent α of S_y(f) ∝ f^α from the ADEV slope s: AVAR ∝ τ^(−α−1) → α = −2s − 1.
+
+    Rounded to the integers {−2, …, 2} accepted by Greenhall's EDF algorithm for AVAR (d = 2).
+    """
+    a = np.rint(-2.0 * np.nan_to_num(slope, nan=-0.5) - 1.0)
+    return np.clip(a, -2, 2).astype(int)
+
+
+def _edf(alpha: np.ndarray, tau: np.ndarray, n: int, rate_hz: float) -> np.ndarray:
+    """Equivalent degrees of freedom of overlapping ADEV (Greenhall), one per τ."""
+    out = np.empty(tau.size)
+    for i, (a, t) in enumerate(zip(alpha, tau)):
+        m = int(round(t * rate_hz))
+        try:
+            e = float(allantools.edf_greenhall(alpha=int(a), d=2, m=m, N=n, overlapping=True))
+        except Exception:  # pragma: no cover - defensive: fall back to the simple estimate
+            e = float(allantools.edf_simple(n, m, int(a)))
+        out[i] = e if np.isfinite(e) and e > 0 else 1.0
+    return out
+
+
+def allan_deviation(
+    x: np.ndarray,
+    rate_hz: float,
+    taus: np.ndarray | None = None,
+    ci: float = 0.6826894921370859,
+    alpha: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Overlapping Allan deviation of a rate signal with χ² confidence intervals.
+
+    Computed by ``allantools.oadev(x, rate, data_type="freq", taus)``.  The confidence interval of
+    each point is the χ² interval of ``allantools.confidence_interval`` with the equivalent degrees
+    of freedom ν of Greenhall's algorithm (``allantools.edf_greenhall``, overlapping AVAR, d = 2).
+    ν depends on the noise type; unless ``alpha`` is given it is taken from the local log-log slope
+    s of the measured curve, α = −2s − 1 rounded to {−2, …, 2} (white noise α = 0, random walk
+    α = −2).
+
+    Parameters
+    ----------
+    x : (N,) rate samples (m/s² or rad/s) at ``rate_hz``.
+    rate_hz : sample rate [Hz].
+    taus : (M,) requested averaging times [s]; default :func:`default_taus` (10 per decade, up to a
+        quarter of the record).  allantools rounds them to integer multiples of Δt.
+    ci : two-sided confidence level of the interval (default 1σ ≈ 0.683).
+    alpha : optional (M,) integer noise exponents to use for the EDF instead of the slope estimate.
+
+    Returns
+    -------
+    dict with (M',) arrays ``tau`` [s], ``adev`` (signal unit), ``adev_lo``, ``adev_hi`` (CI bounds),
+    ``edf`` (ν), ``n_pairs`` (allantools' count) and ``alpha``.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    if taus is None:
+        taus = default_taus(n, rate_hz)
+    taus = np.asarray(taus, dtype=float)
+    if n < 3 or taus.size == 0:
+        raise InputError(f"need at least 3 samples and one τ for an Allan deviation, got N={n}", field="taus")
+    tau, adev, _err, npairs = allantools.oadev(x, rate=float(rate_hz), data_type="freq", taus=taus)
+    tau, adev, npairs = np.asarray(tau, float), np.asarray(adev, float), np.asarray(npairs)
+    keep = np.isfinite(adev) & (adev > 0)
+    tau, adev, npairs = tau[keep], adev[keep], npairs[keep]
+    if alpha is None or np.size(alpha) != tau.size:
+        alpha = _alpha_from_slope(local_slope(tau, adev)) if tau.size >= 2 else np.zeros(tau.size, int)
+    edf = _edf(np.asarray(alpha), tau, n, rate_hz)
+    lo = np.empty_like(adev)
+    hi = np.empty_like(adev)
+    for i in range(adev.size):
+        lo[i], hi[i] = allantools.confidence_interval(adev[i], edf[i], ci=ci)
+    return {"tau": tau, "adev": adev, "adev_lo": lo, "adev_hi": hi, "edf": edf, "n_pairs": npairs, "alpha": alpha}
+
+
+# ----------------------------------------------------------------------------------------------
+# Closed-form Allan variances of the model components
+# ----------------------------------------------------------------------------------------------
+def avar_white(tau: np.ndarray, sigma_w: float) -> np.ndarray:
+    """AVAR of white noise of density σ_w (eq 20): σ²(τ) = σ_w²/τ.
+
+    Exact for the discrete model at τ = mΔt (the mean of m samples of variance σ_w²/Δt).
+    ``tau`` (M,) [s] → (M,) AVAR [signal unit²].
+    """
+    tau = np.asarray(tau, dtype=float)
+    return sigma_w**2 / tau
+
+
+def _gm_h(x: np.ndarray) -> np.ndarray:
+    """h(x) = (2x − 3 + 4e^{−x} − e^{−2x}) / x³, with h(0) = 2/3 (series for small x, no 0/0)."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty_like(x)
+    small = x < 0.5
+    xs = x[small]
+    # series: 2x − 3 + 4e^{−x} − e^{−2x} = Σ_{n≥3} (−1)^n (4 − 2^n) x^n / n!
+    acc = np.zeros_like(xs)
+    for k in range(3, 16):
+        acc += ((-1) ** k) * (4.0 - 2.0**k) / math.factorial(k) * xs ** (k - 3)
+    out[small] = acc
+    xl = x[~small]
+    out[~small] = (2.0 * xl - 3.0 + 4.0 * np.exp(-xl) - np.exp(-2.0 * xl)) / xl**3
+    return out
+
+
+def avar_gauss_markov(tau: np.ndarray, sigma_b: float, tau_b: float) -> np.ndarray:
+    """AVAR of the first-order Gauss–Markov bias of eqs 18–19 (driving density σ_b, time constant τ_b).
+
+    The continuous equivalent ḃ = −b/τ_b + σ_b·ξ(t) (eq 15 with β = 1/τ_b) has stationary variance
+    q_c = σ_b²τ_b/2 and autocovariance R(s) = q_c·e^{−|s|/τ_b}.  With
+    σ²(τ) = Var(ȳ_τ) − Cov(ȳ_τ,k, ȳ_τ,k+1) = (2/τ²)∫₀^τ (τ−s)R(s)ds − (1/τ²)∫_{−τ}^{τ}(τ−|s|)R(s+τ)ds
+    one obtains, with x = τ/τ_b,
+
+        σ²_GM(τ) = (q_c τ_b² / τ²)·(2x − 3 + 4e^{−x} − e^{−2x}) = ½ σ_b² τ · h(x),
+
+    h(x) = (2x − 3 + 4e^{−x} − e^{−2x})/x³.  Limits: τ ≪ τ_b → σ_b²τ/3 (the random-walk line of
+    slope +1/2 in ADEV, read at τ = 3 s it equals σ_b); τ ≫ τ_b → σ_b²τ_b²/τ (white-like, density
+    σ_b τ_b).  Valid for Δt ≪ τ_b (the discrete factor 1 − Δt/τ_b ≈ e^{−Δt/τ_b}).
+
+    Parameters
+    ----------
+    tau : (M,) averaging times [s].  sigma_b : driving density (accel m/s³/√Hz, gyro rad/s²/√Hz);
+        0 gives 0.  tau_b : correlation time [s]; ``inf`` gives the random walk σ_b²τ/3.
+
+    Returns
+    -------
+    (M,) AVAR [signal unit²]; never NaN for σ_b = 0 or τ_b = inf.
+    """
+    tau = np.asarray(tau, dtype=float)
+    if not sigma_b:
+        return np.zeros_like(tau)
+    x = tau / tau_b if np.isfinite(tau_b) else np.zeros_like(tau)
+    return 0.5 * sigma_b**2 * tau * _gm_h(x)
+
+
+def avar_rrw(tau: np.ndarray, k_rrw: float) -> np.ndarray:
+    """AVAR of a rate random walk of density K: σ²(τ) = K²τ/3 (IEEE Std 952).  (M,) → (M,)."""
+    return k_rrw**2 * np.asarray(tau, dtype=float) / 3.0
+
+
+def avar_flicker(tau: np.ndarray, b_inst: float) -> np.ndarray:
+    """AVAR floor of flicker noise of bias-instability coefficient B: (2 ln2/π)·B² (IEEE Std 952)."""
+    return np.full(np.shape(tau), FLICKER_FACTOR**2 * b_inst**2)
+
+
+def avar_model(
+    tau: np.ndarray,
+    sigma_w: float,
+    sigma_b: float = 0.0,
+    tau_b: float = math.inf,
+    k_rrw: float = 0.0,
+    b_inst: float = 0.0,
+) -> np.ndarray:
+    """AVAR of white (eq 20) + Gauss–Markov bias (eqs 18–19) + optional RRW K and flicker floor B.
+
+    Independent components add in AVAR.  ``tau`` (M,) [s] → (M,) AVAR [signal unit²].
+    """
+    tau = np.asarray(tau, dtype=float)
+    return (
+        avar_white(tau, sigma_w)
+        + avar_gauss_markov(tau, sigma_b, tau_b)
+        + (avar_rrw(tau, k_rrw) if k_rrw else 0.0)
+        + (avar_flicker(tau, b_inst) if b_inst else 0.0)
+    )
+
+
+def adev_model(tau: np.ndarray, **params: float) -> np.ndarray:
+    """sqrt of :func:`avar_model`; keyword arguments as there.  (M,) → (M,) [signal unit]."""
+    return np.sqrt(avar_model(tau, **params))
+
+
+# ----------------------------------------------------------------------------------------------
+# Per-axis identification
+# ----------------------------------------------------------------------------------------------
+def _chi2_log_stats(edf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean offset and std of log(AVAR_meas/AVAR_true) for AVAR_meas ~ AVAR·χ²_ν/ν."""
+    h = 0.5 * np.maximum(edf, 0.5)
+    return digamma(h) - np.log(h), np.sqrt(polygamma(1, h))
+
+
+def _readoff_sigma_w(tau, adev, slope, edf, tol=0.1) -> float:
+    """σ_w from the slope −1/2 line read at τ = 1 s (paper, Figure 6)."""
+    cand = np.flatnonzero(np.abs(slope + 0.5) < tol)
+    if cand.size == 0:
+        cand = np.asarray([int(np.nanargmin(np.abs(slope + 0.5)))])
+    # first contiguous run of white-noise points (shortest τ: most precise)
+    run = [cand[0]]
+    for c in cand[1:]:
+        if c != run[-1] + 1:
+            break
+        run.append(c)
+    run = np.asarray(run)
+    w = edf[run]
+    return float(np.exp(np.sum(w * (np.log(adev[run]) + 0.5 * np.log(tau[run]))) / np.sum(w)))
+
+
+def _readoff_sigma_b(tau, adev, slope, edf, min_edf=5.0) -> tuple[float, float]:
+    """σ_b from the slope +1/2 line read at τ = 3 s: through the point whose slope is closest to +1/2.
+
+    Only rising points (slope > 0) with ν ≥ ``min_edf`` are considered.  Returns
+    ``(sigma_b, slope_used)``; (0, nan) when the curve never rises.
+    """
+    idx = np.flatnonzero((edf >= min_edf) & np.isfinite(slope) & (slope > 0.0))
+    if idx.size == 0:
+        return 0.0, float("nan")
+    j = idx[int(np.argmin(np.abs(slope[idx] - 0.5)))]
+    return float(adev[j] * math.sqrt(3.0 / tau[j])), float(slope[j])
+
+
+def tau_b_autocorrelation(
+    x: np.ndarray, rate_hz: float, block_s: float | None = None, max_lag_fraction: float = 0.25
+) -> tuple[float | None, float]:
+    """Correlation time of the slowly varying component: lag at which its autocorrelation is 1/e.
+
+    Method (a).  The signal is block-averaged over ``block_s`` seconds (a low-pass that keeps the GM
+    bias when block_s ≪ τ_b).  The autocovariance C(k) of the block means is computed (mean removed,
+    biased estimator, via FFT).  The white noise of eq 20 only adds to C(0), so the GM variance is
+    extrapolated from lags 1 and 2, Ĉ(0) = C(1)²/C(2) (exact for an exponential), and τ_b is the
+    lag where C(k)/Ĉ(0) first drops below 1/e (log-linear interpolation).  The block average does not
+    change the decay rate of an exponential covariance at lags ≥ 1 block.
+
+    Parameters
+    ----------
+    x : (N,) rate samples.  rate_hz : sample rate [Hz].
+    block_s : block length [s]; default record/2000 (at least one sample).
+    max_lag_fraction : largest lag searched, as a fraction of the record.
+
+    Returns
+    -------
+    ``(tau_b or None, block_s)`` — None when the correlation is not resolvable (no positive decay
+    from lag 1 to 2, or no 1/e crossing within the searched lags).
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    dt = 1.0 / rate_hz
+    if block_s is None:
+        block_s = max(dt, n * dt / 2000.0)
+    L = max(1, int(round(block_s * rate_hz)))
+    nb = n // L
+    if nb < 8:
+        return None, L * dt
+    y = x[: nb * L].reshape(nb, L).mean(axis=1)
+    y = y - y.mean()
+    nfft = 1 << int(math.ceil(math.log2(2 * nb)))
+    f = np.fft.rfft(y, nfft)
+    c = np.fft.irfft(f * np.conj(f), nfft)[:nb] / nb
+    if not (c[1] > 0 and c[2] > 0 and c[1] > c[2]):
+        return None, L * dt
+    c0 = c[1] ** 2 / c[2]
+    rho = c / c0
+    kmax = max(3, int(max_lag_fraction * nb))
+    below = np.flatnonzero(rho[1:kmax] < math.exp(-1.0))
+    if below.size == 0:
+        return None, L * dt
+    k = int(below[0]) + 1
+    if k == 1:
+        # crossing within the first block: exponential through ρ(0) = 1 and ρ(1)
+        lag = 1.0 / max(-math.log(max(rho[1], 1e-300)), 1e-300)
+    else:
+        r0, r1 = rho[k - 1], rho[k]
+        if r0 > 0 and r1 > 0:
+            lag = (k - 1) + (math.log(r0) + 1.0) / (math.log(r0) - math.log(r1))
+        else:
+            lag = (k - 1) + (r0 - math.exp(-1.0)) / (r0 - r1)
+    return float(lag * L * dt), float(L * dt)
+
+
+def _fit_model(tau, avar_meas, edf, p0, include_rrw, tb_bounds, lower_log):
+    """Weighted least squares in log space; params log σ_w, log σ_b, log τ_b (, log K)."""
+    off, sd = _chi2_log_stats(edf)
+    la = np.log(avar_meas)
+
+    def unpack(p):
+        sw, sb, tb = np.exp(p[0]), np.exp(p[1]), np.exp(p[2])
+        k = np.exp(p[3]) if include_rrw else 0.0
+        return sw, sb, tb, k
+
+    def resid(p):
+        sw, sb, tb, k = unpack(p)
+        m = avar_model(tau, sw, sb, tb, k)
+        return (la - (np.log(m) + off)) / sd
+
+    lo = [lower_log[0], lower_log[1], math.log(tb_bounds[0])] + ([lower_log[2]] if include_rrw else [])
+    hi = [lower_log[0] + 60, lower_log[1] + 60, math.log(tb_bounds[1])] + ([lower_log[2] + 60] if include_rrw else [])
+    p0 = np.clip(np.asarray(p0, float), np.asarray(lo) + 1e-9, np.asarray(hi) - 1e-9)
+    r = least_squares(resid, p0, bounds=(lo, hi), method="trf", x_scale=1.0, max_nfev=2000)
+    return r, unpack(r.x)
+
+
+def _white_only_cost(tau, avar_meas, edf, sigma_w0) -> float:
+    """Cost ½Σr² of the best white-noise-only model (closed form in log space)."""
+    off, sd = _chi2_log_stats(edf)
+    w = 1.0 / sd**2
+    # log AVAR_meas = 2 log σ_w − log τ + off  → weighted mean for 2 log σ_w
+    c = np.sum(w * (np.log(avar_meas) + np.log(tau) - off)) / np.sum(w)
+    r = (np.log(avar_meas) - (c - np.log(tau) + off)) / sd
+    return float(0.5 * np.sum(r**2))
+
+
+def fit_axis(
+    x: np.ndarray,
+    rate_hz: float,
+    taus: np.ndarray | None = None,
+    include_rrw: bool = False,
+    return_curve: bool = False,
+) -> dict[str, Any]:
+    """Identify θ = {σ_w, σ_b, τ_b} (eqs 18–22) of one static IMU axis from its Allan deviation.
+
+    Values returned (units: see module docstring; ``signal`` below is m/s² or rad/s):
+
+    * **recommended** — ``sigma_w``, ``sigma_b``, ``tau_b``: the weighted least-squares fit
+      (method b, equal to ``*_fit``).  ``method`` names it.  When the GM bias is not significant
+      (``bias_negligible``), ``sigma_b`` is 0.0 and ``tau_b`` is None (no correlation time exists).
+    * read-off (the paper's Figure 6 procedure) — ``sigma_w_readoff``: the slope −1/2 line at τ = 1 s;
+      ``sigma_b_readoff``: the slope +1/2 line at τ = 3 s through the point whose local slope is
+      closest to +1/2 (``sigma_b_readoff_slope`` is that slope: far from 0.5 means the GM bias never
+      shows a clean random-walk region and the read-off is biased low); ``bias_instability``:
+      min ADEV / 0.664 at ``bias_instability_tau`` [s].
+    * ``tau_b_acf`` — method (a), :func:`tau_b_autocorrelation` (block length ``acf_block_s``, chosen
+      as a tenth of the fitted τ_b when available, else record/2000).
+    * ``sigma_w_fit``, ``sigma_b_fit``, ``tau_b_fit`` (, ``rrw_fit``) — method (b): the closed-form
+      AVAR of white + GM (+ RRW) fitted to the whole curve by ``scipy.optimize.least_squares`` on
+      log AVAR; residuals are standardised with the exact mean and std of log(χ²_ν/ν) for the
+      Greenhall ν of each point (so the noisy long-τ points weigh little and are not biased).
+      Starting values come from a τ_b grid with non-negative linear least squares for σ_w², σ_b².
+    * ``gm_significance`` — max over τ of AVAR_GM/(AVAR_model·sd_log): how many standard deviations
+      the GM term lifts the curve at best; below 3 the bias is reported negligible.
+      ``delta_chi2_gm`` — improvement of Σr² over a white-only model.
+
+    Why the fit is recommended: the read-off lines assume each noise dominates somewhere; with the
+    GM bias the +1/2 region is often short or absent (the GM curve turns over near τ ≈ 1.9 τ_b),
+    so the +1/2 line under-reads σ_b, and the 1/e-crossing of a short record's autocorrelation is
+    noisy and biased by the mean removal.  The fit uses every τ with its own uncertainty.
+
+    Parameters
+    ----------
+    x : (N,) static rate samples (m/s² or rad/s).  rate_hz : sample rate [Hz].
+    taus : (M,) averaging times [s]; default :func:`default_taus`.
+    include_rrw : also fit a rate random walk K (AVAR K²τ/3) → ``rrw_fit``.
+    return_curve : add ``"curve"``: {tau, adev, adev_lo, adev_hi, edf} lists and ``adev_model``.
+
+    Returns
+    -------
+    dict of floats (None where undefined), JSON-serialisable.
+
+    Raises
+    ------
+    InputError
+        if the record is too short for τ = 3 s (the σ_b read-off time) on at least a few points.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    n = x.size
+    dt = 1.0 / float(rate_hz)
+    if not np.all(np.isfinite(x)):
+        raise InputError("signal contains non-finite values", field="signal")
+    duration = n * dt
+    if duration < 4 * 3.0 or n < 64:
+        raise InputError(
+            f"recording too short ({duration:.3g} s, {n} samples): the Allan analysis reads σ_b at "
+            "τ = 3 s and needs τ up to at least 3 s on a quarter of the record; record at least 12 s "
+            "(the paper uses > 3 h of static data)",
+            field="duration",
+        )
+    ad = allan_deviation(x, rate_hz, taus)
+    tau, adev, edf = ad["tau"], ad["adev"], ad["edf"]
+    if tau.size < 4:
+        raise InputError(f"only {tau.size} Allan τ values; record longer static data", field="duration")
+    slope = local_slope(tau, adev)
+    sigma_w_ro = _readoff_sigma_w(tau, adev, slope, edf)
+    sigma_b_ro, slope_b = _readoff_sigma_b(tau, adev, slope, edf)
+    i_min = int(np.argmin(adev))
+    b_inst = float(adev[i_min] / FLICKER_FACTOR)
+
+    avar = adev**2
+    tb_bounds = (max(2.0 * dt, tau[0] / 10.0), 100.0 * duration)
+    scale = sigma_w_ro if sigma_w_ro > 0 else float(adev[0] * math.sqrt(tau[0]))
+    lower_log = (math.log(scale) - 30.0, math.log(scale) - 30.0, math.log(scale) - 30.0)
+
+    def fit_once(edf_):
+        off, sd = _chi2_log_stats(edf_)
+        wts = 1.0 / (sd * avar)  # relative weights in linear AVAR space for the NNLS start
+        best = None
+        for tb in np.logspace(math.log10(tb_bounds[0] * 5), math.log10(min(tb_bounds[1], 20 * duration)), 14):
+            cols = [avar_white(tau, 1.0), avar_gauss_markov(tau, 1.0, tb)]
+            if include_rrw:
+                cols.append(avar_rrw(tau, 1.0))
+            A = np.column_stack(cols) * wts[:, None]
+            coef, _ = nnls(A, avar * wts / np.exp(off))
+            sw = math.sqrt(max(coef[0], 1e-300)) if coef[0] > 0 else scale
+            sb = math.sqrt(coef[1]) if coef[1] > 0 else scale * 1e-6
+            p0 = [math.log(sw), math.log(sb), math.log(tb)]
+            if include_rrw:
+                p0.append(math.log(math.sqrt(coef[2])) if coef[2] > 0 else math.log(scale * 1e-6))
+            r, vals = _fit_model(tau, avar, edf_, p0, include_rrw, tb_bounds, lower_log)
+            if best is None or r.cost < best[0].cost:
+                best = (r, vals)
+        return best
+
+    r, (sw, sb, tb, kr) = fit_once(edf)
+    # refine the EDF with the noise type implied by the fitted (smooth) model, then refit
+    alpha = _alpha_from_slope(local_slope(tau, np.sqrt(avar_model(tau, sw, sb, tb, kr))))
+    edf = _edf(alpha, tau, n, rate_hz)
+    lo = np.empty_like(adev)
+    hi = np.empty_like(adev)
+    for i in range(adev.size):
+        lo[i], hi[i] = allantools.confidence_interval(adev[i], edf[i], ci=0.6826894921370859)
+    r, (sw, sb, tb, kr) = fit_once(edf)
+
+    off, sd = _chi2_log_stats(edf)
+    m_tot = avar_model(tau, sw, sb, tb, kr)
+    gm = avar_gauss_markov(tau, sb, tb)
+    signif = float(np.max(gm / (m_tot * sd)))
+    dchi2 = 2.0 * (_white_only_cost(tau, avar, edf, sw) - float(r.cost)) if not include_rrw else float("nan")
+    negligible = signif < GM_SIGNIFICANCE_MIN
+
+    tau_b_fit = None if negligible else float(tb)
+    block = (tau_b_fit / 10.0) if tau_b_fit is not None else None
+    if block is not None:
+        block = min(max(block, dt), duration / 200.0)
+    tau_b_acf, block_used = tau_b_autocorrelation(x, rate_hz, block)
+
+    out: dict[str, Any] = {
+        "sigma_w": float(sw),
+        "sigma_b": 0.0 if negligible else float(sb),
+        "tau_b": tau_b_fit,
+        "bias_instability": b_inst,
+        "bias_instability_tau": float(tau[i_min]),
+        "method": "wls-fit",
+        "bias_negligible": bool(negligible),
+        "sigma_w_fit": float(sw),
+        "sigma_b_fit": float(sb),
+        "tau_b_fit": float(tb),
+        "sigma_w_readoff": sigma_w_ro,
+        "sigma_b_readoff": sigma_b_ro,
+        "sigma_b_readoff_slope": None if not np.isfinite(slope_b) else slope_b,
+        "tau_b_acf": tau_b_acf,
+        "acf_block_s": block_used,
+        "gm_significance": signif,
+        "delta_chi2_gm": None if not np.isfinite(dchi2) else float(dchi2),
+        "fit_chi2": float(2.0 * r.cost),
+        "fit_n_tau": int(tau.size),
+        "fit_success": bool(r.success),
+    }
+    if include_rrw:
+        out["rrw_fit"] = float(kr)
+    if return_curve:
+        out["curve"] = {
+            "tau": tau.tolist(),
+            "adev": adev.tolist(),
+            "adev_lo": lo.tolist(),
+            "adev_hi": hi.tolist(),
+            "edf": edf.tolist(),
+            "adev_model": np.sqrt(m_tot).tolist(),
+        }
+    return out
+
+
+def identify_imu(
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    rate_hz: float,
+    include_rrw: bool = False,
+    return_curves: bool = False,
+) -> dict[str, Any]:
+    """Identify the mechanism error model of all six axes from a static recording (Section 4.2).
+
+    Parameters
+    ----------
+    accel : (N, 3) specific force [m/s²].  gyro : (N, 3) angular rate [rad/s].
+    rate_hz : sample rate [Hz].
+    include_rrw, return_curves : passed to :func:`fit_axis` (curves are needed by
+        :func:`jaxnav.plots.allan.plot_allan`).
+
+    Returns
+    -------
+    ``{"accel": {"x": {...}, "y": {...}, "z": {...}}, "gyro": {...}, "units": {...}, "meta": {...}}``
+    where each axis dict is :func:`fit_axis`'s result (``sigma_w``, ``sigma_b``, ``tau_b``,
+    ``bias_instability``, …) and ``units`` maps sensor → key → unit string.
+    """
+    accel = np.asarray(accel, dtype=float)
+    gyro = np.asarray(gyro, dtype=float)
+    for name, a in (("accel", accel), ("gyro", gyro)):
+        if a.ndim != 2 or a.shape[1] != 3:
+            raise InputError(f"{name} must have shape (N, 3), got {a.shape}", field=name)
+    if accel.shape[0] != gyro.shape[0]:
+        raise InputError(f"accel and gyro lengths differ ({accel.shape[0]} vs {gyro.shape[0]})", field="gyro")
+    res: dict[str, Any] = {}
+    for name, a in (("accel", accel), ("gyro", gyro)):
+        res[name] = {
+            ax: fit_axis(a[:, i], rate_hz, include_rrw=include_rrw, return_curve=return_curves)
+            for i, ax in enumerate(AXES)
+        }
+    res["units"] = {s: dict(u) for s, u in UNITS.items()}
+    res["meta"] = {
+        "rate_hz": float(rate_hz),
+        "n_samples": int(accel.shape[0]),
+        "duration_s": float(accel.shape[0] / rate_hz),
+        "recommended": "wls-fit: weighted least-squares fit of white + Gauss-Markov AVAR (tau_b null: bias negligible)",
+        "ci": "Greenhall EDF (allantools.edf_greenhall, overlapping ADEV) + chi-square interval, 68.3 %",
+    }
+    return res
+
+
+# ----------------------------------------------------------------------------------------------
+# ImuNoise conversion and the noise JSON file
+# ----------------------------------------------------------------------------------------------
+def _validate(result: Any, path: str | None = None) -> None:
+    """Raise InputError naming the first missing or invalid key of a noise dict."""
+    if not isinstance(result, dict):
+        raise InputError("noise file must contain a JSON object with keys 'accel' and 'gyro'", path)
+    for s in SENSORS:
+        if s not in result:
+            raise InputError(f"missing key '{s}'", path, s)
+        if not isinstance(result[s], dict):
+            raise InputError(f"'{s}' must be an object with keys x, y, z", path, s)
+        for ax in AXES:
+            if ax not in result[s]:
+                raise InputError(f"missing key '{s}.{ax}'", path, f"{s}.{ax}")
+            d = result[s][ax]
+            if not isinstance(d, dict):
+                raise InputError(f"'{s}.{ax}' must be an object", path, f"{s}.{ax}")
+            for k in PARAM_KEYS:
+                key = f"{s}.{ax}.{k}"
+                if k not in d:
+                    raise InputError(f"missing key '{key}'", path, key)
+                v = d[k]
+                if v is None and k == "tau_b":
+                    continue
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                    raise InputError(f"'{key}' must be a finite non-negative number, got {v!r}", path, key)
+                if k == "tau_b" and v <= 0:
+                    raise InputError(f"'{key}' must be > 0 (or null when sigma_b = 0), got {v!r}", path, key)
+            if d["tau_b"] is None and d["sigma_b"] != 0:
+                raise InputError(
+                    f"'{s}.{ax}.tau_b' is null but sigma_b = {d['sigma_b']!r}; give a correlation time",
+                    path,
+                    f"{s}.{ax}.tau_b",
+                )
+
+
+def to_imu_noise(result: dict[str, Any], tau_b_default: float = math.inf) -> ImuNoise:
+    """Convert an :func:`identify_imu` result (or a loaded noise file) to :class:`ImuNoise`.
+
+    Parameters
+    ----------
+    result : dict with ``result[sensor][axis]["sigma_w" | "sigma_b" | "tau_b"]``.
+    tau_b_default : τ_b [s] used where ``tau_b`` is None (only allowed with σ_b = 0, where τ_b has
+        no effect on the bias noise; ``inf`` = random walk with zero driving noise).
+
+    Returns
+    -------
+    ImuNoise with (3,) float fields in x, y, z order.
+    """
+    import jax.numpy as jnp
+
+    _validate(result)
+
+    def col(s, k):
+        vals = []
+        for ax in AXES:
+            v = result[s][ax][k]
+            vals.append(tau_b_default if v is None else float(v))
+        return jnp.asarray(vals, dtype=float)
+
+    return ImuNoise(
+        sigma_w_acc=col("accel", "sigma_w"),
+        sigma_b_acc=col("accel", "sigma_b"),
+        tau_b_acc=col("accel", "tau_b"),
+        sigma_w_gyr=col("gyro", "sigma_w"),
+        sigma_b_gyr=col("gyro", "sigma_b"),
+        tau_b_gyr=col("gyro", "tau_b"),
+    )
+
+
+def strip_curves(result: dict[str, Any]) -> dict[str, Any]:
+    """Copy of an :func:`identify_imu` result without the per-axis ``"curve"`` entries."""
+    out = {}
+    for k, v in result.items():
+        if k in SENSORS and isinstance(v, dict):
+            out[k] = {ax: {kk: vv for kk, vv in d.items() if kk != "curve"} for ax, d in v.items()}
+        else:
+            out[k] = v
+    return out
+
+
+def save_noise_json(result: dict[str, Any], path: str | Path) -> None:
+    """Write a noise file (the :func:`identify_imu` shape, curves dropped, strict JSON)."""
+    _validate(result, str(path))
+    data = strip_curves(result)
+    data.setdefault("units", {s: dict(u) for s, u in UNITS.items()})
+    Path(path).write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def load_noise_json(path: str | Path, tau_b_default: float = math.inf) -> ImuNoise:
+    """Read and validate a noise file; returns :class:`ImuNoise` (see :func:`to_imu_noise`).
+
+    The file must hold ``{"accel": {"x"|"y"|"z": {"sigma_w", "sigma_b", "tau_b"}}, "gyro": {...}}``
+    in the units of :data:`UNITS` (extra keys are ignored).  Raises InputError naming the file and
+    the missing/invalid key, e.g. ``[gyro.z.tau_b]``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("noise file not found; write one with `jaxnav allan IMU.csv --json > FILE`", path)
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"not valid JSON ({exc})", path) from None
+    _validate(data, str(path))
+    return to_imu_noise(data, tau_b_default)

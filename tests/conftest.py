@@ -1,0 +1,29 @@
+"""Shared test set-up: float64 everywhere unless a test asks for float32; real-data location."""
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+
+
+def data_root() -> Path:
+    """``$JAXNAV_DATA`` or ``../shared/data`` beside the repository."""
+    env = os.environ.get("JAXNAV_DATA")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    root = data_root()
+    if not root.is_dir():
+        # Never skip silently: real-data tests must run in CI, where ../shared exists.
+        pytest.fail(f"real data not found at {root}; set JAXNAV_DATA to the shared/data folder")
+    return root
