@@ -71,6 +71,8 @@ class Model(NamedTuple):
     """A state model: every function is pure; ``x`` is the (n,) state, ``u = [a_m, w_m]`` (6,).
 
     transition(x, u, dt, params) -> x'                       discrete f (eq 50)
+    transition_noise(x, u, w, dt, params) -> x'              f with process noise w (m,) entering
+                                                             as the model declares (G = ∂/∂w at 0)
     jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
     process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
     measure(x, anchor (3,), lever (3,)) -> range [m]           one range (eq 84)
@@ -80,13 +82,16 @@ class Model(NamedTuple):
     init(params, p0, v0, q0) -> (x0, P0)
     position(x) -> (3,), attitude(x) -> (4,)
     blocks : (name, start, stop) of each state block, for reports and the Jacobian checker.
+    noise_blocks : (name, start, stop) of each block of the noise vector w.
     """
 
     name: str
     dim: int
     noise_dim: int
     blocks: tuple
+    noise_blocks: tuple
     transition: Callable
+    transition_noise: Callable
     jacobians: Callable
     process_cov: Callable
     measure: Callable

@@ -22,6 +22,11 @@ def transition(x, u, dt, params: FilterParams):
     return jnp.concatenate([p, v, q])
 
 
+def transition_noise(x, u, w, dt, params: FilterParams):
+    """f with the IMU white noise ``w = [n_a, n_w]`` added to the inputs."""
+    return transition(x, u + w, dt, params)
+
+
 def jacobians(x, u, dt, params: FilterParams):
     q = x[Q]
     J = ins_jacobians(q, u[:3], u[3:], dt)
@@ -81,7 +86,9 @@ MODEL = Model(
     dim=10,
     noise_dim=6,
     blocks=BLOCKS,
+    noise_blocks=(("n_a", 0, 3), ("n_w", 3, 6)),
     transition=transition,
+    transition_noise=transition_noise,
     jacobians=jacobians,
     process_cov=process_cov,
     measure=measure,

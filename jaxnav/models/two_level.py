@@ -99,7 +99,10 @@ def _inputs(x, u, cfg):
     return a_m, w_m
 
 
-def _raw_transition(x, u, dt, params, cfg):
+def _raw_transition(x, u, dt, params, cfg, w=None):
+    """Eqs 70–77; ``w`` is the process noise as it enters the model (see ``G``)."""
+    if w is not None and cfg.noise != "paper":
+        u = u + w[:6]
     a_m, w_m = u[:3], u[3:]
     a_n, w_n = _inputs(x, u, cfg)
     q = x[Q]
@@ -111,6 +114,11 @@ def _raw_transition(x, u, dt, params, cfg):
     n = params.noise
     da1 = gm_phi(n.tau_b_acc, dt) * da  # eq 76
     dw1 = gm_phi(n.tau_b_gyr, dt) * dw  # eq 77
+    if w is not None:
+        if cfg.noise == "paper":  # eq 82: the lumped w̄ enters through G = I·Δt
+            da1, dw1 = da1 + w[0:3] * dt, dw1 + w[3:6] * dt
+        else:  # bias increments, eqs 19, 76–77
+            da1, dw1 = da1 + w[6:9], dw1 + w[9:12]
     return jnp.concatenate([p1, v1, q1, dp1, dv1, dq1, da1, dw1])
 
 
@@ -196,6 +204,10 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         x1 = _raw_transition(x, u, dt, params, cfg)
         return _reset(x1) if cfg.reset else x1
 
+    def transition_noise(x, u, w, dt, params: FilterParams):
+        x1 = _raw_transition(x, u, dt, params, cfg, w)
+        return _reset(x1) if cfg.reset else x1
+
     def jacobians(x, u, dt, params: FilterParams):
         F, G = _raw_jacobians(x, u, dt, params, cfg)
         if cfg.reset:
@@ -247,7 +259,10 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         dim=N,
         noise_dim=6 if cfg.noise == "paper" else 12,
         blocks=BLOCKS,
+        noise_blocks=(("wbar_a", 0, 3), ("wbar_w", 3, 6)) if cfg.noise == "paper"
+        else (("n_a", 0, 3), ("n_w", 3, 6), ("w_ba", 6, 9), ("w_bw", 9, 12)),
         transition=transition,
+        transition_noise=transition_noise,
         jacobians=jacobians,
         process_cov=process_cov,
         measure=measure,

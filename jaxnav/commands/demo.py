@@ -1,0 +1,54 @@
+"""``jaxnav demo``: simulate the paper-like 120 s flight and run every method on it."""
+from __future__ import annotations
+
+import json
+import sys
+
+import jax
+
+from jaxnav.errors import InputError
+
+
+def add_parser(sub):
+    p = sub.add_parser("demo", help="simulate a paper-like flight and compare the methods")
+    p.add_argument("--out", help="directory for the PNG figures (Figures 7–9)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the simulation (default 0)")
+    p.add_argument("--trajectory", choices=("circle", "figure8"), default="circle")
+    p.add_argument("--duration", type=float, default=120.0, help="flight length [s] (default 120)")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all of the paper's)")
+    p.add_argument("--float32", action="store_true", help="run the filters in float32")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.duration <= 1.0:
+        raise InputError(f"--duration must exceed 1 s (got {args.duration})", field="--duration")
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxnav.flight import with_dtype
+    from jaxnav.pipeline import METHODS, run_methods, summarize
+    from jaxnav.report import result_json, table, write_figures
+    from jaxnav.sim import SimConfig, simulate
+
+    methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    cfg = SimConfig(trajectory=args.trajectory, duration=args.duration)
+    flight, _ = simulate(jax.random.PRNGKey(args.seed), cfg)
+    if args.float32:
+        flight = with_dtype(flight, jnp.float32)
+    log = (lambda m: None) if args.json else (lambda m: print(f"  running {m} ...", file=sys.stderr))
+    results = run_methods(flight, methods, progress=log)
+    summary = summarize(flight, results)
+    name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
+    if args.out:
+        paths = write_figures(args.out, flight, results, title=name)
+    if args.json:
+        print(json.dumps(result_json(name, flight, summary)))
+    else:
+        print(f"dataset {name}: {flight.t.shape[0]} IMU steps at 100 Hz, 4 anchors, ranges at 10 Hz")
+        print(table(summary))
+        if args.out:
+            for p in paths:
+                print(f"wrote {p}")
+    return 0
