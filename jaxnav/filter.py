@@ -105,7 +105,7 @@ def run(
     flight: Flight,
     x0: Array,
     P0: Array,
-    full_cov: bool = False,
+    full_cov: bool | tuple = False,
     store_predictions: bool = False,
 ) -> Estimates:
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
@@ -116,7 +116,9 @@ def run(
     params : :class:`~jaxnav.models.base.FilterParams` (traced: vmap/grad act here).
     flight : :class:`~jaxnav.flight.Flight` with T IMU steps and M anchors.
     x0, P0 : initial state (n,) and covariance (n, n) at ``t_0`` (see :func:`initial_state`).
-    full_cov : also return the (T, n, n) posterior covariances (memory: T·n² floats).
+    full_cov : also return the posterior covariances: ``True`` gives (T, n, n) (memory: T·n²
+        floats); a ``(start, stop)`` pair gives only that diagonal block, e.g. ``(0, 6)`` for the
+        position–velocity covariance needed by a NEES.
     store_predictions : also return priors and transition Jacobians for the RTS smoother.
     """
     dt = step_lengths(flight.t).astype(x0.dtype)
@@ -136,8 +138,11 @@ def run(
         xp, Pp, F = predict(model, params, x, P, uk, dtk)
         out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
                    innovation_var=S, nis=nis, accepted=ok, healthy=healthy)
-        if full_cov:
+        if full_cov is True:
             out["P"] = P
+        elif full_cov:
+            a, b = full_cov
+            out["P"] = P[a:b, a:b]
         if store_predictions:
             out.update(x_pred=xp, P_pred=Pp, F=F)
         return (xp, Pp), out

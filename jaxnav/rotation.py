@@ -190,7 +190,11 @@ def quat_from_euler(roll: Array, pitch: Array, yaw: Array) -> Array:
 
 
 def euler_from_quat(q: Array) -> Array:
-    """(roll, pitch, yaw) [rad] of a unit quaternion (Z-Y-X convention), shape (..., 3)."""
+    """(roll, pitch, yaw) [rad] of a unit quaternion (Z-Y-X convention), shape (..., 3).
+
+    Singular at pitch = ±90° (gimbal lock), where only roll ± yaw is defined; for display only —
+    no estimator uses Euler angles.
+    """
     q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     roll = jnp.arctan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2))
     pitch = jnp.arcsin(jnp.clip(2 * (q0 * q2 - q3 * q1), -1.0, 1.0))

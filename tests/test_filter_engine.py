@@ -1,0 +1,139 @@
+"""The shared EKF engine against an independent plain Kalman filter, masks and health flags."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import filter as kf
+from jaxnav.flight import Flight
+from jaxnav.models.base import Model, default_params
+
+
+def _linear_model(A, B, n):
+    """A linear-Gaussian model run through the engine: x' = A x + B w, range 'anchor' a gives
+    the linear measurement aᵀ x[:3] (so the EKF must reproduce the Kalman filter exactly)."""
+
+    def transition(x, u, dt, params):
+        return A @ x
+
+    def transition_noise(x, u, w, dt, params):
+        return A @ x + B @ w
+
+    def jacobians(x, u, dt, params):
+        return A, B
+
+    def process_cov(params, dt):
+        return jnp.diag(params.noise.sigma_w_acc**2)
+
+    def measure(x, anchor, lever):
+        return anchor @ x[:3]
+
+    def measure_jac(x, anchor, lever):
+        return jnp.zeros(n, x.dtype).at[:3].set(anchor)
+
+    return Model(name="linear", dim=n, noise_dim=B.shape[1], blocks=(("x", 0, n),),
+                 noise_blocks=(("w", 0, B.shape[1]),), transition=transition,
+                 transition_noise=transition_noise, jacobians=jacobians, process_cov=process_cov,
+                 measure=measure, measure_jac=measure_jac, inject=lambda x, P: (x, P),
+                 inject_jac=lambda x: jnp.eye(n, dtype=x.dtype), init=None, position=lambda x: x[:3],
+                 attitude=lambda x: None)
+
+
+def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r):
+    """Textbook KF (batch update of the present measurements, eqs 58–62), NumPy."""
+    x, P = x0.copy(), P0.copy()
+    out_x, out_P = [], []
+    for z, m in zip(zs, masks):
+        if m.any():
+            H = np.hstack([Hs[m], np.zeros((m.sum(), len(x) - 3))])
+            S = H @ P @ H.T + np.diag(r[m] ** 2)
+            K = P @ H.T @ np.linalg.inv(S)
+            x = x + K @ (z[m] - H @ x)
+            P = (np.eye(len(x)) - K @ H) @ P
+        out_x.append(x.copy())
+        out_P.append(P.copy())
+        x = A @ x
+        P = A @ P @ A.T + B @ Qw @ B.T
+    return np.array(out_x), np.array(out_P)
+
+
+def test_linear_special_case_matches_plain_kalman_filter():
+    rng = np.random.default_rng(3)
+    n, T, M = 6, 300, 4
+    dt = 0.1
+    A = np.eye(n)
+    A[:3, 3:] = dt * np.eye(3)
+    B = np.vstack([0.5 * dt**2 * np.eye(3), dt * np.eye(3)])
+    Hs = rng.normal(size=(M, 3))
+    r = np.array([0.1, 0.2, 0.15, 0.3])
+    x_true = np.zeros(n)
+    zs, masks = [], []
+    for _ in range(T):
+        masks.append(rng.random(M) < 0.4)
+        zs.append(Hs @ x_true[:3] + r * rng.normal(size=M))
+        x_true = A @ x_true + B @ (0.3 * rng.normal(size=3))
+    zs, masks = np.array(zs), np.array(masks)
+    params = default_params()._replace(sigma_r=jnp.asarray(r))
+    params = params._replace(noise=params.noise._replace(sigma_w_acc=jnp.full(3, 0.3)))
+    flight = Flight(t=jnp.arange(T) * dt, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
+                    ranges=jnp.asarray(zs * masks), range_mask=jnp.asarray(masks), anchors=jnp.asarray(Hs))
+    x0 = rng.normal(size=n)
+    P0 = np.diag(rng.uniform(0.5, 2.0, n))
+    model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
+    est = kf.run(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), full_cov=True)
+    xr, Pr = _numpy_kf(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r)
+    np.testing.assert_allclose(est.x, xr, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(est.P, Pr, rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(est.accepted, masks)
+    assert bool(est.healthy.all())
+    # innovations are logged only where a range exists, and NIS = y²/S there
+    assert np.all(np.asarray(est.innovation)[~masks] == 0)
+    nz = masks
+    np.testing.assert_allclose(np.asarray(est.nis)[nz], np.asarray(est.innovation)[nz] ** 2 /
+                               np.asarray(est.innovation_var)[nz])
+
+
+def test_gate_rejects_outlier_but_logs_its_nis():
+    n, T = 6, 3
+    A = jnp.eye(n)
+    B = jnp.zeros((n, 3))
+    model = _linear_model(A, B, n)
+    params = default_params(sigma_r=0.1, gate=9.0)  # 3-σ gate
+    z = jnp.array([[0.05], [5.0], [0.0]])
+    m = jnp.array([[True], [True], [False]])
+    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)), ranges=z,
+                    range_mask=m, anchors=jnp.array([[1.0, 0.0, 0.0]]))
+    est = kf.run(model, params, flight, jnp.zeros(n), jnp.eye(n) * 0.01)
+    assert bool(est.accepted[0, 0]) and not bool(est.accepted[1, 0]) and not bool(est.accepted[2, 0])
+    assert float(est.nis[1, 0]) > 9.0
+    np.testing.assert_allclose(est.x[1], est.x[0])  # the outlier moved nothing
+
+
+def test_health_flag_locates_first_non_finite_step():
+    n, T = 6, 10
+    model = _linear_model(jnp.eye(n), jnp.zeros((n, 3)), n)
+    params = default_params(sigma_r=0.1)
+    z = jnp.zeros((T, 1)).at[6, 0].set(jnp.nan)
+    m = jnp.zeros((T, 1), bool).at[6, 0].set(True)
+    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)), ranges=z,
+                    range_mask=m, anchors=jnp.array([[1.0, 0.0, 0.0]]))
+    est = kf.run(model, params, flight, jnp.zeros(n), jnp.eye(n))
+    assert kf.first_unhealthy(est) == 6
+
+
+def test_float32_run_is_close_to_float64():
+    from jaxnav.flight import with_dtype
+    from jaxnav.models import MODELS
+    from jaxnav.sim import SimConfig, simulate
+
+    flight, truth = simulate(jax.random.PRNGKey(5), SimConfig(duration=30.0))
+    params = default_params()
+    m = MODELS["two_level"]
+    x0, P0 = m.init(params, truth.pos[0], truth.vel[0], truth.quat[0])
+    e64 = np.linalg.norm(kf.run(m, params, flight, x0, P0).position - truth.pos, axis=1).mean()
+    f32 = with_dtype(flight, jnp.float32)
+    p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
+    est32 = kf.run(m, p32, f32, x0.astype(jnp.float32), P0.astype(jnp.float32))
+    assert est32.x.dtype == jnp.float32
+    e32 = np.linalg.norm(np.asarray(est32.position, float) - truth.pos, axis=1).mean()
+    assert bool(est32.healthy.all())
+    assert e32 < 2.0 * e64, (e32, e64)
