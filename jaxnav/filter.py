@@ -60,18 +60,18 @@ def _sym(P):
 def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
     """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
 
-    z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (3,).
+    z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (M, 3) tag lever arm per column.
     Returns ``(x, P, innovation (M,), S (M,), nis (M,), accepted (M,))``.
     """
-    n = x.shape[0]
+    n = model.n_err
     eye = jnp.eye(n, dtype=x.dtype)
     sigma_r = jnp.broadcast_to(params.sigma_r, mask.shape).astype(x.dtype)
 
     def one(carry, inp):
         x, P = carry
-        zj, mj, aj, sj = inp
-        h = model.measure(x, aj, lever)
-        H = model.measure_jac(x, aj, lever)
+        zj, mj, aj, lj, sj, j = inp
+        h = model.measure(x, aj, lj, j)
+        H = model.measure_jac(x, aj, lj, j)
         PHt = P @ H
         R = sj * sj
         S = H @ PHt + R
@@ -79,13 +79,18 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
         nis = y * y / S
         ok = mj & (nis <= params.gate)
         K = jnp.where(ok, PHt / S, 0.0)
-        x = x + K * y
+        dx = K * y
         A = eye - jnp.outer(K, H)
         P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
+        if model.reset_jac is not None:  # error-state models: reset after injecting dx
+            J = model.reset_jac(x, dx)
+            P = _sym(J @ P @ J.T)
+        x = model.plus(x, dx)
         y = jnp.where(mj, y, 0.0)
         return (x, P), (y, jnp.where(mj, S, 0.0), jnp.where(mj, nis, 0.0), ok)
 
-    (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, sigma_r))
+    cols = jnp.arange(mask.shape[0])
+    (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
     return x, P, y, S, nis, ok
 
 
@@ -123,8 +128,9 @@ def run(
     """
     dt = step_lengths(flight.t).astype(x0.dtype)
     u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(x0.dtype)
-    lever = (jnp.zeros(3, x0.dtype) if flight.lever_arm is None else flight.lever_arm.astype(x0.dtype))
     anchors = flight.anchors.astype(x0.dtype)
+    lever = jnp.zeros(3, x0.dtype) if flight.lever_arm is None else flight.lever_arm.astype(x0.dtype)
+    lever = jnp.broadcast_to(lever, anchors.shape)
 
     def step(carry, inp):
         x, P = carry

@@ -14,7 +14,9 @@ Conventions
   False are ignored (they hold 0, never NaN, so that gradients stay finite).
 * ``truth_pos``: optional truth position on the IMU grid [m], shape ``(T, 3)``; ``truth_valid``
   ``(T,)`` says where truth exists (outside the truth span, or where no truth was recorded, False).
-* ``lever_arm``: tag position in the body frame [m], shape ``(3,)`` (zero when unknown).
+* ``lever_arm``: tag position in the body frame [m], shape ``(3,)``, or ``(M, 3)`` when each range
+  column has its own tag (a robot with several tags: one column per tag–anchor pair, so
+  ``anchors`` then repeats an anchor once per tag).  Zero when unknown.
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ class Flight(NamedTuple):
     anchors: Array  # (M, 3) m, navigation frame
     truth_pos: Optional[Array] = None  # (T, 3) m
     truth_valid: Optional[Array] = None  # (T,) bool
-    lever_arm: Optional[Array] = None  # (3,) m, body frame
+    lever_arm: Optional[Array] = None  # (3,) or (M, 3) m, body frame
 
     @property
     def n_steps(self) -> int:

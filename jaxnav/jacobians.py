@@ -20,14 +20,16 @@ from jaxnav.models.base import FilterParams, Model, default_params
 
 def random_state(key, model: Model, scale_rot: float = 1.0):
     """A random state of ``model``: random position/velocity, a random attitude of angle up to
-    ``scale_rot·π``, small error/bias states.  Returns (n,)."""
+    ``scale_rot·π``, small error/bias states.  Returns (n,).
+
+    Every model's state starts with ``p (3), v (3), q (4)`` (the nominal INS state).
+    """
     n = model.dim
     k1, k2, k3 = jax.random.split(key, 3)
     x = jax.random.normal(k1, (n,)) * 0.3
     q = rot.quat_exp(jax.random.normal(k2, (3,)) * scale_rot)
     qs = dict((name, (a, b)) for name, a, b in model.blocks)
-    a, b = qs["q"]
-    x = x.at[a:b].set(q)
+    x = x.at[6:10].set(q)
     x = x.at[0:3].set(jax.random.uniform(k3, (3,), minval=-3, maxval=3))
     if "dq" in qs:
         a, b = qs["dq"]
@@ -65,13 +67,24 @@ def _merge(acc, new):
 @partial(jax.jit, static_argnames=("model",))
 def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
     F, G = model.jacobians(x, u, dt, params)
-    F_ad = jax.jacfwd(lambda xx: model.transition(xx, u, dt, params))(x)
+    d0 = jnp.zeros(model.n_err, x.dtype)
+    fx = model.transition(x, u, dt, params)
+    F_ad = jax.jacfwd(lambda d: model.minus(model.transition(model.plus(x, d), u, dt, params), fx))(d0)
     G_ad = noise_jacobian_autodiff(model, x, u, dt, params)
     H = model.measure_jac(x, anchor, lever)[None, :]
-    H_ad = jax.grad(lambda xx: model.measure(xx, anchor, lever))(x)[None, :]
+    H_ad = jax.grad(lambda d: model.measure(model.plus(x, d), anchor, lever))(d0)[None, :]
     T = model.inject_jac(x)
-    T_ad = jax.jacfwd(lambda xx: model.inject(xx, jnp.zeros((model.dim, model.dim), xx.dtype))[0])(x)
-    return F, F_ad, G, G_ad, H, H_ad, T, T_ad
+    Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
+    ix = model.inject(x, Z)[0]
+    T_ad = jax.jacfwd(lambda d: model.minus(model.inject(model.plus(x, d), Z)[0], ix))(d0)
+    if model.reset_jac is None:
+        Rj = Rj_ad = jnp.eye(model.n_err, dtype=x.dtype)
+    else:  # the error after injecting dx, relative to the new nominal: δ⁺ = (x ⊞ (dx + δ)) ⊟ (x ⊞ dx)
+        dx = 0.1 * jnp.sin(jnp.arange(1, model.n_err + 1, dtype=x.dtype))
+        x1 = model.plus(x, dx)
+        Rj = model.reset_jac(x, dx)
+        Rj_ad = jax.jacfwd(lambda d: model.minus(model.plus(x, dx + d), x1))(d0)
+    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad
 
 
 def sample_points(key, model: Model, n_states: int):
@@ -95,23 +108,26 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
     G is compared with ``∂/∂w`` of ``model.transition_noise`` (the noise entering where the
     model declares it: IMU inputs, bias increments, or the paper's lumped w̄ through eq 82).
 
-    Returns ``{"F": {block: (abs, rel)}, "G": {...}, "H": {...}, "T": {...}, "n_states": int}``
+    Returns ``{"F": {block: (abs, rel)}, "G": {...}, "H": {...}, "T": {...}, "R": {...},
+    "n_states": int}`` (``R``: the error-state reset Jacobian, empty for additive models)
     with the worst difference over all sampled states and time steps; ``rel`` is relative to the
     largest entry of the block.
     """
     params = default_params() if params is None else params
-    res = {"F": {}, "G": {}, "H": {}, "T": {}}
+    res = {"F": {}, "G": {}, "H": {}, "T": {}, "R": {}}
     xs, us = sample_points(jax.random.PRNGKey(seed), model, n_states)
     anchor = jnp.array([3.0, -2.0, 1.8])
     lever = jnp.array([0.05, -0.03, 0.02])
     rows = model.blocks
     batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad = batched(model, params, xs, us, dt, anchor, lever)
+        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad = batched(model, params, xs, us, dt, anchor, lever)
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
         _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
+        if model.reset_jac is not None:
+            _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))
     res["n_states"] = n_states
     return res
 
@@ -119,7 +135,8 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
 def noise_jacobian_autodiff(model: Model, x, u, dt, params):
     """∂f/∂w at w = 0 by forward-mode autodiff of ``model.transition_noise``."""
     w0 = jnp.zeros(model.noise_dim, x.dtype)
-    return jax.jacfwd(lambda w: model.transition_noise(x, u, w, dt, params))(w0)
+    fx = model.transition(x, u, dt, params)
+    return jax.jacfwd(lambda w: model.minus(model.transition_noise(x, u, w, dt, params), fx))(w0)
 
 
 def check_all(models: dict, **kw) -> dict:
@@ -130,7 +147,7 @@ def check_all(models: dict, **kw) -> dict:
 def worst(report: dict) -> tuple[float, float]:
     """Worst (absolute, relative) difference over every block of a :func:`check_model` report."""
     w_abs = w_rel = 0.0
-    for kind in ("F", "G", "H", "T"):
-        for d, r in report[kind].values():
+    for kind in ("F", "G", "H", "T", "R"):
+        for d, r in report.get(kind, {}).values():
             w_abs, w_rel = max(w_abs, d), max(w_rel, r)
     return w_abs, w_rel

@@ -24,10 +24,10 @@ def _linear_model(A, B, n):
     def process_cov(params, dt):
         return jnp.diag(params.noise.sigma_w_acc**2)
 
-    def measure(x, anchor, lever):
+    def measure(x, anchor, lever, col=0):
         return anchor @ x[:3]
 
-    def measure_jac(x, anchor, lever):
+    def measure_jac(x, anchor, lever, col=0):
         return jnp.zeros(n, x.dtype).at[:3].set(anchor)
 
     return Model(name="linear", dim=n, noise_dim=B.shape[1], blocks=(("x", 0, n),),

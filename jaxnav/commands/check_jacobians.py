@@ -24,15 +24,15 @@ def run(args) -> int:
     ok = all(worst(r)[1] <= args.tol for r in rep.values())
     if args.json:
         out = {name: {kind: {blk: {"abs": d, "rel": r} for blk, (d, r) in r_[kind].items()}
-                      for kind in ("F", "G", "H", "T")} | {"n_states": r_["n_states"],
+                      for kind in ("F", "G", "H", "T", "R")} | {"n_states": r_["n_states"],
                                                             "worst_abs": worst(r_)[0], "worst_rel": worst(r_)[1]}
                for name, r_ in rep.items()}
         print(json.dumps({"tolerance_rel": args.tol, "ok": ok, "models": out}))
     else:
         for name, r_ in rep.items():
             print(f"{name}: worst abs {worst(r_)[0]:.2e}, worst rel {worst(r_)[1]:.2e} over {r_['n_states']} states")
-            for kind in ("F", "G", "H", "T"):
-                for blk, (d, r) in sorted(r_[kind].items()):
+            for kind in ("F", "G", "H", "T", "R"):
+                for blk, (d, r) in sorted(r_.get(kind, {}).items()):
                     print(f"  {kind} {blk:<14} abs {d:.2e}  rel {r:.2e}")
         print("OK" if ok else f"FAILED: some block exceeds {args.tol:g} relative")
     return 0 if ok else 1

@@ -46,6 +46,8 @@ class FilterParams(NamedTuple):
     init : initial uncertainties.
     g0 : gravity magnitude [m/s²].
     gate : χ²(1) innovation gate on the normalised squared innovation (NIS); ``inf`` disables.
+    range_bias0 : 1-σ of the initial per-column range bias [m] (models with bias states only).
+    range_bias_rw : random-walk density of the range biases [m/√s] (0: random constants).
     """
 
     noise: ImuNoise
@@ -53,6 +55,8 @@ class FilterParams(NamedTuple):
     init: InitStd
     g0: Array
     gate: Array
+    range_bias0: Array = 0.3
+    range_bias_rw: Array = 0.0
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
@@ -75,12 +79,18 @@ class Model(NamedTuple):
                                                              as the model declares (G = ∂/∂w at 0)
     jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
     process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
-    measure(x, anchor (3,), lever (3,)) -> range [m]           one range (eq 84)
-    measure_jac(x, anchor, lever) -> H row (n,)                analytic (eqs 86–88)
+    measure(x, anchor (3,), lever (3,), col) -> range [m]      one range (eq 84); col = column index
+    measure_jac(x, anchor, lever, col) -> H row (n_err,)       analytic (eqs 86–88)
     inject(x, P) -> (x, P)                                     after an update (Algorithm 1, 7–8)
     inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
     init(params, p0, v0, q0) -> (x0, P0)
     position(x) -> (3,), attitude(x) -> (4,)
+
+    Error-state models (covariance on a tangent space of dimension ``err_dim`` < ``dim``) also give
+    ``boxplus(x, dx) -> x`` (the retraction used by the update, ``x ⊞ K y``), ``boxminus(x1, x0) -> dx``
+    and ``reset_jac(x, dx) -> J`` (the reset applied to P after an injection, ``P ← J P Jᵀ``).  For
+    additive models these default to ``+``, ``−`` and the identity; F, G, H are then Jacobians with
+    respect to the error ``dx`` and the checker differentiates through ``⊞``/``⊟``.
     blocks : (name, start, stop) of each state block, for reports and the Jacobian checker.
     noise_blocks : (name, start, stop) of each block of the noise vector w.
     """
@@ -101,6 +111,23 @@ class Model(NamedTuple):
     init: Callable
     position: Callable
     attitude: Callable
+    err_dim: int = -1
+    boxplus: Callable = None
+    boxminus: Callable = None
+    reset_jac: Callable = None
+
+    @property
+    def n_err(self) -> int:
+        """Dimension of the covariance (``dim`` for additive models)."""
+        return self.dim if self.err_dim < 0 else self.err_dim
+
+    def plus(self, x, dx):
+        """``x ⊞ dx`` (``x + dx`` for additive models)."""
+        return x + dx if self.boxplus is None else self.boxplus(x, dx)
+
+    def minus(self, x1, x0):
+        """``x1 ⊟ x0`` (``x1 − x0`` for additive models)."""
+        return x1 - x0 if self.boxminus is None else self.boxminus(x1, x0)
 
 
 def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):

@@ -53,11 +53,11 @@ def process_cov(params: FilterParams, dt):
     return jnp.diag(jnp.concatenate([n.sigma_w_acc**2, n.sigma_w_gyr**2]) / dt)
 
 
-def measure(x, anchor, lever):
+def measure(x, anchor, lever, col=0):
     return range_and_jac(x[P], x[Q], anchor, lever)[0]
 
 
-def measure_jac(x, anchor, lever):
+def measure_jac(x, anchor, lever, col=0):
     _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
     return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
 

@@ -225,10 +225,10 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
                                    dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
         return jnp.diag(var)
 
-    def measure(x, anchor, lever):
+    def measure(x, anchor, lever, col=0):
         return range_and_jac(x[P], x[Q], anchor, lever)[0]
 
-    def measure_jac(x, anchor, lever):  # eq 86 (+ the lever-arm term on q)
+    def measure_jac(x, anchor, lever, col=0):  # eq 86 (+ the lever-arm term on q)
         _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
         return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
 

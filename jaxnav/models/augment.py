@@ -1,0 +1,91 @@
+"""Model combinators: extend any state model with extra states without copying it.
+
+:func:`with_range_bias` appends one constant (or slowly wandering) range bias per range column,
+``r_j = h_j(x) + b_j``: the per-anchor antenna-delay / anchor-reference offsets that real UWB
+systems show (−0.4 … 0 m on the Crazyflie flights), estimated online from the data.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from jaxnav.models.base import FilterParams, Model
+
+
+def with_range_bias(model: Model, n_cols: int, name: str | None = None) -> Model:
+    """``model`` with ``n_cols`` range-bias states appended to the state and to the error state.
+
+    The biases follow ``b_{k+1} = b_k + w_k``, ``Var(w_k) = Δt·range_bias_rw²``; their initial
+    1-σ is ``params.range_bias0``.  F, G, H gain the obvious identity / zero blocks, and the
+    noise vector gains ``n_cols`` entries.
+    """
+    n, ne, m = model.dim, model.n_err, model.noise_dim
+    B = n_cols
+
+    def split(x):
+        return x[:n], x[n:]
+
+    def transition(x, u, dt, params):
+        xb, b = split(x)
+        return jnp.concatenate([model.transition(xb, u, dt, params), b])
+
+    def transition_noise(x, u, w, dt, params):
+        xb, b = split(x)
+        return jnp.concatenate([model.transition_noise(xb, u, w[:m], dt, params), b + w[m:]])
+
+    def jacobians(x, u, dt, params):
+        F0, G0 = model.jacobians(x[:n], u, dt, params)
+        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(jnp.eye(B, dtype=x.dtype))
+        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
+        return F, G
+
+    def process_cov(params: FilterParams, dt):
+        Q0 = model.process_cov(params, dt)
+        q = jnp.broadcast_to(jnp.asarray(params.range_bias_rw, Q0.dtype) ** 2 * dt, (B,))
+        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q))
+
+    def measure(x, anchor, lever, col=0):
+        return model.measure(x[:n], anchor, lever, col) + x[n + col]
+
+    def measure_jac(x, anchor, lever, col=0):
+        H0 = model.measure_jac(x[:n], anchor, lever, col)
+        return jnp.concatenate([H0, (jnp.arange(B) == col).astype(x.dtype)])
+
+    def inject(x, P):
+        xb, P0 = model.inject(x[:n], P[:ne, :ne])
+        J = model.inject_jac(x[:n])
+        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
+        return jnp.concatenate([xb, x[n:]]), P
+
+    def inject_jac(x):
+        J = model.inject_jac(x[:n])
+        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J)
+
+    def init(params: FilterParams, p0, v0, q0):
+        x0, P0 = model.init(params, p0, v0, q0)
+        s = jnp.broadcast_to(jnp.asarray(params.range_bias0, x0.dtype), (B,))
+        x = jnp.concatenate([x0, jnp.zeros(B, x0.dtype)])
+        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(s**2))
+        return x, P
+
+    plus = minus = reset = None
+    if model.boxplus is not None:
+        def plus(x, dx):
+            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
+
+        def minus(x1, x0):
+            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
+    if model.reset_jac is not None:
+        def reset(x, dx):
+            J0 = model.reset_jac(x[:n], dx[:ne])
+            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J0)
+
+    blocks = model.blocks + (("range_bias", ne, ne + B),)
+    return model._replace(
+        name=name or f"{model.name}+bias", dim=n + B, noise_dim=m + B, blocks=blocks,
+        noise_blocks=model.noise_blocks + (("w_rb", m, m + B),),
+        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
+        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
+        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
+        attitude=lambda x: model.attitude(x[:n]),
+        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
+    )
