@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxnav.errors import InputError
-from jaxnav.io.dataset import Dataset, make_dataset, read_dataset, summary, to_flight, write_dataset
+from jaxnav.io.dataset import Dataset, make_dataset, range_columns, read_dataset, summary, to_flight, write_dataset
 
 # ---------------------------------------------------------------------------------------------
 # helpers
@@ -128,17 +128,19 @@ def test_to_flight_places_ranges_and_truth(tmp_path):
     assert f32.accel.dtype == np.float32 and f32.range_mask.dtype == bool
 
 
-def test_to_flight_reports_collisions_outside_and_mean_lever_arm():
+def test_to_flight_reports_collisions_outside_and_per_tag_columns():
     t = np.arange(10) * 0.1
     ds = make_dataset(["a", "b", "c"], np.eye(3), t, np.tile([0, 0, 9.8], (10, 1)), np.zeros((10, 3)),
-                      [0.30, 0.31, 0.5, 5.0], ["a", "a", "b", "c"], [1.0, 2.0, 3.0, 4.0], ["1", "2", "1", "2"],
+                      [0.30, 0.31, 0.5, 5.0], ["a", "a", "b", "c"], [1.0, 2.0, 3.0, 4.0], ["1", "1", "1", "2"],
                       meta={"tags": {"1": [0.2, 0, 0], "2": [0, 0.2, 0]}})
     f, msgs = to_flight(ds, return_report=True)
     text = " | ".join(msgs)
     assert "1 range(s) fell on an IMU step" in text
     assert "1 of 4 range(s) lie outside the IMU span" in text
-    assert "mean" in text and msgs[-1] in ds.report
-    np.testing.assert_allclose(np.asarray(f.lever_arm), [0.1, 0.1, 0.0])
+    assert "one per (tag, anchor) pair" in text and msgs[-1] in ds.report
+    assert range_columns(ds) == [("1", "a"), ("1", "b"), ("2", "c")]
+    np.testing.assert_allclose(np.asarray(f.lever_arm), [[0.2, 0, 0], [0.2, 0, 0], [0, 0.2, 0]])
+    np.testing.assert_allclose(np.asarray(f.anchors), np.eye(3))
     assert float(f.ranges[3, 0]) == 2.0  # later row wins
 
 

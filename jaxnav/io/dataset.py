@@ -900,14 +900,48 @@ def _json_default(o):
 # To the in-memory Flight
 
 
+def range_columns(ds: Dataset) -> list[tuple[str | None, str]]:
+    """The (tag, anchor id) pair of each range column of :func:`to_flight`'s Flight."""
+    msgs: list[str] = []
+    return _range_columns(ds, msgs, labels=True)
+
+
+def _range_columns(ds: Dataset, msgs: list, labels: bool = False):
+    """Range columns of the Flight: one per anchor, or one per (tag, anchor) pair when the
+    dataset names the tag of each range and ``meta["tags"]`` gives each tag its lever arm.
+
+    Returns ``(anchors (C, 3), lever (3,) or (C, 3), column index per range row (R,))``.
+    """
+    tags = (ds.meta or {}).get("tags") or {}
+    if ds.range_tag is None or not tags or (ds.meta or {}).get("lever_arm") is not None:
+        if labels:
+            return [(None, str(a)) for a in ds.anchor_ids]
+        return ds.anchors, ds.lever_arm, ds.range_anchor
+    row_tag = np.asarray(ds.range_tag).astype(str)
+    missing = sorted(set(row_tag.tolist()) - set(tags))
+    if missing:
+        raise InputError(f"ranges name tag(s) {missing} that meta.json 'tags' does not list; add their lever "
+                         "arms [x, y, z] m to meta.json 'tags'", "meta.json", "tags")
+    pairs = sorted(set(zip(row_tag.tolist(), ds.range_anchor.tolist())), key=lambda p: (p[1], p[0]))
+    index = {p: i for i, p in enumerate(pairs)}
+    col = np.array([index[(tg, a)] for tg, a in zip(row_tag.tolist(), ds.range_anchor.tolist())], dtype=int)
+    if labels:
+        return [(tg, str(ds.anchor_ids[a])) for tg, a in pairs]
+    anchors = ds.anchors[[a for _, a in pairs]]
+    lever = np.asarray([tags[tg] for tg, _ in pairs], float)
+    msgs.append(f"to_flight: {len(pairs)} range columns, one per (tag, anchor) pair, each with its tag's lever arm")
+    return anchors, lever, col
+
+
 def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
     """Put a dataset on its IMU grid as a :class:`jaxnav.flight.Flight`.
 
     Ranges go to the nearest IMU step with :func:`jaxnav.flight.place_ranges`; truth positions are
     interpolated with :func:`jaxnav.flight.interpolate_truth` and additionally marked invalid at
-    steps farther than ``max(0.1 s, 5 × median truth step)`` from any truth sample (gaps).  The
-    lever arm is :attr:`Dataset.lever_arm` (``meta["lever_arm"]``, else the mean of the per-tag
-    lever arms — a multi-tag robot's per-range lever arms are *not* carried by Flight yet).
+    steps farther than ``max(0.1 s, 5 × median truth step)`` from any truth sample (gaps).  With one
+    tag the Flight has one range column per anchor and the lever arm :attr:`Dataset.lever_arm`; with
+    several tags (``range_tag`` + ``meta["tags"]``) it has one column per (tag, anchor) pair, each
+    with its own anchor position and lever arm (see :func:`range_columns`).
 
     Parameters
     ----------
@@ -933,8 +967,8 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         raise _no_imu_error(Path(str((ds.meta or {}).get("name", "dataset"))), ds.meta or {})
     msgs: list[str] = []
     t = ds.imu_t
-    M = ds.n_anchors
-    ranges, mask, coll = place_ranges(t, ds.range_t, ds.range_anchor, ds.range_m, M)
+    anchors, lever, col = _range_columns(ds, msgs)
+    ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, anchors.shape[0])
     half0 = 0.5 * (t[1] - t[0])
     half1 = 0.5 * (t[-1] - t[-2])
     outside = int(((ds.range_t < t[0] - half0) | (ds.range_t > t[-1] + half1)).sum())
@@ -959,20 +993,16 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
                 msgs.append(f"to_flight: {int(in_gap.sum())} IMU step(s) lie in truth gaps > {gap:.3g} s "
                             "and are marked truth-invalid")
             truth_valid = truth_valid & ~in_gap
-    meta = ds.meta or {}
-    if meta.get("lever_arm") is None and meta.get("tags"):
-        msgs.append("to_flight: several tags with different lever arms; Flight carries one, the mean "
-                    f"{np.round(ds.lever_arm, 4).tolist()} m")
     flight = Flight(
         t=jnp.asarray(t),
         accel=jnp.asarray(ds.accel),
         gyro=jnp.asarray(ds.gyro),
         ranges=jnp.asarray(ranges),
         range_mask=jnp.asarray(mask),
-        anchors=jnp.asarray(ds.anchors),
+        anchors=jnp.asarray(anchors),
         truth_pos=None if truth_pos is None else jnp.asarray(truth_pos),
         truth_valid=None if truth_valid is None else jnp.asarray(truth_valid),
-        lever_arm=jnp.asarray(ds.lever_arm),
+        lever_arm=jnp.asarray(lever),
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)
