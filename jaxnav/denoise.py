@@ -15,7 +15,7 @@ Two routes compute it:
   and vmappable; this is what :func:`denoise_imu` and :func:`denoise_file` use.
 * :func:`denoise_signal_pywt` — the PyWavelets reference (``pywt.wavedec`` / ``pywt.waverec``,
   any extension mode).  With ``mode="periodization"`` it equals :func:`denoise_signal` to
-  rounding (≈1e-13 in float64; the tests ask for 1e-10).
+  rounding (≈1e-15 in float64; the tests ask for 1e-10).
 
 Deviations from the paper as printed
 ------------------------------------
@@ -98,6 +98,7 @@ def soft_threshold(x: Array, T: Array) -> Array:
     return jnp.sign(x) * jnp.maximum(jnp.abs(x) - T, 0.0)
 
 
+@jax.jit
 def mad_sigma(d_finest: Array) -> Array:
     """Noise standard deviation from the finest detail level, eq 14.
 
@@ -142,19 +143,22 @@ def _safe_sigma(sigma: Array) -> tuple[Array, Array]:
 def _sure_threshold_1d(y: Array, sigma: Array) -> Array:
     n = y.shape[-1]
     s, ok = _safe_sigma(sigma)
-    a = jnp.sort(jnp.abs(y / s))  # normalized |x_i| ascending, x = y/σ
-    a2 = a * a
+    a = jnp.sort(jnp.abs(y))  # candidates |Y_i| ascending, original scale
+    x2 = (a / s) ** 2  # normalized x_i² (x = Y/σ); division by σ > 0 keeps the order
     k = jnp.arange(1, n + 1, dtype=a.dtype)
-    # Risk at t = a_k counting the first k sorted entries as "≤ t".  With ties this
+    # SURE₁ at t = |x|_(k), counting the first k sorted entries as "≤ t".  With ties this
     # over-estimates the risk by 2·(#ties after k) except at the last member of a tie group,
     # where it is exact, so the minimum over k equals the exact minimum over the candidates.
-    risk = (n - 2.0 * k) + jnp.cumsum(a2) + (n - k) * a2
+    risk = (n - 2.0 * k) + jnp.cumsum(x2) + (n - k) * x2
     risk = jnp.concatenate([jnp.full((1,), float(n), dtype=a.dtype), risk])  # t = 0: risk N
     cand = jnp.concatenate([jnp.zeros((1,), dtype=a.dtype), a])
-    t = cand[jnp.argmin(risk)]  # first minimiser → the smallest optimal threshold
-    return jnp.where(ok, s * t, jnp.zeros_like(t))
+    # First minimiser → the smallest optimal threshold.  The candidate is returned exactly as
+    # |Y_i| (not σ·(|Y_i|/σ), which can round below |Y_i| and drop it from #{|Y| ≤ T}).
+    t = cand[jnp.argmin(risk)]
+    return jnp.where(ok, t, jnp.zeros_like(t))
 
 
+@jax.jit
 def sure_threshold(y: Array, sigma: Array) -> Array:
     """SURE-minimising soft threshold of one sub-band, eq 13 (corrected).
 
@@ -211,6 +215,7 @@ def _sparse_1d(y: Array, sigma: Array) -> Array:
     return s2 <= eta / math.sqrt(n)
 
 
+@jax.jit
 def sure_shrink_is_sparse(y: Array, sigma: Array) -> Array:
     """The sparsity test of eqs 9–11: S_N² ≤ η_N/√N.
 
@@ -228,6 +233,7 @@ def sure_shrink_is_sparse(y: Array, sigma: Array) -> Array:
     return jnp.vectorize(_sparse_1d, signature="(n),()->()")(y, sigma)
 
 
+@partial(jax.jit, static_argnames=("rule",))
 def sure_shrink_threshold(y: Array, sigma: Array, rule: str = "dj") -> Array:
     """SURE-Shrink (hybrid) threshold of one sub-band, eqs 9–13.
 
@@ -268,6 +274,7 @@ def sure_shrink_threshold(y: Array, sigma: Array, rule: str = "dj") -> Array:
     return jnp.where(sparse, t_sure, t_univ)
 
 
+@jax.jit
 def bayes_threshold(y: Array, sigma: Array) -> Array:
     """BayesShrink threshold (Chang, Yu & Vetterli 2000) of one sub-band: T = σ_n²/σ_x.
 
@@ -341,11 +348,32 @@ def _as_float(x) -> Array:
     return x if jnp.issubdtype(x.dtype, jnp.floating) else x.astype(float)
 
 
+def _wrap_pad(x: Array, left: int, right: int) -> Array:
+    """Periodic extension of the last axis: result[i] = x[(i − left) mod N], length N+left+right."""
+    pad = [(0, 0)] * (x.ndim - 1) + [(left, right)]
+    return jnp.pad(x, pad, mode="wrap")
+
+
+def _correlate(x: Array, kernels: np.ndarray, stride: int) -> Array:
+    """out[..., o, k] = Σ_c Σ_m kernels[o, c, m]·x[..., c, stride·k + m] ("valid"), one XLA conv.
+
+    x : (..., C, L); kernels : (O, C, F) NumPy constants.  Returns (..., O, (L − F)//stride + 1).
+    """
+    batch = x.shape[:-2]
+    lhs = x.reshape((-1,) + x.shape[-2:])
+    rhs = jnp.asarray(kernels, dtype=x.dtype)
+    out = jax.lax.conv_general_dilated(
+        lhs, rhs, window_strides=(stride,), padding="VALID", precision=jax.lax.Precision.HIGHEST
+    )
+    return out.reshape(batch + out.shape[-2:])
+
+
 def dwt(x: Array, wavelet: str = "db4") -> tuple[Array, Array]:
     """One level of the periodized DWT along the last axis (= ``pywt.dwt(..., "periodization")``).
 
     An odd-length input is first extended by repeating its last sample, as PyWavelets does.
-    With filter length F, c[k] = Σ_j h[j]·x[(2k + F/2 − j) mod N].
+    With filter length F, c[k] = Σ_j h[j]·x[(2k + F/2 − j) mod N]: a stride-2 correlation of the
+    periodic extension with the reversed filter (one XLA convolution for both filters).
 
     Parameters
     ----------
@@ -359,21 +387,19 @@ def dwt(x: Array, wavelet: str = "db4") -> tuple[Array, Array]:
     f = _filters(wavelet)
     if x.shape[-1] % 2:
         x = jnp.concatenate([x, x[..., -1:]], axis=-1)
-    half = len(f.dec_lo) // 2
-    ca = jnp.zeros(x.shape[:-1] + (x.shape[-1] // 2,), dtype=x.dtype)
-    cd = jnp.zeros_like(ca)
-    for j, (hl, hh) in enumerate(zip(f.dec_lo, f.dec_hi)):
-        xs = jnp.roll(x, -(half - j), axis=-1)[..., ::2]  # x[(2k + F/2 − j) mod N]
-        ca = ca + hl * xs
-        cd = cd + hh * xs
-    return ca, cd
+    flen = len(f.dec_lo)
+    xp = _wrap_pad(x, flen // 2 - 1, flen // 2 - 1)  # xp[i] = x[(i − F/2 + 1) mod N]
+    kernels = np.stack([f.dec_lo[::-1], f.dec_hi[::-1]])[:, None, :]  # (2, 1, F)
+    out = _correlate(xp[..., None, :], kernels, 2)
+    return out[..., 0, :], out[..., 1, :]
 
 
 def idwt(ca: Array, cd: Array, wavelet: str = "db4") -> Array:
     """Inverse of :func:`dwt` (= ``pywt.idwt(..., "periodization")``), length 2·M.
 
-    Transposed index pattern of :func:`dwt` with the reconstruction filters:
-    x[n] = Σ_{k,j : 2k + F/2 − j ≡ n (mod 2M)} (cA[k]·g_lo[F−1−j] + cD[k]·g_hi[F−1−j]).
+    Transposed index pattern of :func:`dwt` with the reconstruction filters g:
+    x[n] = Σ_{k,j : 2k + F/2 − j ≡ n (mod 2M)} (cA[k]·g_lo[F−1−j] + cD[k]·g_hi[F−1−j]),
+    i.e. the periodic convolution of the zero-upsampled coefficients with g (one XLA conv).
 
     Parameters
     ----------
@@ -383,18 +409,12 @@ def idwt(ca: Array, cd: Array, wavelet: str = "db4") -> Array:
     cd = jnp.asarray(cd, dtype=ca.dtype)
     f = _filters(wavelet)
     flen = len(f.rec_lo)
-    half = flen // 2
     m = ca.shape[-1]
-
-    def up(c):  # c[k] at even positions 2k, zeros at odd ones
-        return jnp.stack([c, jnp.zeros_like(c)], axis=-1).reshape(c.shape[:-1] + (2 * m,))
-
-    ua, ud = up(ca), up(cd)
-    out = jnp.zeros_like(ua)
-    for j in range(flen):
-        gl, gh = f.rec_lo[flen - 1 - j], f.rec_hi[flen - 1 - j]
-        out = out + gl * jnp.roll(ua, half - j, axis=-1) + gh * jnp.roll(ud, half - j, axis=-1)
-    return out
+    c = jnp.stack([ca, cd], axis=-2)  # (..., 2, M)
+    u = jnp.stack([c, jnp.zeros_like(c)], axis=-1).reshape(c.shape[:-1] + (2 * m,))  # u[2k] = c[k]
+    up = _wrap_pad(u, flen // 2, flen // 2 - 1)  # up[i] = u[(i − F/2) mod 2M]
+    kernels = np.stack([f.rec_lo[::-1], f.rec_hi[::-1]])[None, :, :]  # (1, 2, F)
+    return _correlate(up, kernels, 1)[..., 0, :]
 
 
 def wavedec(x: Array, wavelet: str = "db4", levels: int = 2) -> list[Array]:
