@@ -69,8 +69,11 @@ UNITS: dict[str, dict[str, str]] = {
 }
 #: ADEV of a flicker (bias-instability) floor is sqrt(2 ln2 / π)·B ≈ 0.664·B (IEEE Std 952).
 FLICKER_FACTOR = math.sqrt(2.0 * math.log(2.0) / math.pi)
-#: Minimum GM significance (see :func:`fit_axis`) below which the bias is reported as negligible.
-GM_SIGNIFICANCE_MIN = 3.0
+#: Minimum improvement Δχ² of the white + GM fit over a white-only fit (see :func:`fit_axis`) for the
+#: GM bias to be reported.  The overlapping-ADEV points are strongly correlated, so Δχ² is inflated
+#: ~10× over its nominal χ² law; calibrated on 60 white-noise-only records of 3 h at 100 Hz with the
+#: default τ grid (10 per decade): median 11, maximum 65 (see docs/noise_identification.md).
+DELTA_CHI2_MIN = 100.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -123,10 +126,14 @@ def local_slope(tau: np.ndarray, dev: np.ndarray, half_width: int = 2) -> np.nda
 def _alpha_from_slope(slope: np.ndarray) -> np.ndarray:
     """Power-law exponent α of S_y(f) ∝ f^α from the ADEV slope s: AVAR ∝ τ^(−α−1) → α = −2s − 1.
 
-    Rounded to the integers {−2, …, 2} accepted by Greenhall's EDF algorithm for AVAR (d = 2).
+    Rounded to the integers {−2, −1, 0} (random-walk, flicker and white rate noise — the noise types
+    of the IMU model; Greenhall's EDF for AVAR accepts −2…2).  Phase-type noise (α = 1, 2: ADEV
+    slope −1, e.g. quantisation) is deliberately mapped to α = 0: a noisy negative slope in the
+    long-τ tail would otherwise give EDFs of 10⁵ and absurdly narrow intervals; α = 0 gives the
+    smaller (conservative) EDF where the slope really is −1.
     """
     a = np.rint(-2.0 * np.nan_to_num(slope, nan=-0.5) - 1.0)
-    return np.clip(a, -2, 2).astype(int)
+    return np.clip(a, -2, 0).astype(int)
 
 
 def _edf(alpha: np.ndarray, tau: np.ndarray, n: int, rate_hz: float) -> np.ndarray:
@@ -155,8 +162,8 @@ def allan_deviation(
     each point is the χ² interval of ``allantools.confidence_interval`` with the equivalent degrees
     of freedom ν of Greenhall's algorithm (``allantools.edf_greenhall``, overlapping AVAR, d = 2).
     ν depends on the noise type; unless ``alpha`` is given it is taken from the local log-log slope
-    s of the measured curve, α = −2s − 1 rounded to {−2, …, 2} (white noise α = 0, random walk
-    α = −2).
+    s of the measured curve, α = −2s − 1 rounded to {−2, −1, 0} (white noise α = 0, random walk
+    α = −2; see :func:`_alpha_from_slope`).
 
     Parameters
     ----------
@@ -316,12 +323,15 @@ def _readoff_sigma_w(tau, adev, slope, edf, tol=0.1) -> float:
 def _readoff_sigma_b(tau, adev, slope, edf, min_edf=5.0) -> tuple[float, float]:
     """σ_b from the slope +1/2 line read at τ = 3 s: through the point whose slope is closest to +1/2.
 
-    Only rising points (slope > 0) with ν ≥ ``min_edf`` are considered.  Returns
+    Only the first contiguous run of rising points (slope > 0, ν ≥ ``min_edf``) is considered.  Returns
     ``(sigma_b, slope_used)``; (0, nan) when the curve never rises.
     """
     idx = np.flatnonzero((edf >= min_edf) & np.isfinite(slope) & (slope > 0.0))
     if idx.size == 0:
         return 0.0, float("nan")
+    # first contiguous rising run (the bias bump), not a noisy rise in the long-τ tail
+    stop = np.flatnonzero(np.diff(idx) != 1)
+    idx = idx[: stop[0] + 1] if stop.size else idx
     j = idx[int(np.argmin(np.abs(slope[idx] - 0.5)))]
     return float(adev[j] * math.sqrt(3.0 / tau[j])), float(slope[j])
 
@@ -406,7 +416,7 @@ def _fit_model(tau, avar_meas, edf, p0, include_rrw, tb_bounds, lower_log):
     return r, unpack(r.x)
 
 
-def _white_only_cost(tau, avar_meas, edf, sigma_w0) -> float:
+def _white_only_cost(tau, avar_meas, edf) -> float:
     """Cost ½Σr² of the best white-noise-only model (closed form in log space)."""
     off, sd = _chi2_log_stats(edf)
     w = 1.0 / sd**2
@@ -442,9 +452,10 @@ def fit_axis(
       log AVAR; residuals are standardised with the exact mean and std of log(χ²_ν/ν) for the
       Greenhall ν of each point (so the noisy long-τ points weigh little and are not biased).
       Starting values come from a τ_b grid with non-negative linear least squares for σ_w², σ_b².
-    * ``gm_significance`` — max over τ of AVAR_GM/(AVAR_model·sd_log): how many standard deviations
-      the GM term lifts the curve at best; below 3 the bias is reported negligible.
-      ``delta_chi2_gm`` — improvement of Σr² over a white-only model.
+    * ``delta_chi2`` — improvement of Σr² of the fit over the best white-noise-only model; below
+      :data:`DELTA_CHI2_MIN` the bias is reported negligible (``bias_negligible``).
+      ``gm_max_ratio`` — max over τ of AVAR_GM/AVAR_white of the fit (how far the bias lifts the
+      curve above the white-noise line).
 
     Why the fit is recommended: the read-off lines assume each noise dominates somewhere; with the
     GM bias the +1/2 region is often short or absent (the GM curve turns over near τ ≈ 1.9 τ_b),
@@ -525,12 +536,10 @@ def fit_axis(
         lo[i], hi[i] = allantools.confidence_interval(adev[i], edf[i], ci=0.6826894921370859)
     r, (sw, sb, tb, kr) = fit_once(edf)
 
-    off, sd = _chi2_log_stats(edf)
     m_tot = avar_model(tau, sw, sb, tb, kr)
-    gm = avar_gauss_markov(tau, sb, tb)
-    signif = float(np.max(gm / (m_tot * sd)))
-    dchi2 = 2.0 * (_white_only_cost(tau, avar, edf, sw) - float(r.cost)) if not include_rrw else float("nan")
-    negligible = signif < GM_SIGNIFICANCE_MIN
+    gm_ratio = float(np.max(avar_gauss_markov(tau, sb, tb) / avar_white(tau, sw)))
+    dchi2 = 2.0 * (_white_only_cost(tau, avar, edf) - float(r.cost))
+    negligible = dchi2 < DELTA_CHI2_MIN
 
     tau_b_fit = None if negligible else float(tb)
     block = (tau_b_fit / 10.0) if tau_b_fit is not None else None
@@ -554,8 +563,8 @@ def fit_axis(
         "sigma_b_readoff_slope": None if not np.isfinite(slope_b) else slope_b,
         "tau_b_acf": tau_b_acf,
         "acf_block_s": block_used,
-        "gm_significance": signif,
-        "delta_chi2_gm": None if not np.isfinite(dchi2) else float(dchi2),
+        "delta_chi2": float(dchi2),
+        "gm_max_ratio": gm_ratio,
         "fit_chi2": float(2.0 * r.cost),
         "fit_n_tau": int(tau.size),
         "fit_success": bool(r.success),
