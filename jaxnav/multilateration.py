@@ -2,8 +2,8 @@
 
 At every IMU step where a new range arrives, the latest range of each anchor no older than
 ``max_age`` is used; with at least ``min_anchors`` of them the position minimises
-``Σ_i (|p − a_i| − r_i)²`` by damped Gauss–Newton (Levenberg–Marquardt) started from the
-previous fix.  Pure JAX (one ``lax.scan``), so it jits, vmaps and differentiates like the filters.
+``Σ_i ρ(|p − a_i| − r_i)`` (ρ: Cauchy loss, robust to NLOS ranges) by damped, iteratively
+reweighted Gauss–Newton started from the previous fix.  Pure JAX (one ``lax.scan``), so it jits, vmaps and differentiates like the filters.
 """
 from __future__ import annotations
 
@@ -22,35 +22,51 @@ class Fixes(NamedTuple):
 
     position : (T, 3) [m], the latest fix (held between epochs).
     valid : (T,) bool, a fresh fix was computed at this step.
-    n_used : (T,) int, anchors used.  residual_rms : (T,) [m].
+    n_used : (T,) int, anchors used.  residual_rms : (T,) robustly weighted RMS residual [m].
+    common_bias : (T,) [m], the shared range offset (zeros unless ``common_bias=True``).
     """
 
     position: Array
     valid: Array
     n_used: Array
     residual_rms: Array
+    common_bias: Array
 
 
-def _solve(p, anchors, r, w, iters: int, damping: float):
-    def it(p, _):
+def _solve(p, anchors, r, w, iters: int, damping: float, cauchy: float = jnp.inf, bias=None):
+    """Damped Gauss–Newton on Σ w_i ρ((|p − a_i| + b − r_i)); ρ quadratic, or Cauchy with scale
+    ``cauchy`` [m] by iteratively reweighted least squares.  ``bias`` (scalar) is estimated jointly
+    (a range offset common to all anchors) when given, else fixed at 0."""
+    est_b = bias is not None
+    b0 = jnp.zeros((), p.dtype) if bias is None else jnp.asarray(bias, p.dtype)
+
+    def residual(p, b):
         d = p - anchors
         rho = jnp.sqrt(jnp.maximum(jnp.sum(d * d, -1), 1e-12))
-        J = d / rho[:, None]
-        res = (rho - r) * w
-        JW = J * w[:, None]
-        A = JW.T @ JW + damping * jnp.eye(3, dtype=p.dtype)
+        return d / rho[:, None], rho + b - r
+
+    def it(c, _):
+        p, b = c
+        J, res = residual(p, b)
+        rw = w / (1.0 + (res / cauchy) ** 2)  # IRLS weights (1 when cauchy = inf)
+        if est_b:
+            J = jnp.concatenate([J, jnp.ones_like(J[:, :1])], 1)
+        JW = J * rw[:, None]
+        A = JW.T @ J + damping * jnp.eye(J.shape[1], dtype=p.dtype)
         step = jnp.linalg.solve(A, JW.T @ res)
-        return p - step, None
+        return (p - step[:3], b - step[3] if est_b else b), None
 
-    p, _ = jax.lax.scan(it, p, None, length=iters)
-    d = p - anchors
-    res = (jnp.sqrt(jnp.sum(d * d, -1)) - r) * w
-    return p, jnp.sqrt(jnp.sum(res * res) / jnp.maximum(jnp.sum(w), 1.0))
+    (p, b), _ = jax.lax.scan(it, (p, b0), None, length=iters)
+    _, res = residual(p, b)
+    rw = w / (1.0 + (res / cauchy) ** 2)
+    rms = jnp.sqrt(jnp.sum(rw * res * res) / jnp.maximum(jnp.sum(rw), 1e-12))
+    return p, b, rms
 
 
-@partial(jax.jit, static_argnames=("min_anchors", "iters"))
+@partial(jax.jit, static_argnames=("min_anchors", "iters", "common_bias"))
 def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float = 0.15,
-                  min_anchors: int = 4, iters: int = 15, damping: float = 1e-6) -> Fixes:
+                  min_anchors: int = 4, iters: int = 15, damping: float = 1e-6,
+                  cauchy: float = 0.3, common_bias: bool = False) -> Fixes:
     """Least-squares fixes over a flight (see module docstring).
 
     Parameters
@@ -61,6 +77,11 @@ def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float =
         fix is kept on the side of the anchor plane where ``p_start`` lies (mirror ambiguity).
     max_age : oldest range [s] combined into one epoch.
     min_anchors : fewest anchors for a fix (4 resolves 3-D position without a prior).
+    cauchy : scale [m] of the Cauchy loss that down-weights NLOS ranges (``inf``: plain least
+        squares).  One blocked anchor (a +1…2.5 m range on the floor, say) then moves the fix by
+        centimetres instead of decimetres.
+    common_bias : also estimate one range offset shared by all anchors (antenna delay), carried
+        from epoch to epoch; needs one more anchor than ``min_anchors`` to be meaningful.
     """
     anchors = flight.anchors
     dtype = anchors.dtype
@@ -76,7 +97,7 @@ def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float =
     side = jnp.sign(p_start[2] - z_plane)
 
     def step(carry, inp):
-        p_prev, last_r, last_t = carry
+        p_prev, b_prev, last_r, last_t = carry
         t, z, m = inp
         last_r = jnp.where(m, z, last_r)
         last_t = jnp.where(m, t, last_t)
@@ -84,22 +105,25 @@ def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float =
         n = jnp.sum(fresh)
         w = fresh.astype(dtype)
         new = jnp.any(m) & (n >= min_anchors)
-        p_new, rms = _solve(p_prev, anchors, last_r, w, iters, damping)
+        b_in = b_prev if common_bias else None
+        p_new, b_new, rms = _solve(p_prev, anchors, last_r, w, iters, damping, cauchy, b_in)
         # Nearly coplanar anchors leave a mirror ambiguity about their plane: take the side of
         # the first guess (below ceiling-mounted anchors) by re-solving from the reflection.
         flip = coplanar & ((p_new[2] - z_plane) * side < 0)
         p_ref = p_new.at[2].set(2 * z_plane - p_new[2])
-        p_alt, rms_alt = _solve(p_ref, anchors, last_r, w, iters, damping)
+        p_alt, b_alt, rms_alt = _solve(p_ref, anchors, last_r, w, iters, damping, cauchy, b_in)
         # if the re-solve climbs back over the plane, keep the mirror image itself (for nearly
         # coplanar anchors it fits the ranges almost as well)
         alt_ok = (p_alt[2] - z_plane) * side >= 0
         p_new = jnp.where(flip, jnp.where(alt_ok, p_alt, p_ref), p_new)
+        b_new = jnp.where(flip & alt_ok, b_alt, b_new)
         rms = jnp.where(flip & alt_ok, rms_alt, rms)
-        ok = new & jnp.all(jnp.isfinite(p_new))
+        ok = new & jnp.all(jnp.isfinite(p_new)) & jnp.isfinite(b_new)
         p = jnp.where(ok, p_new, p_prev)
-        return (p, last_r, last_t), (p, ok, n, jnp.where(ok, rms, 0.0))
+        b = jnp.where(ok, b_new, b_prev)
+        return (p, b, last_r, last_t), (p, ok, n, jnp.where(ok, rms, 0.0), b)
 
-    init = (p_start.astype(dtype), jnp.zeros(M, dtype), jnp.full(M, -jnp.inf, dtype))
-    _, (pos, ok, n, rms) = jax.lax.scan(step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype),
-                                                      flight.range_mask))
-    return Fixes(pos, ok, n, rms)
+    init = (p_start.astype(dtype), jnp.zeros((), dtype), jnp.zeros(M, dtype), jnp.full(M, -jnp.inf, dtype))
+    _, (pos, ok, n, rms, b) = jax.lax.scan(step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype),
+                                                         flight.range_mask))
+    return Fixes(pos, ok, n, rms, b)

@@ -11,15 +11,20 @@ import jax.numpy as jnp
 from jaxnav.models.base import FilterParams, Model
 
 
-def with_range_bias(model: Model, n_cols: int, name: str | None = None) -> Model:
-    """``model`` with ``n_cols`` range-bias states appended to the state and to the error state.
+def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str | None = None) -> Model:
+    """``model`` with range-bias states appended to the state and to the error state.
 
-    The biases follow ``b_{k+1} = b_k + w_k``, ``Var(w_k) = Δt·range_bias_rw²``; their initial
-    1-σ is ``params.range_bias0``.  F, G, H gain the obvious identity / zero blocks, and the
-    noise vector gains ``n_cols`` entries.
+    ``shared=False``: one bias per range column, ``r_j = h_j(x) + b_j``, initial 1-σ
+    ``params.range_bias0``.  ``shared=True``: a common bias (antenna delay, shared by all anchors)
+    plus per-column deviations, ``r_j = h_j(x) + b_0 + b_j``, with initial 1-σ ``range_bias0`` for
+    b_0 and ``range_bias_dev`` for the b_j — independent per-anchor biases are only weakly
+    observable from a metre of motion, a common one is observable from any motion.
+    All biases follow ``b_{k+1} = b_k + w_k``, ``Var(w_k) = Δt·range_bias_rw²``.  F, G, H gain
+    identity / zero blocks, and the noise vector gains one entry per bias state.
     """
     n, ne, m = model.dim, model.n_err, model.noise_dim
-    B = n_cols
+    S = 1 if shared else 0
+    B = n_cols + S
 
     def split(x):
         return x[:n], x[n:]
@@ -43,12 +48,17 @@ def with_range_bias(model: Model, n_cols: int, name: str | None = None) -> Model
         q = jnp.broadcast_to(jnp.asarray(params.range_bias_rw, Q0.dtype) ** 2 * dt, (B,))
         return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q))
 
+    def sel(col, dtype):
+        """Which bias states a range of column ``col`` sees: (B,) of 0/1."""
+        s = (jnp.arange(B) == col + S).astype(dtype)
+        return s.at[0].set(1.0) if shared else s
+
     def measure(x, anchor, lever, col=0):
-        return model.measure(x[:n], anchor, lever, col) + x[n + col]
+        return model.measure(x[:n], anchor, lever, col) + sel(col, x.dtype) @ x[n:]
 
     def measure_jac(x, anchor, lever, col=0):
         H0 = model.measure_jac(x[:n], anchor, lever, col)
-        return jnp.concatenate([H0, (jnp.arange(B) == col).astype(x.dtype)])
+        return jnp.concatenate([H0, sel(col, x.dtype)])
 
     def inject(x, P):
         xb, P0 = model.inject(x[:n], P[:ne, :ne])
@@ -63,6 +73,9 @@ def with_range_bias(model: Model, n_cols: int, name: str | None = None) -> Model
     def init(params: FilterParams, p0, v0, q0):
         x0, P0 = model.init(params, p0, v0, q0)
         s = jnp.broadcast_to(jnp.asarray(params.range_bias0, x0.dtype), (B,))
+        if shared:
+            dev = jnp.broadcast_to(jnp.asarray(params.range_bias_dev, x0.dtype), (n_cols,))
+            s = jnp.concatenate([s[:1], dev])
         x = jnp.concatenate([x0, jnp.zeros(B, x0.dtype)])
         P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(s**2))
         return x, P
@@ -79,9 +92,10 @@ def with_range_bias(model: Model, n_cols: int, name: str | None = None) -> Model
             J0 = model.reset_jac(x[:n], dx[:ne])
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J0)
 
-    blocks = model.blocks + (("range_bias", ne, ne + B),)
+    blocks = model.blocks + ((("range_bias_shared", ne, ne + 1), ("range_bias", ne + 1, ne + B)) if shared
+                             else (("range_bias", ne, ne + B),))
     return model._replace(
-        name=name or f"{model.name}+bias", dim=n + B, noise_dim=m + B, blocks=blocks,
+        name=name or f"{model.name}+{'shared_' if shared else ''}bias", dim=n + B, noise_dim=m + B, blocks=blocks,
         noise_blocks=model.noise_blocks + (("w_rb", m, m + B),),
         transition=transition, transition_noise=transition_noise, jacobians=jacobians,
         process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,

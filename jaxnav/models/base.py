@@ -46,8 +46,15 @@ class FilterParams(NamedTuple):
     init : initial uncertainties.
     g0 : gravity magnitude [m/s²].
     gate : χ²(1) innovation gate on the normalised squared innovation (NIS); ``inf`` disables.
-    range_bias0 : 1-σ of the initial per-column range bias [m] (models with bias states only).
+    range_bias0 : 1-σ of the initial per-column (or shared) range bias [m] (bias models only).
+    range_bias_dev : 1-σ of the per-column deviations from the shared bias [m].
     range_bias_rw : random-walk density of the range biases [m/√s] (0: random constants).
+    huber_k : Huber threshold on the normalised innovation ``|y|/√S``; a range beyond it has its
+        R inflated by ``(|y|/√S)/k`` (its weight ``k/(|y|/√S)``); ``inf`` (default) disables.
+    recover_after : [s] when no range has been accepted for longer than this and the ranges of a
+        step are all rejected, the position–velocity covariance is inflated (re-acquisition);
+        ``inf`` (default) disables.
+    recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
     """
 
     noise: ImuNoise
@@ -57,6 +64,10 @@ class FilterParams(NamedTuple):
     gate: Array
     range_bias0: Array = 0.3
     range_bias_rw: Array = 0.0
+    range_bias_dev: Array = 0.1
+    huber_k: Array = float("inf")
+    recover_after: Array = float("inf")
+    recover_inflate: Array = 100.0
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
