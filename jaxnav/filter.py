@@ -6,7 +6,13 @@ Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
    anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``),
    re-linearising after each; a range whose normalised innovation squared exceeds the χ² gate is
    rejected (its NIS is still logged).  Missing anchors have K = 0 — no branch, no ``lax.cond``.
+   Optionally (``params.huber_k`` finite) a range whose normalised innovation ``|y|/√S`` exceeds
+   k is down-weighted by the Huber weight: its R is inflated by ``(|y|/√S)/k`` (see :func:`update`).
 2. **inject** the model's error states if any range was accepted (Algorithm 1, steps 7–8).
+   **Recovery** (``params.recover_after`` finite): the carry holds the time since the last accepted
+   range; when it exceeds ``recover_after`` at a step whose present ranges were all rejected, the
+   position–velocity block of P is inflated by ``recover_inflate`` (variance factor) and the clock
+   restarts, so a filter that has lost lock re-acquires within a few ``recover_after``.
 3. **record** the posterior at ``t_k``.
 4. **predict** to ``t_{k+1}`` with the IMU sample ``u_k`` (eqs 58–59, Algorithm 1 steps 1–3):
    ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised.
@@ -57,11 +63,39 @@ def _sym(P):
     return 0.5 * (P + P.T)
 
 
+def _huber_inflation(k, r):
+    """R inflation ``max(r, k)/k`` = 1/w of the Huber weight ``w = min(1, k/r)``; 1 for k = inf."""
+    k = jnp.asarray(k, r.dtype)
+    finite = jnp.isfinite(k)
+    ks = jnp.where(finite, k, 1.0)
+    return jnp.where(finite, jnp.maximum(r, ks) / ks, 1.0)
+
+
+def _recover(params: FilterParams, P, since, present, accepted, dt):
+    """Re-acquisition rule: inflate the p, v block of P (first 6 error coordinates of every model)
+    by ``recover_inflate`` when no range has been accepted for ``> recover_after`` seconds and the
+    ranges present now were all rejected.  Returns ``(P, since)`` with the clock advanced by dt."""
+    lost = present & ~accepted & (since > params.recover_after)
+    n = P.shape[0]
+    s = jnp.sqrt(jnp.asarray(params.recover_inflate, P.dtype))
+    d = jnp.where(jnp.arange(n) < 6, s, 1.0).astype(P.dtype)
+    P = jnp.where(lost, d[:, None] * P * d[None, :], P)
+    since = jnp.where(accepted | lost, 0.0, since) + dt
+    return P, since
+
+
 def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
     """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
 
     z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (M, 3) tag lever arm per column.
-    Returns ``(x, P, innovation (M,), S (M,), nis (M,), accepted (M,))``.
+    Returns ``(x, P, innovation (M,), S (M,), nis (M,), accepted (M,))``; S and NIS are those of the
+    model (``S = H P Hᵀ + R``), before any Huber reweighting.
+
+    Huber reweighting (``params.huber_k = k`` finite): with ``r = |y|/√S`` the range is used with
+    ``R' = R · max(r, k)/k`` (weight ``w = min(1, k/r)``, ``R' = R/w``), i.e. the M-estimator of
+    Huber's loss in its iteratively-reweighted form, one iteration.  The gain is continuous in the
+    data (no hard accept/reject) and its gradient is finite everywhere.  With ``k = inf`` R is
+    untouched (bit-identical to the plain update).
     """
     n = model.n_err
     eye = jnp.eye(n, dtype=x.dtype)
@@ -78,7 +112,12 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
         y = zj - h
         nis = y * y / S
         ok = mj & (nis <= params.gate)
-        K = jnp.where(ok, PHt / S, 0.0)
+        K = PHt / S
+        huber = jnp.isfinite(params.huber_k)
+        Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
+        K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
+        R = jnp.where(huber, Rh, R)
+        K = jnp.where(ok, K, 0.0)
         dx = K * y
         A = eye - jnp.outer(K, H)
         P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
@@ -133,13 +172,14 @@ def run(
     lever = jnp.broadcast_to(lever, anchors.shape)
 
     def step(carry, inp):
-        x, P = carry
+        x, P, since = carry
         uk, dtk, zk, mk = inp
         x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
         xi, Pi = model.inject(x, P)
         any_ok = jnp.any(ok)
         x = jnp.where(any_ok, xi, x)
         P = jnp.where(any_ok, Pi, P)
+        P, since = _recover(params, P, since, jnp.any(mk), any_ok, dtk)
         healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
         xp, Pp, F = predict(model, params, x, P, uk, dtk)
         out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
@@ -151,9 +191,10 @@ def run(
             out["P"] = P[a:b, a:b]
         if store_predictions:
             out.update(x_pred=xp, P_pred=Pp, F=F)
-        return (xp, Pp), out
+        return (xp, Pp, since), out
 
-    _, out = jax.lax.scan(step, (x0, P0), (u, dt, flight.ranges, flight.range_mask))
+    since0 = jnp.zeros((), x0.dtype)
+    _, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask))
     return Estimates(**out)
 
 

@@ -1,0 +1,352 @@
+"""Error-state INS filter, RTS smoother and robust (gated / Huber / re-acquiring) range updates.
+
+Monte-Carlo tests follow tests/test_consistency.py: vmapped simulated flights whose truth follows the
+model, averaged NEES / NIS inside the 95 % χ² band at 20 evaluation times (≤ 3 outside allowed).
+"""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import filter as kf
+from jaxnav import rotation as rot
+from jaxnav.flight import Flight
+from jaxnav.jacobians import check_model
+from jaxnav.metrics import chi2_band, nees
+from jaxnav.models import MODELS
+from jaxnav.models import eskf
+from jaxnav.models.augment import with_range_bias
+from jaxnav.models.base import InitStd, default_params
+from jaxnav.sim import SimConfig, default_sim_params, simulate
+from jaxnav.smooth import rts_smooth, run_and_smooth
+
+from test_filter_engine import _linear_model
+
+RUNS = 100
+CFG = SimConfig(duration=30.0)
+INIT = InitStd(pos=jnp.full(3, 0.3), vel=jnp.full(3, 0.1), att=jnp.full(3, 0.03),
+               acc_bias=jnp.full(3, 0.05), gyr_bias=jnp.full(3, 0.005))
+PARAMS = default_params(sigma_r=0.1, init=INIT)
+SIM = default_sim_params(bias0_acc=INIT.acc_bias, bias0_gyr=INIT.gyr_bias)
+EVAL = np.arange(1000, 3000, 100)  # every 1 s after the first 10 s
+GATE_99 = 6.635  # χ²(1) 99 % quantile
+M = eskf.MODEL
+
+
+def _flights(n, seed, sp=SIM, cfg=CFG):
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    return jax.vmap(lambda k: simulate(k, cfg, sp))(keys)
+
+
+def _start(model, params, k, tr):
+    """Initial state: truth perturbed by the filter's own P0 (as in tests/test_consistency.py)."""
+    x0, P0 = model.init(params, tr.pos[0], tr.vel[0], tr.quat[0])
+    k1, k2, k3 = jax.random.split(k, 3)
+    x0 = x0.at[0:3].add(jax.random.normal(k1, (3,)) * params.init.pos)
+    x0 = x0.at[3:6].add(jax.random.normal(k2, (3,)) * params.init.vel)
+    x0 = x0.at[6:10].set(rot.quat_mul(tr.quat[0], rot.quat_exp(jax.random.normal(k3, (3,)) * params.init.att)))
+    return x0, P0
+
+
+@functools.lru_cache(maxsize=None)
+def _batch(model):
+    """``(params, keys, flights, truth) -> Estimates`` of ``model``, jitted once per model (params
+    are traced, so every robust-update variant reuses the compiled code)."""
+
+    def one(params, k, fl, tr):
+        x0, P0 = _start(model, params, k, tr)
+        return kf.run(model, params, fl, x0, P0)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+
+
+def _mean_errors(model, params, flights, truth, seed=1):
+    """Mean 3-D position error [m] of each flight for ``model`` run with ``params``."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), flights.t.shape[0])
+    params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, float), params)
+    pos = _batch(model)(params, keys, flights, truth).position
+    return np.linalg.norm(np.asarray(pos) - np.asarray(truth.pos), axis=-1).mean(-1)
+
+
+def _check_band(an, dof, n):
+    lo, hi = chi2_band(dof, n)
+    outside = int(np.sum((an < lo) | (an > hi)))
+    assert outside <= 3, (an.round(2), (lo, hi))
+
+
+# --------------------------------------------------------------------------------------------
+# Jacobians
+
+
+@pytest.mark.parametrize("model", [M, with_range_bias(M, 4)], ids=["eskf", "eskf+bias"])
+def test_eskf_jacobians_agree_with_autodiff_through_boxplus(model):
+    rep = check_model(model, n_states=40, seed=1)
+    for kind in ("F", "G", "H", "T", "R"):
+        assert rep[kind], f"no {kind} block compared"
+        for blk, (d, r) in rep[kind].items():
+            assert r <= 1e-9, f"{kind} {blk}: rel {r:.2e} abs {d:.2e}"
+    # the trapezoid and bias couplings are there, and the attitude reset block is compared
+    assert {"p/theta", "p/b_a", "v/theta", "v/b_a", "theta/theta", "theta/b_g"} <= set(rep["F"])
+    assert "theta/theta" in rep["R"]
+
+
+def test_right_jacobian_closed_form_and_zero_rotation():
+    th = jnp.array([0.3, -1.1, 0.7])
+    n = jnp.linalg.norm(th)
+    K = rot.skew(th)
+    ref = jnp.eye(3) - (1 - jnp.cos(n)) / n**2 * K + (n - jnp.sin(n)) / n**3 * K @ K
+    np.testing.assert_allclose(eskf.right_jacobian(th), ref, atol=1e-14)
+    np.testing.assert_allclose(eskf.right_jacobian(jnp.zeros(3)), jnp.eye(3), atol=0)
+    g = jax.jacfwd(lambda t: eskf.right_jacobian(t).sum())(jnp.zeros(3))
+    assert bool(jnp.all(jnp.isfinite(g)))
+    x = jnp.concatenate([jnp.ones(6), rot.quat_exp(th), jnp.zeros(6)])
+    dx = jnp.arange(15.0) * 0.01
+    np.testing.assert_allclose(eskf.boxminus(eskf.boxplus(x, dx), x), dx, atol=1e-14)
+
+
+# --------------------------------------------------------------------------------------------
+# Monte-Carlo consistency
+
+
+@pytest.fixture(scope="module")
+def monte_carlo():
+    flights, truth = _flights(RUNS, 42)
+
+    def one(k, fl, tr):
+        x0, P0 = _start(M, PARAMS, k, tr)
+        return kf.run(M, PARAMS, fl, x0, P0, full_cov=(0, 9))
+
+    est = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(43), RUNS), flights, truth)
+    return est, truth
+
+
+def test_eskf_is_consistent_nees_and_nis(monte_carlo):
+    est, truth = monte_carlo
+    assert bool(est.healthy.all())
+    x = np.asarray(est.x)
+    P = np.asarray(est.P)
+    e_pv = x[:, :, 0:6] - np.concatenate([truth.pos, truth.vel], -1)
+    e_th = np.asarray(eskf.attitude_error(est.x[:, :, 6:10], truth.quat))
+    an_pv = nees(e_pv[:, EVAL], P[:, EVAL, 0:6, 0:6]).mean(0)
+    an_th = nees(e_th[:, EVAL], P[:, EVAL, 6:9, 6:9]).mean(0)
+    nis = np.asarray(est.nis)[:, EVAL]  # ranges every 10 steps: present at every EVAL step
+    assert bool(np.asarray(est.accepted)[:, EVAL].all())
+    an_nis = nis.mean(axis=(0, 2))
+    print(f"\nESKF mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, RUNS)}), "
+          f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, RUNS)}), "
+          f"NIS {an_nis.mean():.3f} (1 dof, band {chi2_band(1, 4 * RUNS)})")
+    _check_band(an_pv, 6, RUNS)
+    _check_band(an_th, 3, RUNS)
+    _check_band(an_nis, 1, 4 * RUNS)
+    # bias estimates converge to the truth (same sign convention: a_m = a + b_a + n_a)
+    ba_err = x[:, -1, 10:13] - np.asarray(truth.acc_bias[:, -1])
+    assert np.sqrt(np.mean(ba_err**2)) < 0.3 * float(INIT.acc_bias[0])
+
+
+# --------------------------------------------------------------------------------------------
+# RTS smoother
+
+
+def _numpy_rts(A, B, Qw, x0, P0, Hs, zs, masks, r):
+    """Textbook KF (batch update) followed by the textbook RTS smoother, NumPy."""
+    x, P = x0.copy(), P0.copy()
+    xf, Pf, xp, Pp = [], [], [], []
+    for z, m in zip(zs, masks):
+        if m.any():
+            H = np.hstack([Hs[m], np.zeros((m.sum(), len(x) - 3))])
+            S = H @ P @ H.T + np.diag(r[m] ** 2)
+            K = P @ H.T @ np.linalg.inv(S)
+            x = x + K @ (z[m] - H @ x)
+            P = (np.eye(len(x)) - K @ H) @ P
+        xf.append(x.copy())
+        Pf.append(P.copy())
+        x = A @ x
+        P = A @ P @ A.T + B @ Qw @ B.T
+        xp.append(x.copy())
+        Pp.append(P.copy())
+    xs, Ps = [xf[-1]], [Pf[-1]]
+    for k in range(len(zs) - 2, -1, -1):
+        C = Pf[k] @ A.T @ np.linalg.inv(Pp[k])
+        xs.append(xf[k] + C @ (xs[-1] - xp[k]))
+        Ps.append(Pf[k] + C @ (Ps[-1] - Pp[k]) @ C.T)
+    return np.array(xs[::-1]), np.array(Ps[::-1])
+
+
+@pytest.mark.parametrize("solver", ["solve", "cholesky", "pinv"])
+def test_smoother_on_linear_model_equals_numpy_rts(solver):
+    rng = np.random.default_rng(11)
+    n, T, Mc, dt = 6, 200, 4, 0.1
+    A = np.eye(n)
+    A[:3, 3:] = dt * np.eye(3)
+    B = np.vstack([0.5 * dt**2 * np.eye(3), dt * np.eye(3)])
+    Hs = rng.normal(size=(Mc, 3))
+    r = np.array([0.1, 0.2, 0.15, 0.3])
+    x_true = np.zeros(n)
+    zs, masks = [], []
+    for _ in range(T):
+        masks.append(rng.random(Mc) < 0.4)
+        zs.append(Hs @ x_true[:3] + r * rng.normal(size=Mc))
+        x_true = A @ x_true + B @ (0.3 * rng.normal(size=3))
+    zs, masks = np.array(zs), np.array(masks)
+    params = default_params()._replace(sigma_r=jnp.asarray(r))
+    params = params._replace(noise=params.noise._replace(sigma_w_acc=jnp.full(3, 0.3)))
+    flight = Flight(t=jnp.arange(T) * dt, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
+                    ranges=jnp.asarray(zs * masks), range_mask=jnp.asarray(masks), anchors=jnp.asarray(Hs))
+    x0, P0 = rng.normal(size=n), np.diag(rng.uniform(0.5, 2.0, n))
+    model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
+    est, sm = run_and_smooth(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), solver=solver,
+                             full_cov=True)
+    xr, Pr = _numpy_rts(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r)
+    np.testing.assert_allclose(sm.x, xr, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sm.P, Pr, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sm.P_diag, np.diagonal(Pr, axis1=1, axis2=2), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(sm.x[-1], est.x[-1], rtol=0, atol=0)
+
+
+def test_smoother_needs_stored_predictions():
+    T = 5
+    est = kf.Estimates(x=jnp.zeros((T, 16)), P_diag=jnp.zeros((T, 15)), position=jnp.zeros((T, 3)),
+                       innovation=jnp.zeros((T, 4)), innovation_var=jnp.zeros((T, 4)),
+                       nis=jnp.zeros((T, 4)), accepted=jnp.zeros((T, 4), bool), healthy=jnp.ones(T, bool))
+    with pytest.raises(ValueError, match="store_predictions"):
+        rts_smooth(M, est)
+    with pytest.raises(ValueError, match="full"):
+        rts_smooth(M, est._replace(P=jnp.zeros((T, 6, 6)), x_pred=est.x, P_pred=jnp.zeros((T, 15, 15)),
+                                   F=jnp.zeros((T, 15, 15))))
+
+
+def test_smoother_beats_filter_and_the_other_models():
+    """Same 8 simulated 30 s flights (Table 1 IMU with turn-on biases) for every estimator."""
+    flights, truth = _flights(8, 7, default_sim_params())
+    keys = jax.random.split(jax.random.PRNGKey(8), 8)
+    res, grow = {}, {}
+    for name, model in (("basic", MODELS["basic"]), ("two_level", MODELS["two_level"]), ("eskf", M)):
+        def one(k, fl, tr, model=model):
+            x0, P0 = _start(model, PARAMS, k, tr)
+            est, sm = run_and_smooth(model, PARAMS, fl, x0, P0)
+            Pf = jnp.diagonal(est.P, axis1=-2, axis2=-1)
+            # worst relative increase of a p, v variance by smoothing (0 in exact arithmetic)
+            g = jnp.max((sm.P_diag[:, :6] - Pf[:, :6]) / Pf[:, :6])
+            # every coordinate for the ESKF (the additive models' 4-vector q has its smoothed and
+            # filtered covariances on different tangent planes)
+            k_all = model.n_err if model.err_dim > 0 else 6
+            ok = jnp.all(sm.P_diag[:, :k_all] <= Pf[:, :k_all] * (1 + 1e-9) + 1e-15)
+            return est.position, sm.position, ok, g
+
+        pf, ps, shrink, g = jax.jit(jax.vmap(one))(keys, flights, truth)
+        ef = np.linalg.norm(np.asarray(pf) - truth.pos, axis=-1).mean()
+        es = np.linalg.norm(np.asarray(ps) - truth.pos, axis=-1).mean()
+        res[name], grow[name] = (ef, es), float(np.max(g))
+        assert np.isfinite(es), name
+        if name != "two_level":
+            assert bool(np.all(shrink)), name  # smoothing never increases the variances
+    print("\nmean position error [m] filter / RTS smoother: " +
+          ", ".join(f"{k} {f:.4f} / {s:.4f}" for k, (f, s) in res.items()) +
+          f"; worst p,v variance growth by smoothing {grow}")
+    for name in ("two_level", "eskf"):
+        assert res[name][1] < 0.6 * res[name][0], res
+    assert res["basic"][1] < res["basic"][0], res  # no bias states: the smoother cannot fix that
+    assert res["eskf"][0] < 0.5 * res["basic"][0], res
+    assert res["eskf"][1] <= res["two_level"][1], res
+    # the ESKF and the (sound) two-level model are the same filter in other coordinates
+    assert abs(res["eskf"][0] - res["two_level"][0]) < 0.02 * res["eskf"][0], res
+
+
+def test_smoother_is_consistent():
+    """Smoothed NEES (p, v joint and attitude) over 40 vmapped 20 s flights, in the 95 % band."""
+    runs, cfg = 40, SimConfig(duration=20.0)
+    flights, truth = _flights(runs, 31, SIM, cfg)
+    idx = np.arange(100, 2000, 95)  # 20 times
+
+    def one(k, fl, tr):
+        x0, P0 = _start(M, PARAMS, k, tr)
+        _, sm = run_and_smooth(M, PARAMS, fl, x0, P0, full_cov=True)
+        return sm.x[idx], sm.P[idx][:, :9, :9]
+
+    xs, Ps = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(32), runs), flights, truth)
+    xs, Ps = np.asarray(xs), np.asarray(Ps)
+    e_pv = xs[..., 0:6] - np.concatenate([truth.pos, truth.vel], -1)[:, idx]
+    e_th = np.asarray(eskf.attitude_error(jnp.asarray(xs[..., 6:10]), truth.quat[:, idx]))
+    an_pv = nees(e_pv, Ps[..., 0:6, 0:6]).mean(0)
+    an_th = nees(e_th, Ps[..., 6:9, 6:9]).mean(0)
+    print(f"\nRTS smoothed mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, runs)}), "
+          f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, runs)})")
+    _check_band(an_pv, 6, runs)
+    _check_band(an_th, 3, runs)
+
+
+def test_gradient_through_filter_and_smoother_is_finite_and_right():
+    fl, tr = simulate(jax.random.PRNGKey(2), SimConfig(duration=4.0), SIM)
+
+    def loss(log_sr, huber_k):
+        p = PARAMS._replace(sigma_r=jnp.exp(log_sr), huber_k=huber_k)
+        x0, P0 = M.init(p, tr.pos[0], tr.vel[0], tr.quat[0])
+        _, sm = run_and_smooth(M, p, fl, x0, P0)
+        return jnp.mean(jnp.sum((sm.position - tr.pos) ** 2, -1))
+
+    f = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    x = jnp.log(0.1)
+    for k in (jnp.inf, 1.5):
+        _, (g, gk) = f(x, k)
+        assert bool(jnp.isfinite(g)) and float(g) != 0.0
+        assert bool(jnp.isfinite(gk))
+    h = 1e-5
+    fd = (f(x + h, jnp.inf)[0] - f(x - h, jnp.inf)[0]) / (2 * h)
+    np.testing.assert_allclose(f(x, jnp.inf)[1][0], fd, rtol=1e-5)
+
+
+# --------------------------------------------------------------------------------------------
+# Robust updates
+
+
+def test_nlos_outliers_gated_huber_and_ungated():
+    """20 % NLOS ranges (+0.5…2 m): the 99 % χ²(1) gate keeps the error within 1.2× of the clean
+    run; without it the error is much worse; Huber (k = 1.5) alone is in between.  (A 3-σ gate,
+    9.0, lets early outliers through while √S is still ~0.3 m: see docs/eskf.md.)"""
+    n = 8
+    clean_f, clean_t = _flights(n, 5)
+    nlos_f, nlos_t = _flights(n, 5, SIM._replace(nlos_prob=jnp.asarray(0.2)))
+    np.testing.assert_array_equal(clean_t.pos, nlos_t.pos)
+    assert 0.15 < float(np.asarray(nlos_t.nlos).sum() / np.asarray(nlos_f.range_mask).sum()) < 0.25
+    gated = PARAMS._replace(gate=jnp.asarray(GATE_99))
+    e = {
+        "clean, gated": _mean_errors(M, gated, clean_f, clean_t).mean(),
+        "nlos, gated": _mean_errors(M, gated, nlos_f, nlos_t).mean(),
+        "nlos, ungated": _mean_errors(M, PARAMS, nlos_f, nlos_t).mean(),
+        "nlos, huber 1.5": _mean_errors(M, PARAMS._replace(huber_k=1.5), nlos_f, nlos_t).mean(),
+        "nlos, gated + huber": _mean_errors(M, gated._replace(huber_k=1.5), nlos_f, nlos_t).mean(),
+    }
+    print("\nNLOS mean position error [m]: " + ", ".join(f"{k} {v:.4f}" for k, v in e.items()))
+    assert e["nlos, gated"] < 1.2 * e["clean, gated"], e
+    assert e["nlos, ungated"] > 2.0 * e["nlos, gated"], e
+    assert e["nlos, huber 1.5"] < e["nlos, ungated"], e
+
+
+def test_recovery_reacquires_a_lost_filter():
+    """Start 2.5 m off with a confident P0: the gate then rejects every range for ever; with
+    ``recover_after = 1 s`` the p, v covariance is inflated until the ranges pass again."""
+    fl, tr = simulate(jax.random.PRNGKey(4), CFG, SIM)
+    params = PARAMS._replace(gate=jnp.asarray(GATE_99))
+    x0, P0 = M.init(params, tr.pos[0], tr.vel[0], tr.quat[0])
+    x0 = x0.at[0:3].add(jnp.array([2.0, -1.5, 0.3]))
+    P0 = P0.at[0:3, 0:3].set(jnp.eye(3) * 0.05**2)
+    lost = kf.run(M, params, fl, x0, P0)
+    rec = kf.run(M, params._replace(recover_after=1.0), fl, x0, P0)
+    e_lost = np.linalg.norm(np.asarray(lost.position) - tr.pos, axis=-1)
+    e_rec = np.linalg.norm(np.asarray(rec.position) - tr.pos, axis=-1)
+    has = np.asarray(fl.range_mask)
+    first = int(np.argmax(np.asarray(rec.accepted).any(-1)))
+    print(f"\nrecovery: first accepted range at {float(fl.t[first]):.2f} s; final error "
+          f"{e_rec[-1]:.3f} m (without recovery {e_lost[-1]:.2f} m, "
+          f"{np.asarray(lost.accepted).sum()} of {has.sum()} ranges accepted)")
+    assert np.asarray(lost.accepted).sum() < 0.05 * has.sum() and e_lost[-1] > 1.0
+    assert first * float(fl.t[1]) < 5.0
+    assert e_rec[1000:].mean() < 0.1
+    assert np.asarray(rec.accepted)[1000:][has[1000:]].mean() > 0.95
+    # with recovery enabled, a filter that never loses lock is unchanged
+    x1, P1 = _start(M, params, jax.random.PRNGKey(9), tr)
+    a = kf.run(M, params, fl, x1, P1)
+    b = kf.run(M, params._replace(recover_after=1.0), fl, x1, P1)
+    np.testing.assert_array_equal(a.x, b.x)
