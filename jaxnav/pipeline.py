@@ -2,14 +2,19 @@
 
 Methods
 -------
-uwb_only         per-epoch least-squares multilateration (:mod:`jaxnav.multilateration`)
+uwb_only         per-epoch robust least-squares multilateration (:mod:`jaxnav.multilateration`)
 basic            the basic EKF (:mod:`jaxnav.models.basic`) on raw IMU
 denoised         the basic EKF on IMU denoised by SURE-Shrink (:mod:`jaxnav.denoise`)
 two_level        the two-level model, consistent ("sound") configuration, on denoised IMU
 two_level_paper  the two-level model as printed (+ the reset it needs), on denoised IMU
+eskf             the error-state filter (:mod:`jaxnav.models.eskf`) on raw IMU
+eskf_smoothed    the same, followed by the RTS smoother (:mod:`jaxnav.smooth`)
 
-The paper's pipeline denoises first and then runs the two-level EKF (Section 4.3: the two-level
-gain is reported on top of the denoising gain), so both two-level methods take denoised IMU.
+The paper's pipeline denoises first and then runs the two-level EKF (Section 4.3 reports the
+two-level gain on top of the denoising gain), so both two-level methods take denoised IMU;
+``two_level_raw`` is the sound two-level model on raw IMU.  All INS methods share one start-up
+calibration (:mod:`jaxnav.calibrate`) and, on real data, the same range-bias model and gate of the
+sensor kind's :class:`~jaxnav.config.RunConfig` — the comparison differs only in the model.
 """
 from __future__ import annotations
 
@@ -20,21 +25,28 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import filter as kf
+from jaxnav.calibrate import Calibration, calibrate, estimate_latency, shift_ranges
+from jaxnav.config import RunConfig, preset
+from jaxnav.errors import InputError
 from jaxnav.flight import Flight
-from jaxnav.initial import initial_guess
 from jaxnav.metrics import position_errors
 from jaxnav.models import MODELS
-from jaxnav.models.base import FilterParams, default_params
+from jaxnav.models.augment import with_range_bias
+from jaxnav.models.base import FilterParams, Model, default_params
 from jaxnav.multilateration import multilaterate
 
-METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper")
+METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper", "eskf", "eskf_smoothed")
+PAPER_METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper")
+# method -> (model name, denoised IMU?, smoothed?)
 _FILTER_METHODS = {
-    "basic": ("basic", False),
-    "denoised": ("basic", True),
-    "two_level": ("two_level", True),
-    "two_level_raw": ("two_level", False),
-    "two_level_paper": ("two_level_paper", True),
-    "two_level_verbatim": ("two_level_verbatim", True),
+    "basic": ("basic", False, False),
+    "denoised": ("basic", True, False),
+    "two_level": ("two_level", True, False),
+    "two_level_raw": ("two_level", False, False),
+    "two_level_paper": ("two_level_paper", True, False),
+    "two_level_verbatim": ("two_level_verbatim", True, False),
+    "eskf": ("eskf", False, False),
+    "eskf_smoothed": ("eskf", False, True),
 }
 ALL_METHODS = ("uwb_only",) + tuple(_FILTER_METHODS)
 
@@ -50,6 +62,16 @@ class MethodResult(NamedTuple):
     first_bad: int
 
 
+class RunInfo(NamedTuple):
+    """What the run decided from the data: the calibration, the UWB latency [s] (and its NLL
+    profile), the configuration used."""
+
+    config: RunConfig
+    calibration: Calibration
+    latency_s: float
+    latency_profile: dict
+
+
 def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Flight:
     """The flight with its IMU denoised by SURE-Shrink (eqs 7–14), per axis, offline."""
     from jaxnav.denoise import denoise_imu
@@ -58,20 +80,59 @@ def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Fli
     return flight._replace(accel=jnp.asarray(acc, flight.accel.dtype), gyro=jnp.asarray(gyr, flight.gyro.dtype))
 
 
-def run_methods(flight: Flight, methods=METHODS, params: FilterParams | None = None,
-                progress=None) -> dict[str, MethodResult]:
-    """Run each method on ``flight``; filters start from :func:`jaxnav.initial.initial_guess`.
+def build_model(name: str, cfg: RunConfig, n_cols: int) -> Model:
+    """The state model of ``name`` with the configuration's range-bias states appended."""
+    m = MODELS[name]
+    if cfg.bias == "none":
+        return m
+    return with_range_bias(m, n_cols, shared=cfg.bias == "shared", common_only=cfg.bias == "common")
+
+
+def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
+    """Filter parameters of a configuration, with the calibrated per-column range noise."""
+    p = default_params(sigma_r=cfg.sigma_r, noise=cfg.noise, gate=cfg.gate, init=cfg.init)
+    p = p._replace(sigma_r=jnp.asarray(cal.sigma_r), range_bias0=cfg.range_bias0,
+                   range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after)
+    import jax
+
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), p)
+
+
+def initial_state(model: Model, base_dim: int, params: FilterParams, cal: Calibration, cfg: RunConfig, dtype):
+    """x0, P0 of a (bias-augmented) model from the calibration; the shared bias starts at the
+    common range offset that the multilateration found."""
+    x0, P0 = model.init(params, jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype))
+    if cfg.bias in ("shared", "common"):
+        x0 = x0.at[base_dim].set(cal.bias0)
+    elif cfg.bias == "per_anchor":
+        x0 = x0.at[base_dim:].set(cal.bias0)
+    return x0, P0
+
+
+def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
+                progress=None) -> tuple[dict[str, MethodResult], RunInfo]:
+    """Run each method on ``flight`` with one configuration (default: the simulator's preset).
 
     ``progress`` is an optional callable ``progress(method_name)`` called before each method.
+    Returns ``(results by method, RunInfo)``.
     """
-    params = default_params() if params is None else params
+    cfg = preset("sim") if cfg is None else cfg
     unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown:
-        from jaxnav.errors import InputError
-
         raise InputError(f"unknown method(s) {unknown}; choose from {list(ALL_METHODS)}", field="--methods")
     dtype = flight.accel.dtype
-    guess = None
+    M = int(flight.anchors.shape[0])
+    cal = calibrate(flight, cfg)
+    params = build_params(cfg, cal, dtype)
+    latency, profile = 0.0, {}
+    if cfg.latency_grid:
+        if progress is not None:
+            progress("latency")
+        ref = build_model("two_level", cfg, M)
+        x0, P0 = initial_state(ref, MODELS["two_level"].dim, params, cal, cfg, dtype)
+        latency, profile = estimate_latency(ref, params, flight, x0, P0, cfg.latency_grid)
+        dt = float(np.median(np.diff(np.asarray(flight.t))))
+        flight = shift_ranges(flight, int(round(latency / dt)))
     denoised = None
     out = {}
     for name in methods:
@@ -79,28 +140,36 @@ def run_methods(flight: Flight, methods=METHODS, params: FilterParams | None = N
             progress(name)
         t0 = time.perf_counter()
         if name == "uwb_only":
-            fx = multilaterate(flight)
-            pos = np.asarray(fx.position)
-            out[name] = MethodResult(pos, np.asarray(fx.valid), None, time.perf_counter() - t0, -1)
+            fx = multilaterate(flight, common_bias=cfg.bias != "none" and M >= 5)
+            out[name] = MethodResult(np.asarray(fx.position), np.asarray(fx.valid), None,
+                                     time.perf_counter() - t0, -1)
             continue
-        model_name, use_denoised = _FILTER_METHODS[name]
-        model = MODELS[model_name]
-        if guess is None:
-            guess = initial_guess(flight)
+        model_name, use_denoised, smoothed = _FILTER_METHODS[name]
+        model = build_model(model_name, cfg, M)
         if use_denoised and denoised is None:
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised else flight
-        x0, P0 = model.init(params, jnp.asarray(guess.p0, dtype), jnp.asarray(guess.v0, dtype),
-                            jnp.asarray(guess.q0, dtype))
-        est = kf.run(model, params, fl, x0, P0)
-        pos = np.asarray(est.position)
-        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0,
-                                 kf.first_unhealthy(est))
-    return out
+        x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
+        if smoothed:
+            from jaxnav.smooth import run_and_smooth
+
+            est, sm = run_and_smooth(model, params, fl, x0, P0)
+            pos = np.asarray(sm.position)
+            bad = kf.first_unhealthy(est)
+            if bad < 0 and not np.all(np.isfinite(pos)):
+                bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
+        else:
+            est = kf.run(model, params, fl, x0, P0)
+            pos = np.asarray(est.position)
+            bad = kf.first_unhealthy(est)
+        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad)
+    return out, RunInfo(cfg, cal, latency, profile)
 
 
 def summarize(flight: Flight, results: dict[str, MethodResult]) -> dict:
     """Error statistics of each method against the flight's truth (where truth is valid)."""
+    if flight.truth_pos is None:
+        return {name: {"seconds": r.seconds, "healthy": r.first_bad < 0} for name, r in results.items()}
     truth = np.asarray(flight.truth_pos)
     tv = np.ones(truth.shape[0], bool) if flight.truth_valid is None else np.asarray(flight.truth_valid)
     rows = {}

@@ -28,17 +28,17 @@ def run(args) -> int:
     import jax.numpy as jnp
 
     from jaxnav.flight import with_dtype
-    from jaxnav.pipeline import METHODS, run_methods, summarize
+    from jaxnav.pipeline import PAPER_METHODS, run_methods, summarize
     from jaxnav.report import result_json, table, write_figures
     from jaxnav.sim import SimConfig, simulate
 
-    methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    methods = PAPER_METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = SimConfig(trajectory=args.trajectory, duration=args.duration)
     flight, _ = simulate(jax.random.PRNGKey(args.seed), cfg)
     if args.float32:
         flight = with_dtype(flight, jnp.float32)
     log = (lambda m: None) if args.json else (lambda m: print(f"  running {m} ...", file=sys.stderr))
-    results = run_methods(flight, methods, progress=log)
+    results, _ = run_methods(flight, methods, progress=log)
     summary = summarize(flight, results)
     name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
     if args.out:

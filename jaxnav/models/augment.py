@@ -11,11 +11,13 @@ import jax.numpy as jnp
 from jaxnav.models.base import FilterParams, Model
 
 
-def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str | None = None) -> Model:
+def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str | None = None,
+                    common_only: bool = False) -> Model:
     """``model`` with range-bias states appended to the state and to the error state.
 
     ``shared=False``: one bias per range column, ``r_j = h_j(x) + b_j``, initial 1-σ
-    ``params.range_bias0``.  ``shared=True``: a common bias (antenna delay, shared by all anchors)
+    ``params.range_bias0``.  ``common_only=True``: one bias shared by every column,
+    ``r_j = h_j(x) + b_0`` (the antenna delay alone; per-anchor offsets are then left to the noise).  ``shared=True``: a common bias (antenna delay, shared by all anchors)
     plus per-column deviations, ``r_j = h_j(x) + b_0 + b_j``, with initial 1-σ ``range_bias0`` for
     b_0 and ``range_bias_dev`` for the b_j — independent per-anchor biases are only weakly
     observable from a metre of motion, a common one is observable from any motion.
@@ -24,7 +26,7 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
     """
     n, ne, m = model.dim, model.n_err, model.noise_dim
     S = 1 if shared else 0
-    B = n_cols + S
+    B = 1 if common_only else n_cols + S
 
     def split(x):
         return x[:n], x[n:]
@@ -50,6 +52,8 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
 
     def sel(col, dtype):
         """Which bias states a range of column ``col`` sees: (B,) of 0/1."""
+        if common_only:
+            return jnp.ones(1, dtype)
         s = (jnp.arange(B) == col + S).astype(dtype)
         return s.at[0].set(1.0) if shared else s
 
@@ -73,7 +77,7 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
     def init(params: FilterParams, p0, v0, q0):
         x0, P0 = model.init(params, p0, v0, q0)
         s = jnp.broadcast_to(jnp.asarray(params.range_bias0, x0.dtype), (B,))
-        if shared:
+        if shared and not common_only:
             dev = jnp.broadcast_to(jnp.asarray(params.range_bias_dev, x0.dtype), (n_cols,))
             s = jnp.concatenate([s[:1], dev])
         x = jnp.concatenate([x0, jnp.zeros(B, x0.dtype)])
@@ -92,10 +96,15 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
             J0 = model.reset_jac(x[:n], dx[:ne])
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J0)
 
-    blocks = model.blocks + ((("range_bias_shared", ne, ne + 1), ("range_bias", ne + 1, ne + B)) if shared
-                             else (("range_bias", ne, ne + B),))
+    if common_only:
+        blocks = model.blocks + (("range_bias_common", ne, ne + 1),)
+    elif shared:
+        blocks = model.blocks + (("range_bias_shared", ne, ne + 1), ("range_bias", ne + 1, ne + B))
+    else:
+        blocks = model.blocks + (("range_bias", ne, ne + B),)
+    tag = "common_" if common_only else ("shared_" if shared else "")
     return model._replace(
-        name=name or f"{model.name}+{'shared_' if shared else ''}bias", dim=n + B, noise_dim=m + B, blocks=blocks,
+        name=name or f"{model.name}+{tag}bias", dim=n + B, noise_dim=m + B, blocks=blocks,
         noise_blocks=model.noise_blocks + (("w_rb", m, m + B),),
         transition=transition, transition_noise=transition_noise, jacobians=jacobians,
         process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,

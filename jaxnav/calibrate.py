@@ -1,0 +1,126 @@
+"""Start-up calibration from the data itself (never from truth).
+
+* initial position and common range offset from robust multilateration of the first second of
+  fixes; zero initial velocity when the IMU shows a static start, else the slope of the fixes;
+* roll and pitch by gravity alignment (:func:`jaxnav.initial.gravity_alignment`);
+* a range-noise 1-σ per range column from the robust (MAD) spread of the multilateration
+  residuals, de-biased for the degrees of freedom the fit absorbs;
+* the UWB latency by profile likelihood: the filter is run (vmapped) on copies of the flight with
+  the ranges moved earlier by each candidate delay, and the delay of least innovation NLL wins.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import filter as kf
+from jaxnav.config import RunConfig
+from jaxnav.errors import InputError
+from jaxnav.flight import Flight
+from jaxnav.initial import gravity_alignment
+from jaxnav.multilateration import Fixes, multilaterate
+
+
+class Calibration(NamedTuple):
+    """p0 (3,) [m], v0 (3,) [m/s], q0 (4,); sigma_r (M,) [m]; bias0 the common range offset [m];
+    static_start (bool); n_fixes used; fixes (the multilateration run)."""
+
+    p0: np.ndarray
+    v0: np.ndarray
+    q0: np.ndarray
+    sigma_r: np.ndarray
+    bias0: float
+    static_start: bool
+    n_fixes: int
+    fixes: Fixes
+
+
+def is_static(accel: np.ndarray, gyro: np.ndarray, acc_std: float = 0.15, gyr_std: float = 0.03) -> bool:
+    """Whether an IMU window is at rest: small spread of specific force [m/s²] and rate [rad/s]."""
+    return bool(np.all(np.std(accel, 0) < acc_std) and np.all(np.std(gyro, 0) < gyr_std))
+
+
+def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibration:
+    """Initial state, range noise and common offset of a flight (see module docstring)."""
+    M = int(flight.anchors.shape[0])
+    common = cfg.bias != "none" and M >= 5
+    fx = multilaterate(flight, common_bias=common)
+    t = np.asarray(flight.t)
+    valid = np.asarray(fx.valid)
+    if not valid.any():
+        raise InputError("no epoch with ranges to at least 4 anchors: cannot initialise the position",
+                         field="ranges")
+    t1 = t[valid][0]
+    sel = valid & (t <= t1 + window_s)
+    pos = np.asarray(fx.position)
+    n_align = max(2, int(np.searchsorted(t, t[0] + cfg.align_s)))
+    acc, gyr = np.asarray(flight.accel)[:n_align], np.asarray(flight.gyro)[:n_align]
+    static = is_static(acc, gyr)
+    p0 = np.median(pos[sel], axis=0)
+    if static or sel.sum() < 3:
+        v0 = np.zeros(3)
+    else:
+        tt = t[sel] - t[0]
+        A = np.column_stack([np.ones_like(tt), tt])
+        coef, *_ = np.linalg.lstsq(A, pos[sel], rcond=None)
+        p0, v0 = coef[0], coef[1]
+    q0 = gravity_alignment(acc)
+    bias = np.asarray(fx.common_bias)
+    bias0 = float(np.median(bias[valid & (t <= t1 + 10.0)])) if common else 0.0
+    sigma = np.full(M, cfg.sigma_r)
+    if cfg.calibrate_sigma_r:
+        r = np.asarray(flight.ranges)
+        mask = np.asarray(flight.range_mask)
+        anchors = np.asarray(flight.anchors)
+        dof = 3 + int(common)
+        inflate = np.sqrt(M / max(M - dof, 1))
+        for j in range(M):
+            s = mask[:, j] & valid
+            if s.sum() < 10:
+                continue
+            res = r[s, j] - np.linalg.norm(pos[s] - anchors[j], axis=1) - bias[s]
+            mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+            sigma[j] = max(mad * inflate, cfg.sigma_r_floor)
+    return Calibration(np.asarray(p0, float), np.asarray(v0, float), np.asarray(q0, float), sigma, bias0,
+                       static, int(sel.sum()), fx)
+
+
+def shift_ranges(flight: Flight, steps: int) -> Flight:
+    """Move every range ``steps`` IMU steps earlier (a UWB latency of ``steps·Δt``)."""
+    if steps == 0:
+        return flight
+    r = jnp.roll(flight.ranges, -steps, axis=0).at[-steps:].set(0.0)
+    m = jnp.roll(flight.range_mask, -steps, axis=0).at[-steps:].set(False)
+    return flight._replace(ranges=r, range_mask=m)
+
+
+def innovation_nll(est: kf.Estimates, mask, gate: float = 16.0) -> jax.Array:
+    """Robust innovation negative log-likelihood ``Σ ½(log 2πS + min(NIS, gate))`` over the
+    ranges present (capped so that outliers weigh the same under every hypothesis)."""
+    S = jnp.where(mask, est.innovation_var, 1.0)
+    return 0.5 * jnp.sum(jnp.where(mask, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, gate), 0.0))
+
+
+def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[float, dict]:
+    """Profile-likelihood UWB latency [s] over ``grid_s`` (rounded to whole IMU steps).
+
+    Returns ``(best delay [s], {delay: NLL})``; the filter runs are vmapped over the delays.
+    """
+    dt = float(np.median(np.diff(np.asarray(flight.t))))
+    steps = sorted({int(round(d / dt)) for d in grid_s})
+    if len(steps) <= 1:
+        d = steps[0] * dt if steps else 0.0
+        return d, {}
+    flights = [shift_ranges(flight, s) for s in steps]
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *flights)
+
+    def one(fl):
+        est = kf.run(model, params, fl, x0, P0)
+        return innovation_nll(est, fl.range_mask, 16.0) / jnp.maximum(jnp.sum(fl.range_mask), 1)
+
+    nll = np.asarray(jax.jit(jax.vmap(one))(stacked))
+    table = {round(s * dt, 4): float(v) for s, v in zip(steps, nll)}
+    return steps[int(np.argmin(nll))] * dt, table

@@ -1,0 +1,95 @@
+"""One default configuration per sensor kind (no parameter is tuned per flight).
+
+A :class:`RunConfig` fixes everything a run needs that the data cannot tell by itself: the IMU
+noise model, the range-noise floor, the innovation gate, the range-bias model and the start-up
+calibration switches.  Presets (``PRESETS``) are chosen from ``meta.json["sensor_kind"]`` (the
+converters write it) or ``--kind``:
+
+``sim``        the simulator's own model (Table 1 noise, τ_b = 100 s, σ_r = 0.1 m, no range bias)
+``crazyflie``  Crazyflie 2.x IMU (BMI088 logged at 33–50 Hz, propeller vibration) + LPS UWB TWR
+``px4``        a PX4 / Pixhawk IMU (MPU6000-class, the paper's sensor) + DWM1000-class UWB
+``generic``    conservative values for an unknown MEMS IMU and UWB system
+
+The IMU noise values for real sensors are effective in-flight densities (vibration dominates the
+white noise of a flying multirotor; a static Allan test under-states it several-fold), chosen once
+per sensor kind from the physics, not fitted to any flight's truth.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from jaxnav.models.base import InitStd
+from jaxnav.noise_model import ImuNoise, table1_mpu6000
+
+
+def _noise(swa, sba, swg, sbg, tau=100.0) -> ImuNoise:
+    f = lambda v: jnp.full(3, float(v))  # noqa: E731
+    return ImuNoise(f(swa), f(sba), f(tau), f(swg), f(sbg), f(tau))
+
+
+class RunConfig(NamedTuple):
+    """Settings of a run (see module docstring).
+
+    noise : IMU noise model.  sigma_r : range noise [m] when not calibrated from the data.
+    calibrate_sigma_r : per-column σ_r from robust multilateration residuals (with ``sigma_r_floor``).
+    bias : ``"none"``, ``"common"`` (one offset shared by all anchors), ``"per_anchor"`` or
+        ``"shared"`` (common offset + per-column deviations with prior ``range_bias_dev``).
+    range_bias0, range_bias_dev : prior 1-σ [m] of the (shared) bias and of the deviations.
+    gate : χ²(1) NIS gate (``inf``: none).  huber_k, recover_after : see FilterParams.
+    latency_grid : candidate UWB delays [s] searched by profile likelihood (empty: none).
+    init : initial 1-σ.  align_s : gravity-alignment window [s].
+    """
+
+    kind: str
+    noise: ImuNoise
+    sigma_r: float
+    calibrate_sigma_r: bool
+    sigma_r_floor: float
+    bias: str
+    range_bias0: float
+    range_bias_dev: float
+    gate: float
+    huber_k: float
+    recover_after: float
+    latency_grid: tuple
+    init: InitStd
+    align_s: float = 0.5
+
+
+def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
+    f = lambda *v: jnp.asarray(v, dtype=float)  # noqa: E731
+    return InitStd(f(pos, pos, pos), f(vel, vel, vel), f(att_rp, att_rp, att_yaw), f(ba, ba, ba), f(bg, bg, bg))
+
+
+PRESETS = {
+    "sim": RunConfig(
+        kind="sim", noise=table1_mpu6000(), sigma_r=0.1, calibrate_sigma_r=False, sigma_r_floor=0.02,
+        bias="none", range_bias0=0.3, range_bias_dev=0.1, gate=float("inf"), huber_k=float("inf"),
+        recover_after=float("inf"), latency_grid=(), init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01)),
+    "crazyflie": RunConfig(
+        kind="crazyflie", noise=_noise(0.05, 1e-3, 5e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
+        sigma_r_floor=0.03, bias="common", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1),
+        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01)),
+    "px4": RunConfig(
+        kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
+        sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1),
+        init=_init(0.3, 0.1, 0.03, 0.5, 0.1, 0.01)),
+    "generic": RunConfig(
+        kind="generic", noise=_noise(0.1, 1e-3, 0.01, 1e-4), sigma_r=0.2, calibrate_sigma_r=True,
+        sigma_r_floor=0.05, bias="shared", range_bias0=0.2, range_bias_dev=0.1, gate=16.0,
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.05, 0.1),
+        init=_init(0.5, 0.2, 0.05, 0.5, 0.2, 0.02)),
+}
+
+
+def preset(kind: str) -> RunConfig:
+    """The preset of a sensor kind (``InputError`` for an unknown kind)."""
+    if kind not in PRESETS:
+        from jaxnav.errors import InputError
+
+        raise InputError(f"unknown sensor kind {kind!r}; choose from {sorted(PRESETS)}", field="--kind")
+    return PRESETS[kind]
