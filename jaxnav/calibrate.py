@@ -47,12 +47,17 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     """Initial state, range noise and common offset of a flight (see module docstring)."""
     M = int(flight.anchors.shape[0])
     common = cfg.bias != "none" and M >= 5
-    fx = multilaterate(flight, common_bias=common)
     t = np.asarray(flight.t)
-    valid = np.asarray(fx.valid)
+    # Sparse ranging (e.g. ~1 Hz in all): widen the window that combines ranges into one fix,
+    # as far as 5 s, for the initial position only (the vehicle is assumed slow at the start).
+    for max_age in (0.15, 0.5, 2.0, 5.0):
+        fx = multilaterate(flight, common_bias=common, max_age=max_age)
+        valid = np.asarray(fx.valid)
+        if valid.any():
+            break
     if not valid.any():
-        raise InputError("no epoch with ranges to at least 4 anchors: cannot initialise the position",
-                         field="ranges")
+        raise InputError("no 5 s window holds ranges to 4 distinct anchors: cannot initialise the position; "
+                         "check that ranges.csv names at least 4 anchors", field="ranges")
     t1 = t[valid][0]
     sel = valid & (t <= t1 + window_s)
     pos = np.asarray(fx.position)

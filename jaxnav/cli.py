@@ -12,7 +12,7 @@ import sys
 
 from jaxnav.errors import JaxnavError
 
-COMMANDS = ("demo", "check_jacobians", "denoise", "allan", "convert")
+COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert")
 
 
 def build_parser() -> argparse.ArgumentParser:

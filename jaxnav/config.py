@@ -93,3 +93,17 @@ def preset(kind: str) -> RunConfig:
 
         raise InputError(f"unknown sensor kind {kind!r}; choose from {sorted(PRESETS)}", field="--kind")
     return PRESETS[kind]
+
+
+def kind_of(meta: dict | None) -> str:
+    """The sensor kind of a dataset: ``meta["sensor_kind"]`` if set, else guessed from its
+    ``source`` (Crazyflie → ``crazyflie``; MILUV, TIERS, PX4, Pixhawk → ``px4``), else ``generic``."""
+    meta = meta or {}
+    if meta.get("sensor_kind") in PRESETS:
+        return meta["sensor_kind"]
+    src = str(meta.get("source", "")).lower()
+    if "crazyflie" in src:
+        return "crazyflie"
+    if any(k in src for k in ("miluv", "tiers", "px4", "pixhawk", "mavros")):
+        return "px4"
+    return "generic"

@@ -50,3 +50,68 @@ def write_figures(out: Path, flight: Flight, results: dict, title: str = "") -> 
         valid = {k: r.valid & tv for k, r in results.items()}
         paths.append(plot_errors(t, errs, out / "fig9_errors.png", valid, title))
     return paths
+
+
+def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
+    """Constant time offset [s] between truth and each estimate that minimises the mean error,
+    searched over ±``window`` — reported only; the metrics use no alignment."""
+    t = np.asarray(flight.t)
+    truth = np.asarray(flight.truth_pos)
+    tv = np.ones(len(t), bool) if flight.truth_valid is None else np.asarray(flight.truth_valid)
+    dt = float(np.median(np.diff(t)))
+    shifts = np.arange(-int(window / dt), int(window / dt) + 1)
+    out = {}
+    for name, r in results.items():
+        best, best_e = 0.0, np.inf
+        for s in shifts:
+            a = slice(max(0, s), len(t) + min(0, s))
+            b = slice(max(0, -s), len(t) + min(0, -s))
+            v = (r.valid[b] & tv[a])
+            if v.sum() < 10:
+                continue
+            e = np.linalg.norm(r.position[b][v] - truth[a][v], axis=1).mean()
+            if e < best_e:
+                best, best_e = float(s * dt), float(e)
+        out[name] = best
+    return out
+
+
+def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict, figures) -> Path:
+    """``report.md``: the table of every method, what the run decided from the data, and the
+    figures; it states that the metrics use no alignment (no time shift, no transform)."""
+    path = Path(path)
+    cfg = info.config
+    lines = [f"# jaxnav run: {ds.name}", "",
+             f"Source: {(ds.meta or {}).get('source', 'unknown')}", "",
+             f"IMU steps: {flight.t.shape[0]}, range columns: {flight.anchors.shape[0]}, "
+             f"duration {float(flight.t[-1] - flight.t[0]):.1f} s", "",
+             "## Configuration (one per sensor kind, nothing tuned per flight)", "",
+             f"- sensor kind: `{cfg.kind}`; range-bias model: `{cfg.bias}`; χ² gate {cfg.gate:g}; "
+             f"re-acquisition after {cfg.recover_after:g} s",
+             f"- IMU white noise σ_w: accel {float(cfg.noise.sigma_w_acc[0]):g} m/s²/√Hz, gyro "
+             f"{float(cfg.noise.sigma_w_gyr[0]):g} rad/s/√Hz; τ_b {float(cfg.noise.tau_b_acc[0]):g} s", "",
+             "## Calibrated from the data itself (never from truth)", "",
+             f"- initial position {np.round(info.calibration.p0, 3).tolist()} m, static start: "
+             f"{info.calibration.static_start}",
+             f"- common range offset {info.calibration.bias0:+.3f} m; per-column σ_r "
+             f"{np.round(info.calibration.sigma_r, 3).tolist()} m",
+             f"- UWB latency {info.latency_s * 1e3:.0f} ms (profile innovation NLL: "
+             + ", ".join(f"{k * 1e3:.0f} ms → {v:.4f}" for k, v in info.latency_profile.items()) + ")", "",
+             "## Errors against truth [m]", "",
+             "Metrics use **no alignment**: no time offset and no rigid transform are applied. "
+             "The constant truth–estimate time offset that would minimise each method's error is "
+             "reported for information only.", "",
+             "| method | mean 3-D | RMSE | max | x | y | z | best time offset [s] |",
+             "|---|---|---|---|---|---|---|---|"]
+    offs = obj.get("truth_time_offset_s", {})
+    for name, s in summary.items():
+        if "mean_error_m" not in s:
+            continue
+        ax = s["mean_abs_axis_m"]
+        lines.append(f"| {name} | {s['mean_error_m']:.3f} | {s['rmse_m']:.3f} | {s['max_error_m']:.3f} | "
+                     f"{ax[0]:.3f} | {ax[1]:.3f} | {ax[2]:.3f} | {offs.get(name, float('nan')):+.2f} |")
+    lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    if ds.report:
+        lines += ["", "## What the reader repaired", ""] + [f"- {m}" for m in ds.report]
+    path.write_text("\n".join(lines) + "\n")
+    return path

@@ -1,0 +1,73 @@
+"""``jaxnav run DIR``: every method on a recorded flight (canonical layout), with the paper's
+Figures 7–9, a report and the same JSON object as ``jaxnav demo --json``."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def add_parser(sub):
+    p = sub.add_parser("run", help="run every method on a dataset directory (canonical layout)")
+    p.add_argument("dir", help="dataset directory (imu.csv, ranges.csv, anchors.csv[, truth.csv])")
+    p.add_argument("--methods", default=None, help="comma-separated methods (default: all)")
+    p.add_argument("--out", help="directory for figures, report.md and results.json")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json)")
+    p.add_argument("--float32", action="store_true", help="run the filters in float32")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxnav.config import kind_of, preset
+    from jaxnav.io.dataset import read_dataset, to_flight
+    from jaxnav.pipeline import METHODS, run_methods, summarize
+    from jaxnav.report import result_json, table, time_offset, write_figures, write_report
+
+    ds = read_dataset(args.dir)
+    flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None)
+    kind = args.kind or kind_of(ds.meta)
+    cfg = preset(kind)
+    methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    bar = None
+    if not args.json:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(methods) + (1 if cfg.latency_grid else 0), desc=ds.name, file=sys.stderr,
+                   unit="method")
+
+    def progress(name):
+        if bar is not None:
+            bar.set_postfix_str(name)
+            bar.update(0 if name == methods[0] and bar.n == 0 and not cfg.latency_grid else 1)
+
+    results, info = run_methods(flight, methods, cfg, progress=progress)
+    if bar is not None:
+        bar.update(bar.total - bar.n)
+        bar.close()
+    summary = summarize(flight, results)
+    obj = result_json(ds.name, flight, summary)
+    obj["kind"] = kind
+    obj["latency_s"] = info.latency_s
+    obj["range_offset_m"] = info.calibration.bias0
+    if flight.truth_pos is not None:
+        obj["truth_time_offset_s"] = time_offset(flight, results)
+    if args.out:
+        out = Path(args.out)
+        figs = write_figures(out, flight, results, title=ds.name)
+        write_report(out / "report.md", ds, flight, summary, info, obj, figs)
+        (out / "results.json").write_text(json.dumps(obj, indent=1))
+    if args.json:
+        print(json.dumps(obj))
+    else:
+        print(f"dataset {ds.name}: {flight.t.shape[0]} IMU steps, {flight.anchors.shape[0]} range columns, "
+              f"kind {kind}, UWB latency {info.latency_s * 1e3:.0f} ms, common range offset {info.calibration.bias0:+.3f} m")
+        print(table(summary))
+        if args.out:
+            print(f"wrote {Path(args.out) / 'report.md'}")
+    return 0
