@@ -1,0 +1,109 @@
+"""End to end: ``jaxnav demo`` on the simulated flight and ``jaxnav run`` on the real flights."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxnav.cli import main
+
+AER = ["circle_xy", "circle_xy_fast", "circle_xy_log30hz", "sine_xyz", "sine_xyz_fast_log30hz", "sine_xyz_log30hz"]
+
+
+def test_demo_json_is_one_object_and_two_level_beats_the_baselines(capsys, tmp_path):
+    assert main(["demo", "--json", "--duration", "60", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    obj = json.loads(out)  # exactly one JSON object on stdout
+    assert out.strip().count("\n") == 0
+    assert obj["n_imu"] == 6000 and obj["dataset"].startswith("sim:circle")
+    m = obj["methods"]
+    assert set(m) == {"uwb_only", "basic", "denoised", "two_level", "two_level_paper"}
+    for s in m.values():
+        assert {"mean_error_m", "rmse_m", "max_error_m"} <= set(s) and s["healthy"]
+    # Figure 9's ordering on the simulated flight (IMU with turn-on biases, σ_r = 0.1 m)
+    assert m["two_level"]["mean_error_m"] < 0.5 * m["basic"]["mean_error_m"]
+    assert m["two_level"]["mean_error_m"] < 0.5 * m["uwb_only"]["mean_error_m"]
+    assert m["two_level"]["mean_error_m"] < 0.1
+    for f in ("fig7_trajectories.png", "fig8_zoom.png", "fig9_errors.png"):
+        assert (tmp_path / f).stat().st_size > 10_000
+
+
+def test_demo_table_mentions_every_method(capsys):
+    assert main(["demo", "--duration", "20", "--methods", "uwb_only,two_level"]) == 0
+    out = capsys.readouterr().out
+    assert "uwb_only" in out and "two_level" in out and "mean" in out
+
+
+def test_demo_rejects_bad_duration(capsys):
+    assert main(["demo", "--duration", "0.5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--duration" in err and "Traceback" not in err
+
+
+@pytest.fixture(scope="module")
+def aer_dirs(tmp_path_factory, shared_data):
+    from jaxnav.io.convert_aer1513 import convert_aer1513
+
+    root = tmp_path_factory.mktemp("aer")
+    out = {}
+    for name in AER:
+        out[name] = root / name
+        convert_aer1513(shared_data / "aer1513_crazyflie_twr" / "data" / f"{name}.mat", out[name])
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", AER)
+def test_crazyflie_flight_meets_the_accuracy_target(name, aer_dirs):
+    """Issue target: best method ≤ 0.20 m mean 3-D error and two_level better than uwb_only, with
+    the one ``crazyflie`` configuration (nothing tuned per flight, nothing taken from truth)."""
+    from jaxnav.config import preset
+    from jaxnav.io.dataset import read_dataset, to_flight
+    from jaxnav.pipeline import run_methods, summarize
+
+    flight = to_flight(read_dataset(aer_dirs[name]))
+    res, info = run_methods(flight, ("uwb_only", "two_level", "eskf"), preset("crazyflie"))
+    s = summarize(flight, res)
+    assert all(v["healthy"] for v in s.values())
+    best = min(v["mean_error_m"] for k, v in s.items() if k != "uwb_only")
+    assert best <= 0.20, s
+    assert s["two_level"]["mean_error_m"] < s["uwb_only"]["mean_error_m"], s
+    assert -0.45 < info.calibration.bias0 < 0.0  # the antenna-delay offset the provenance reports
+
+
+def test_run_cli_on_a_real_flight(aer_dirs, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", str(aer_dirs["sine_xyz"]), "--methods", "uwb_only,two_level,eskf_smoothed",
+                 "--json", "--out", str(out)]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["kind"] == "crazyflie" and set(obj["methods"]) == {"uwb_only", "two_level", "eskf_smoothed"}
+    assert obj["methods"]["eskf_smoothed"]["mean_error_m"] < obj["methods"]["uwb_only"]["mean_error_m"]
+    text = (out / "report.md").read_text()
+    assert "no alignment" in text and "eskf_smoothed" in text
+    assert json.loads((out / "results.json").read_text())["n_imu"] == obj["n_imu"]
+    for f in ("fig7_trajectories.png", "fig9_errors.png"):
+        assert (out / f).is_file()
+
+
+def test_run_cli_reports_a_missing_dataset(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "nope")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "imu.csv" in err
+
+
+@pytest.mark.slow
+def test_miluv_runs_end_to_end_without_nan(shared_data, tmp_path):
+    """MILUV's sparse ranging (≈ 0.8 Hz per robot) is hard; the run must still finish finite and
+    report every method (accuracy is documented in docs/real_data.md, not asserted here)."""
+    from jaxnav.config import kind_of, preset
+    from jaxnav.io.convert_miluv import convert_miluv
+    from jaxnav.io.dataset import to_flight
+    from jaxnav.pipeline import run_methods, summarize
+
+    src = shared_data / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
+    ds = convert_miluv(src, tmp_path / "m1", robot="ifo001")
+    flight = to_flight(ds)
+    res, _ = run_methods(flight, ("uwb_only", "eskf"), preset(kind_of(ds.meta)))
+    s = summarize(flight, res)
+    assert s["eskf"]["healthy"] and np.isfinite(s["eskf"]["mean_error_m"])
+    assert np.all(np.isfinite(res["eskf"].position))
