@@ -6,6 +6,12 @@ import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# Share compiled XLA programs between the xdist workers, the notebook kernel and later runs: the
+# suite compiles the same scans many times over, and compilation dominates its run time.
+_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "jaxnav-xla-cache"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 import matplotlib  # noqa: E402
 

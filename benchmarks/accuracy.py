@@ -1,0 +1,84 @@
+"""Accuracy of every method on every real flight in ../shared/data (or $JAXNAV_DATA).
+
+Usage: ``python benchmarks/accuracy.py [--json] [--out FILE.json] [--methods m1,m2] [--flights substr]``
+
+Converts each recording to the canonical layout in a temporary directory, runs every method with
+the one preset of its sensor kind (nothing tuned per flight, nothing taken from truth), and prints a
+markdown table of mean 3-D error [m] (and, with ``--json``, one JSON object with everything).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from jaxnav.config import kind_of, preset  # noqa: E402
+from jaxnav.io.convert_aer1513 import convert_aer1513  # noqa: E402
+from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
+from jaxnav.io.dataset import to_flight  # noqa: E402
+from jaxnav.pipeline import METHODS, run_methods, summarize  # noqa: E402
+
+
+def data_root() -> Path:
+    env = os.environ.get("JAXNAV_DATA")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def flights(root: Path, tmp: Path):
+    for mat in sorted((root / "aer1513_crazyflie_twr" / "data").glob("*.mat")):
+        yield f"aer1513/{mat.stem}", lambda mat=mat: convert_aer1513(mat, tmp / mat.stem)
+    exp = root / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
+    for robot in ("ifo001", "ifo002", "ifo003"):
+        yield f"miluv/{robot}", lambda robot=robot: convert_miluv(exp, tmp / robot, robot=robot)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--out", help="also write the JSON object to this file")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--flights", default="", help="only flights whose name contains this")
+    args = ap.parse_args(argv)
+    methods = tuple(m for m in args.methods.split(",") if m)
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, load in flights(data_root(), Path(tmp)):
+            if args.flights not in name:
+                continue
+            t0 = time.perf_counter()
+            ds = load()
+            fl = to_flight(ds)
+            kind = kind_of(ds.meta)
+            res, info = run_methods(fl, methods, preset(kind))
+            s = summarize(fl, res)
+            rows[name] = {"kind": kind, "latency_s": info.latency_s, "range_offset_m": info.calibration.bias0,
+                          "seconds": time.perf_counter() - t0, "methods": s}
+            print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    obj = {"flights": rows, "machine": {"python": platform.python_version(), "jax": jax.__version__,
+                                        "platform": platform.platform(), "cpus": os.cpu_count(),
+                                        "device": str(jax.devices()[0])}}
+    if args.out:
+        Path(args.out).write_text(json.dumps(obj, indent=1))
+    if args.json:
+        print(json.dumps(obj))
+    else:
+        head = "| flight | " + " | ".join(methods) + " |"
+        print(head)
+        print("|" + "---|" * (len(methods) + 1))
+        for name, r in rows.items():
+            vals = [r["methods"][m].get("mean_error_m", float("nan")) for m in methods]
+            print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
