@@ -22,7 +22,7 @@ from jaxnav.models.base import InitStd, default_params
 from jaxnav.sim import SimConfig, default_sim_params, simulate
 from jaxnav.smooth import rts_smooth, run_and_smooth
 
-from test_filter_engine import _linear_model
+from test_filter_engine import _linear_model, linear_problem
 
 RUNS = 100
 CFG = SimConfig(duration=30.0)
@@ -176,25 +176,8 @@ def _numpy_rts(A, B, Qw, x0, P0, Hs, zs, masks, r):
 
 @pytest.mark.parametrize("solver", ["solve", "cholesky", "pinv"])
 def test_smoother_on_linear_model_equals_numpy_rts(solver):
-    rng = np.random.default_rng(11)
-    n, T, Mc, dt = 6, 200, 4, 0.1
-    A = np.eye(n)
-    A[:3, 3:] = dt * np.eye(3)
-    B = np.vstack([0.5 * dt**2 * np.eye(3), dt * np.eye(3)])
-    Hs = rng.normal(size=(Mc, 3))
-    r = np.array([0.1, 0.2, 0.15, 0.3])
-    x_true = np.zeros(n)
-    zs, masks = [], []
-    for _ in range(T):
-        masks.append(rng.random(Mc) < 0.4)
-        zs.append(Hs @ x_true[:3] + r * rng.normal(size=Mc))
-        x_true = A @ x_true + B @ (0.3 * rng.normal(size=3))
-    zs, masks = np.array(zs), np.array(masks)
-    params = default_params()._replace(sigma_r=jnp.asarray(r))
-    params = params._replace(noise=params.noise._replace(sigma_w_acc=jnp.full(3, 0.3)))
-    flight = Flight(t=jnp.arange(T) * dt, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
-                    ranges=jnp.asarray(zs * masks), range_mask=jnp.asarray(masks), anchors=jnp.asarray(Hs))
-    x0, P0 = rng.normal(size=n), np.diag(rng.uniform(0.5, 2.0, n))
+    n, dt = 6, 0.1
+    A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(seed=11, n=n, T=200, dt=dt)
     model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
     est, sm = run_and_smooth(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), solver=solver,
                              full_cov=True)

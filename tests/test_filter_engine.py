@@ -56,15 +56,15 @@ def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r):
     return np.array(out_x), np.array(out_P)
 
 
-def test_linear_special_case_matches_plain_kalman_filter():
-    rng = np.random.default_rng(3)
-    n, T, M = 6, 300, 4
-    dt = 0.1
+def linear_problem(seed=3, n=6, T=300, M=4, dt=0.1):
+    """A random constant-velocity problem with linear 'range' measurements aᵀ p, some masked:
+    returns (A, B, Hs, r, zs, masks, params, flight, x0, P0) for the engine and a NumPy reference."""
+    rng = np.random.default_rng(seed)
     A = np.eye(n)
     A[:3, 3:] = dt * np.eye(3)
     B = np.vstack([0.5 * dt**2 * np.eye(3), dt * np.eye(3)])
     Hs = rng.normal(size=(M, 3))
-    r = np.array([0.1, 0.2, 0.15, 0.3])
+    r = np.array([0.1, 0.2, 0.15, 0.3])[:M]
     x_true = np.zeros(n)
     zs, masks = [], []
     for _ in range(T):
@@ -78,6 +78,12 @@ def test_linear_special_case_matches_plain_kalman_filter():
                     ranges=jnp.asarray(zs * masks), range_mask=jnp.asarray(masks), anchors=jnp.asarray(Hs))
     x0 = rng.normal(size=n)
     P0 = np.diag(rng.uniform(0.5, 2.0, n))
+    return A, B, Hs, r, zs, masks, params, flight, x0, P0
+
+
+def test_linear_special_case_matches_plain_kalman_filter():
+    n = 6
+    A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(n=n)
     model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
     est = kf.run(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), full_cov=True)
     xr, Pr = _numpy_kf(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r)
