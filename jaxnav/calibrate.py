@@ -51,6 +51,8 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     # Sparse ranging (e.g. ~1 Hz in all): widen the window that combines ranges into one fix,
     # as far as 5 s, for the initial position only (the vehicle is assumed slow at the start).
     for max_age in (0.15, 0.5, 2.0, 5.0):
+        # a common offset is only separable from the position with many simultaneous ranges
+        common = common and max_age <= 0.15
         fx = multilaterate(flight, common_bias=common, max_age=max_age)
         valid = np.asarray(fx.valid)
         if valid.any():
@@ -75,6 +77,9 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     q0 = gravity_alignment(acc)
     bias = np.asarray(fx.common_bias)
     bias0 = float(np.median(bias[valid & (t <= t1 + 10.0)])) if common else 0.0
+    # an offset far outside the prior is a failed fit, not an antenna delay: start from zero
+    if abs(bias0) > 5.0 * cfg.range_bias0:
+        bias0 = 0.0
     sigma = np.full(M, cfg.sigma_r)
     if cfg.calibrate_sigma_r:
         r = np.asarray(flight.ranges)
