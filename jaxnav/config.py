@@ -40,6 +40,8 @@ class RunConfig(NamedTuple):
     gate : χ²(1) NIS gate (``inf``: none).  huber_k, recover_after : see FilterParams.
     latency_grid : candidate UWB delays [s] searched by profile likelihood (empty: none).
     init : initial 1-σ.  align_s : gravity-alignment window [s].
+    use_height : use the height sensor when the flight has one (``height.csv``).
+    sigma_h : its noise 1-σ [m] (the χ² gate also rejects floor/obstacle jumps).
     """
 
     kind: str
@@ -56,6 +58,8 @@ class RunConfig(NamedTuple):
     latency_grid: tuple
     init: InitStd
     align_s: float = 0.5
+    use_height: bool = True
+    sigma_h: float = 0.05
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
@@ -72,7 +76,7 @@ PRESETS = {
         kind="crazyflie", noise=_noise(0.05, 1e-3, 5e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.03, bias="common", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1),
-        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01)),
+        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03),
     "px4": RunConfig(
         kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,

@@ -40,6 +40,7 @@ class Estimates(NamedTuple):
     innovation, innovation_var, nis : (T, M) range innovation [m], its variance S [m²] and
         ``y²/S``; zero where no range.  accepted : (T, M) bool, range used.
     healthy : (T,) bool, state and covariance finite at that step.
+    height_nis, height_accepted : (T,) NIS and use of the height reading (zero / False without one).
     P : (T, n, n) full covariance, only with ``full_cov=True``; else None.
     x_pred, P_pred : priors at ``t_{k+1}`` (for smoothing), only with ``store_predictions=True``.
     F : (T, n, n) transition Jacobians of each step, only with ``store_predictions=True``.
@@ -53,6 +54,8 @@ class Estimates(NamedTuple):
     nis: Array
     accepted: Array
     healthy: Array
+    height_nis: Optional[Array] = None
+    height_accepted: Optional[Array] = None
     P: Optional[Array] = None
     x_pred: Optional[Array] = None
     P_pred: Optional[Array] = None
@@ -84,6 +87,34 @@ def _recover(params: FilterParams, P, since, present, accepted, dt):
     return P, since
 
 
+def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R):
+    """One scalar EKF update (Joseph form, χ² gate, optional Huber reweighting, error-state reset).
+
+    z, h : measured and predicted value; H : (n_err,) Jacobian; R : noise variance; present : bool.
+    Returns ``(x, P, y, S, nis, accepted)`` with y, S, NIS zero where nothing is present.
+    """
+    n = model.n_err
+    PHt = P @ H
+    S = H @ PHt + R
+    y = z - h
+    nis = y * y / S
+    ok = present & (nis <= params.gate)
+    K = PHt / S
+    huber = jnp.isfinite(params.huber_k)
+    Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
+    K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
+    R = jnp.where(huber, Rh, R)
+    K = jnp.where(ok, K, 0.0)
+    dx = K * y
+    A = jnp.eye(n, dtype=x.dtype) - jnp.outer(K, H)
+    P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
+    if model.reset_jac is not None:  # error-state models: reset after injecting dx
+        J = model.reset_jac(x, dx)
+        P = _sym(J @ P @ J.T)
+    x = model.plus(x, dx)
+    return (x, P, jnp.where(present, y, 0.0), jnp.where(present, S, 0.0), jnp.where(present, nis, 0.0), ok)
+
+
 def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
     """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
 
@@ -97,8 +128,6 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
     data (no hard accept/reject) and its gradient is finite everywhere.  With ``k = inf`` R is
     untouched (bit-identical to the plain update).
     """
-    n = model.n_err
-    eye = jnp.eye(n, dtype=x.dtype)
     sigma_r = jnp.broadcast_to(params.sigma_r, mask.shape).astype(x.dtype)
 
     def one(carry, inp):
@@ -106,27 +135,8 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
         zj, mj, aj, lj, sj, j = inp
         h = model.measure(x, aj, lj, j)
         H = model.measure_jac(x, aj, lj, j)
-        PHt = P @ H
-        R = sj * sj
-        S = H @ PHt + R
-        y = zj - h
-        nis = y * y / S
-        ok = mj & (nis <= params.gate)
-        K = PHt / S
-        huber = jnp.isfinite(params.huber_k)
-        Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
-        K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
-        R = jnp.where(huber, Rh, R)
-        K = jnp.where(ok, K, 0.0)
-        dx = K * y
-        A = eye - jnp.outer(K, H)
-        P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
-        if model.reset_jac is not None:  # error-state models: reset after injecting dx
-            J = model.reset_jac(x, dx)
-            P = _sym(J @ P @ J.T)
-        x = model.plus(x, dx)
-        y = jnp.where(mj, y, 0.0)
-        return (x, P), (y, jnp.where(mj, S, 0.0), jnp.where(mj, nis, 0.0), ok)
+        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj)
+        return (x, P), (y, S, nis, ok)
 
     cols = jnp.arange(mask.shape[0])
     (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
@@ -171,19 +181,31 @@ def run(
     lever = jnp.zeros(3, x0.dtype) if flight.lever_arm is None else flight.lever_arm.astype(x0.dtype)
     lever = jnp.broadcast_to(lever, anchors.shape)
 
+    use_height = flight.height is not None and model.measure_height is not None
+    T = flight.t.shape[0]
+    hz = flight.height.astype(x0.dtype) if use_height else jnp.zeros(T, x0.dtype)
+    hm = flight.height_mask if use_height else jnp.zeros(T, bool)
+
     def step(carry, inp):
         x, P, since = carry
-        uk, dtk, zk, mk = inp
+        uk, dtk, zk, mk, hk, hmk = inp
         x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
+        h_ok = jnp.zeros((), bool)
+        h_nis = jnp.zeros((), x.dtype)
+        if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
+            sh = jnp.asarray(params.sigma_h, x.dtype)
+            x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
+                                                    model.measure_height_jac(x), sh * sh)
         xi, Pi = model.inject(x, P)
-        any_ok = jnp.any(ok)
+        any_ok = jnp.any(ok) | h_ok
         x = jnp.where(any_ok, xi, x)
         P = jnp.where(any_ok, Pi, P)
-        P, since = _recover(params, P, since, jnp.any(mk), any_ok, dtk)
+        P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
         healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
         xp, Pp, F = predict(model, params, x, P, uk, dtk)
         out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
-                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy)
+                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
+                   height_accepted=h_ok)
         if full_cov is True:
             out["P"] = P
         elif full_cov:
@@ -194,7 +216,7 @@ def run(
         return (xp, Pp, since), out
 
     since0 = jnp.zeros((), x0.dtype)
-    _, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask))
+    _, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask, hz, hm))
     return Estimates(**out)
 
 

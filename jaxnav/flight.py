@@ -14,6 +14,8 @@ Conventions
   False are ignored (they hold 0, never NaN, so that gradients stay finite).
 * ``truth_pos``: optional truth position on the IMU grid [m], shape ``(T, 3)``; ``truth_valid``
   ``(T,)`` says where truth exists (outside the truth span, or where no truth was recorded, False).
+* ``height``, ``height_mask``: optional height above the floor [m] from a downward range sensor
+  (ToF / lidar along the body −z axis) on the IMU grid, shape ``(T,)``, and where it exists.
 * ``lever_arm``: tag position in the body frame [m], shape ``(3,)``, or ``(M, 3)`` when each range
   column has its own tag (a robot with several tags: one column per tag–anchor pair, so
   ``anchors`` then repeats an anchor once per tag).  Zero when unknown.
@@ -39,6 +41,8 @@ class Flight(NamedTuple):
     truth_pos: Optional[Array] = None  # (T, 3) m
     truth_valid: Optional[Array] = None  # (T,) bool
     lever_arm: Optional[Array] = None  # (3,) or (M, 3) m, body frame
+    height: Optional[Array] = None  # (T,) m above the floor
+    height_mask: Optional[Array] = None  # (T,) bool
 
     @property
     def n_steps(self) -> int:

@@ -73,6 +73,12 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
     G_ad = noise_jacobian_autodiff(model, x, u, dt, params)
     H = model.measure_jac(x, anchor, lever)[None, :]
     H_ad = jax.grad(lambda d: model.measure(model.plus(x, d), anchor, lever))(d0)[None, :]
+    if model.measure_height is None:
+        Hh = Hh_ad = jnp.zeros((1, model.n_err), x.dtype)
+    else:
+        xh = x.at[2].set(jnp.abs(x[2]) + 0.5)  # above the floor
+        Hh = model.measure_height_jac(xh)[None, :]
+        Hh_ad = jax.grad(lambda d: model.measure_height(model.plus(xh, d)))(d0)[None, :]
     T = model.inject_jac(x)
     Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
     ix = model.inject(x, Z)[0]
@@ -84,7 +90,7 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
         x1 = model.plus(x, dx)
         Rj = model.reset_jac(x, dx)
         Rj_ad = jax.jacfwd(lambda d: model.minus(model.plus(x, dx + d), x1))(d0)
-    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad
+    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad
 
 
 def sample_points(key, model: Model, n_states: int):
@@ -121,10 +127,11 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
     rows = model.blocks
     batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad = batched(model, params, xs, us, dt, anchor, lever)
+        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad = batched(model, params, xs, us, dt, anchor, lever)
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
         _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))
+        _merge(res["H"], _blockwise((("height", 0, 1),), rows, Hh, Hh_ad))
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
         if model.reset_jac is not None:
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))

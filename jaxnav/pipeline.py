@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import filter as kf
+from jaxnav import health as _health
 from jaxnav.calibrate import Calibration, calibrate, estimate_latency, shift_ranges
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
@@ -53,13 +54,15 @@ ALL_METHODS = ("uwb_only",) + tuple(_FILTER_METHODS)
 
 class MethodResult(NamedTuple):
     """position (T, 3) [m]; valid (T,) where an estimate exists; estimates (filters only);
-    seconds of wall time (compilation included); first_bad step (−1 if healthy)."""
+    seconds of wall time (compilation included); first_bad step (−1 if healthy); health: the
+    :mod:`jaxnav.health` report dict (first bad step, time, problem, repairs)."""
 
     position: np.ndarray
     valid: np.ndarray
     estimates: Optional[kf.Estimates]
     seconds: float
     first_bad: int
+    health: Optional[dict] = None
 
 
 class RunInfo(NamedTuple):
@@ -92,7 +95,8 @@ def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
     """Filter parameters of a configuration, with the calibrated per-column range noise."""
     p = default_params(sigma_r=cfg.sigma_r, noise=cfg.noise, gate=cfg.gate, init=cfg.init)
     p = p._replace(sigma_r=jnp.asarray(cal.sigma_r), range_bias0=cfg.range_bias0,
-                   range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after)
+                   range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after,
+                   sigma_h=cfg.sigma_h)
     import jax
 
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), p)
@@ -110,18 +114,25 @@ def initial_state(model: Model, base_dim: int, params: FilterParams, cal: Calibr
 
 
 def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
-                progress=None) -> tuple[dict[str, MethodResult], RunInfo]:
+                progress=None, health: str = "report") -> tuple[dict[str, MethodResult], RunInfo]:
     """Run each method on ``flight`` with one configuration (default: the simulator's preset).
 
     ``progress`` is an optional callable ``progress(method_name)`` called before each method.
+    ``health`` is the policy for a run that goes bad (non-finite, or a covariance that is not
+    positive semi-definite): ``"report"`` (default; ``MethodResult.health`` says where),
+    ``"raise"`` (:class:`~jaxnav.errors.FilterHealthError`) or ``"repair"`` (covariance reset at the
+    bad step); see :mod:`jaxnav.health`.
     Returns ``(results by method, RunInfo)``.
     """
+    _health.check_policy(health)
     cfg = preset("sim") if cfg is None else cfg
     unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown:
         raise InputError(f"unknown method(s) {unknown}; choose from {list(ALL_METHODS)}", field="--methods")
     dtype = flight.accel.dtype
     M = int(flight.anchors.shape[0])
+    if not cfg.use_height:
+        flight = flight._replace(height=None, height_mask=None)
     cal = calibrate(flight, cfg)
     params = build_params(cfg, cal, dtype)
     latency, profile = 0.0, {}
@@ -141,8 +152,9 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         t0 = time.perf_counter()
         if name == "uwb_only":
             fx = multilaterate(flight, common_bias=cfg.bias != "none" and M >= 5)
-            out[name] = MethodResult(np.asarray(fx.position), np.asarray(fx.valid), None,
-                                     time.perf_counter() - t0, -1)
+            valid, hrep = _health.check_positions(fx.position, fx.valid, flight.t, policy=health, name=name)
+            out[name] = MethodResult(np.asarray(fx.position), valid, None,
+                                     time.perf_counter() - t0, -1, hrep)
             continue
         model_name, use_denoised, smoothed = _FILTER_METHODS[name]
         model = build_model(model_name, cfg, M)
@@ -150,19 +162,9 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
-        if smoothed:
-            from jaxnav.smooth import run_and_smooth
-
-            est, sm = run_and_smooth(model, params, fl, x0, P0)
-            pos = np.asarray(sm.position)
-            bad = kf.first_unhealthy(est)
-            if bad < 0 and not np.all(np.isfinite(pos)):
-                bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
-        else:
-            est = kf.run(model, params, fl, x0, P0)
-            pos = np.asarray(est.position)
-            bad = kf.first_unhealthy(est)
-        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad)
+        est, pos, bad, hrep = _health.run_filter(model, params, fl, x0, P0, policy=health, name=name,
+                                                 smoothed=smoothed)
+        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep)
     return out, RunInfo(cfg, cal, latency, profile)
 
 

@@ -64,6 +64,14 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         H0 = model.measure_jac(x[:n], anchor, lever, col)
         return jnp.concatenate([H0, sel(col, x.dtype)])
 
+    mh = mhj = None
+    if model.measure_height is not None:
+        def mh(x):
+            return model.measure_height(x[:n])
+
+        def mhj(x):
+            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
+
     def inject(x, P):
         xb, P0 = model.inject(x[:n], P[:ne, :ne])
         J = model.inject_jac(x[:n])
@@ -111,4 +119,5 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
         attitude=lambda x: model.attitude(x[:n]),
         err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
+        measure_height=mh, measure_height_jac=mhj,
     )

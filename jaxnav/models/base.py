@@ -55,6 +55,7 @@ class FilterParams(NamedTuple):
         step are all rejected, the position–velocity covariance is inflated (re-acquisition);
         ``inf`` (default) disables.
     recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
+    sigma_h : height-sensor noise 1-σ [m] (used only when the flight carries heights).
     """
 
     noise: ImuNoise
@@ -68,6 +69,7 @@ class FilterParams(NamedTuple):
     huber_k: Array = float("inf")
     recover_after: Array = float("inf")
     recover_inflate: Array = 100.0
+    sigma_h: Array = 0.05
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
@@ -96,6 +98,9 @@ class Model(NamedTuple):
     inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
     init(params, p0, v0, q0) -> (x0, P0)
     position(x) -> (3,), attitude(x) -> (4,)
+
+    measure_height(x) -> height [m] and measure_height_jac(x) -> (n_err,): the optional height
+    sensor (see :func:`height_and_jac`); None for models without it.
 
     Error-state models (covariance on a tangent space of dimension ``err_dim`` < ``dim``) also give
     ``boxplus(x, dx) -> x`` (the retraction used by the update, ``x ⊞ K y``), ``boxminus(x1, x0) -> dx``
@@ -126,6 +131,8 @@ class Model(NamedTuple):
     boxplus: Callable = None
     boxminus: Callable = None
     reset_jac: Callable = None
+    measure_height: Callable = None
+    measure_height_jac: Callable = None
 
     @property
     def n_err(self) -> int:
@@ -158,3 +165,18 @@ def quat_cov_from_att(q: Array, att_std: Array) -> Array:
     """4×4 covariance of q for attitude 1-σ ``att_std`` [rad] about the body axes (right-perturbed)."""
     X = rot.xi_matrix(q)  # ∂(q ⊗ q{θ})/∂θ at θ = 0 is ½ L(q)[:, 1:] = Q(q) (eq 29)
     return X @ jnp.diag(att_std**2) @ X.T
+
+
+def height_and_jac(p: Array, q: Array):
+    """Height-sensor model: a range sensor along the body −z axis over a flat floor at z = 0 reads
+    ``d = p_z / C₃₃(q)`` (tilt correction; C₃₃ = q0² − q1² − q2² + q3², eq 26).
+
+    Returns ``(d, dd_dp (3,), dd_dq (4,))``; guarded where the body is tilted beyond ~84°.
+    """
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    c33 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    c = jnp.where(c33 > 0.1, c33, 0.1)
+    d = p[2] / c
+    dc = jnp.stack([2 * q0, -2 * q1, -2 * q2, 2 * q3]) * (c33 > 0.1)
+    dd_dp = jnp.zeros(3, p.dtype).at[2].set(1.0 / c)
+    return d, dd_dp, -p[2] / (c * c) * dc

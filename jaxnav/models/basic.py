@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import FilterParams, Model, quat_cov_from_att, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
 BLOCKS = (("p", 0, 3), ("v", 3, 6), ("q", 6, 10))
@@ -62,6 +62,15 @@ def measure_jac(x, anchor, lever, col=0):
     return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
 
 
+def measure_height(x):
+    return height_and_jac(x[P], x[Q])[0]
+
+
+def measure_height_jac(x):
+    _, dp, dq = height_and_jac(x[P], x[Q])
+    return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
+
+
 def inject(x, Pm):
     """Re-normalise q after an update; P is mapped through the normalisation Jacobian."""
     J = inject_jac(x)
@@ -98,4 +107,6 @@ MODEL = Model(
     init=init,
     position=lambda x: x[P],
     attitude=lambda x: x[Q],
+    measure_height=measure_height,
+    measure_height_jac=measure_height_jac,
 )

@@ -58,7 +58,7 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_step
-from jaxnav.models.base import FilterParams, Model, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, range_and_jac
 from jaxnav.noise_model import gm_phi
 
 # nominal-state slices (16,)
@@ -167,6 +167,17 @@ def measure_jac(x: Array, anchor: Array, lever: Array, col=0) -> Array:
     return jnp.zeros(NE, x.dtype).at[EP].set(u_los).at[ET].set(dth)
 
 
+def measure_height(x: Array) -> Array:
+    """Height-sensor reading [m] (:func:`~jaxnav.models.base.height_and_jac`)."""
+    return height_and_jac(x[P], x[Q])[0]
+
+
+def measure_height_jac(x: Array) -> Array:
+    """(15,): ∂d/∂p and ∂d/∂q · ∂q/∂δθ with ∂(q ⊗ q{δθ})/∂δθ = Q(q) (eq 29) at δθ = 0."""
+    _, dp, dq = height_and_jac(x[P], x[Q])
+    return jnp.zeros(NE, x.dtype).at[EP].set(dp).at[ET].set(dq @ rot.xi_matrix(x[Q]))
+
+
 def inject(x: Array, Pm: Array):
     """After the updates of a step: re-normalise q (the error is already injected and reset by
     the engine's ``x ⊞ K y`` / ``P ← J P Jᵀ``), P unchanged."""
@@ -212,6 +223,8 @@ def make_model(name: str = "eskf") -> Model:
         init=init,
         position=lambda x: x[P],
         attitude=lambda x: x[Q],
+        measure_height=measure_height,
+        measure_height_jac=measure_height_jac,
         err_dim=NE,
         boxplus=boxplus,
         boxminus=boxminus,

@@ -54,7 +54,7 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import FilterParams, Model, quat_cov_from_att, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac
 from jaxnav.noise_model import gm_phi
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
@@ -232,6 +232,13 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
         return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
 
+    def measure_height(x):  # on the nominal p, q, like the ranges (eq 86)
+        return height_and_jac(x[P], x[Q])[0]
+
+    def measure_height_jac(x):
+        _, dp, dq = height_and_jac(x[P], x[Q])
+        return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
+
     if cfg.reset:
         def inject(x, Pm):
             T = _reset_jac(x)
@@ -272,6 +279,8 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         init=init,
         position=lambda x: x[P],
         attitude=lambda x: x[Q],
+        measure_height=measure_height,
+        measure_height_jac=measure_height_jac,
     )
 
 
