@@ -96,7 +96,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R)
     n = model.n_err
     PHt = P @ H
     S = H @ PHt + R
-    y = z - h
+    y = jnp.where(present, z - h, 0.0)  # a NaN in an absent cell must not reach x through K·y
     nis = y * y / S
     ok = present & (nis <= params.gate)
     K = PHt / S

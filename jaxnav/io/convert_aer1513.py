@@ -16,6 +16,7 @@ packets verbatim; sorting and de-duplication are done (and reported) by
 """
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -28,10 +29,22 @@ G0 = 9.80665
 REQUIRED = ("anchor_pos", "imu", "t_imu", "uwb1", "t_uwb1", "uwb2", "t_uwb2", "pos_vicon", "t_vicon")
 
 
+def _numeric(m: dict, name: str, path: Path) -> np.ndarray:
+    """``m[name]`` as a real float array; InputError for cells, structs, strings or complex data."""
+    v = m[name]
+    if isinstance(v, np.ndarray) and v.dtype.kind == "c":
+        raise InputError(f"variable holds complex numbers ({v.dtype}); expected a real matrix", path, name)
+    try:
+        return np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        kind = getattr(v, "dtype", type(v).__name__)
+        raise InputError(f"variable is not a numeric matrix ({kind}); expected real numbers", path, name) from None
+
+
 def _var(m: dict, name: str, path: Path, cols: int | None = None) -> np.ndarray:
     if name not in m:
         raise InputError(f"variable {name!r} missing; an AER1513 .mat must hold {', '.join(REQUIRED)}", path, name)
-    a = np.asarray(m[name], dtype=float)
+    a = _numeric(m, name, path)
     if cols is not None:
         if a.ndim != 2 or a.shape[1] != cols:
             raise InputError(f"expected an N×{cols} matrix, got shape {a.shape}", path, name)
@@ -66,7 +79,8 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
     Raises
     ------
     InputError
-        If the file is missing, not a MAT-file, or lacks/misshapes a required variable.
+        If the file is missing, not a MAT-file (or truncated), or lacks/misshapes a required variable
+        (or it is not numeric); and every rule of :func:`jaxnav.io.dataset.make_dataset`.
     """
     import scipy.io
 
@@ -75,23 +89,34 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
         raise InputError("file not found; give an AER1513 flight .mat (e.g. circle_xy.mat)", path)
     if Path(out_dir).resolve() == path.parent.resolve():
         raise InputError("output directory is the source folder; choose a new folder", out_dir)
+    report: list[str] = []
     try:
-        m = scipy.io.loadmat(str(path))
-    except Exception as exc:  # scipy raises ValueError/TypeError/OSError/… for non-MAT input
-        raise InputError(f"not a readable MATLAB .mat file ({type(exc).__name__}: {exc})", path) from None
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            m = scipy.io.loadmat(str(path))
+    except NotImplementedError:  # MATLAB v7.3 files are HDF5
+        raise InputError("MATLAB v7.3 (HDF5) .mat files are not supported; re-save it in MATLAB with "
+                         "save(..., '-v7')", path) from None
+    except Exception as exc:  # scipy raises ValueError/TypeError/OSError/… for non-MAT or truncated input
+        detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
+        raise InputError(f"not a readable MATLAB .mat file, or truncated ({detail}); re-export or re-download it",
+                         path) from None
+    for w in caught:
+        report.append(f"{path.name}: scipy.io.loadmat warning: {' '.join(str(w.message).split())[:200]}")
     name = name or path.stem
     label = path.name
 
     _var(m, "anchor_pos", path)
-    anchor_pos = np.asarray(m["anchor_pos"], float)
+    anchor_pos = _numeric(m, "anchor_pos", path)
     if anchor_pos.shape != (3, 8):
         raise InputError(f"expected a 3×8 matrix (x,y,z × anchors 1..8), got {anchor_pos.shape}", path,
                          "anchor_pos")
     anchor_ids = [str(i) for i in range(1, 9)]
 
     t_imu, imu = _stamps(m, "t_imu", "imu", path, 6)
-    accel = imu[:, 0:3] * G0
-    gyro = np.deg2rad(imu[:, 3:6])
+    with np.errstate(all="ignore"):  # corrupt huge values become inf, dropped by make_dataset
+        accel = imu[:, 0:3] * G0
+        gyro = np.deg2rad(imu[:, 3:6])
 
     # ranges: one row per (packet, column); uwb1 → anchors 1..4, uwb2 → anchors 5..8
     rt, ra, rr, rows = [], [], [], []
@@ -130,7 +155,6 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
         "time_offsets": {"applied_s": 0.0, "note": "all streams share the log time base (t = 0 at log start)"},
         "units_conversion": {"accel": "g * 9.80665", "gyro": "deg/s * pi/180"},
     }
-    report: list[str] = []
     ds = make_dataset(
         anchor_ids, anchor_pos.T, t_imu, accel, gyro, range_t, range_a, range_m,
         truth_t=t_vicon, truth_pos=pos_vicon, height_t=height_t, height_m=height_m,

@@ -75,6 +75,8 @@ def parse_simple_yaml(path: str | Path) -> dict:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError:
         raise InputError("not a UTF-8 text file", path) from None
+    except OSError as exc:
+        raise InputError(f"cannot read the config file ({exc.strerror or exc})", path) from None
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.split(" #")[0] if not raw.lstrip().startswith("#") else ""
         if not line.strip():
@@ -124,48 +126,56 @@ def _vector(text: str, path: Path, field: str) -> list[float]:
 
 
 def _read_cols(path: Path, cols: tuple[str, ...], strings: tuple[str, ...] = ()) -> dict:
+    """Columns ``cols`` of a MILUV CSV (numeric ones as float, empty cells NaN); key ``"_lines"``
+    holds the file line number of each row.  InputError for every malformed input."""
     if not path.is_file():
         raise InputError(f"file not found; a MILUV robot folder holds this file with columns {','.join(cols)}",
                          path)
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise InputError("file is empty", path) from None
-        missing = [c for c in cols if c not in header]
-        if missing:
-            raise InputError(f"missing column(s) {','.join(missing)}", path, "header")
-        idx = [header.index(c) for c in cols]
-        out: dict[str, list] = {c: [] for c in cols}
-        for lineno, row in enumerate(reader, start=2):
-            if not row:
-                continue
-            if len(row) < len(header):
-                raise InputError(f"row has {len(row)} fields, header has {len(header)}", path, f"line {lineno}")
-            for c, j in zip(cols, idx):
-                out[c].append(row[j].strip())
-    res = {}
+    out: dict[str, list] = {c: [] for c in cols}
+    lines: list[int] = []
+    header = None
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            for row in reader:
+                if not row or all(not c.strip() for c in row):
+                    continue
+                if header is None:
+                    header = [h.strip() for h in row]
+                    missing = [c for c in cols if c not in header]
+                    if missing:
+                        raise InputError(f"missing column(s) {','.join(missing)}; a MILUV file has "
+                                         f"{','.join(cols)}", path, f"line {reader.line_num}, header")
+                    idx = [header.index(c) for c in cols]
+                    continue
+                if len(row) < len(header):
+                    raise InputError(f"row has {len(row)} fields, header has {len(header)}; the file is truncated "
+                                     "or corrupt", path, f"line {reader.line_num}")
+                for c, j in zip(cols, idx):
+                    out[c].append(row[j].strip())
+                lines.append(reader.line_num)
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not a UTF-8 text file (byte {exc.start}); a MILUV CSV is plain text", path) from None
+    except (csv.Error, OSError) as exc:
+        raise InputError(f"unreadable CSV ({' '.join(str(exc).split())})", path) from None
+    if header is None:
+        raise InputError(f"file is empty; expected a header with {','.join(cols)} and data rows", path)
+    res: dict = {"_lines": np.asarray(lines, dtype=np.int64)}
     for c in cols:
         if c in strings:
             res[c] = np.asarray(out[c], dtype=str)
-        else:
+            continue
+        vals = np.empty(len(out[c]))
+        for i, v in enumerate(out[c]):
             try:
-                res[c] = np.asarray([v if v else "nan" for v in out[c]], dtype=float)
-            except ValueError:
-                bad = next(i for i, v in enumerate(out[c]) if not _isfloat(v))
-                raise InputError(f"non-numeric value {out[c][bad]!r}", path, f"line {bad + 2}, column {c}") from None
-    if not res[cols[0]].shape[0]:
+                vals[i] = float(v) if v else np.nan
+            except (ValueError, OverflowError):
+                raise InputError(f"non-numeric value {v[:40]!r}; write a number", path,
+                                 f"line {lines[i]}, column {c}") from None
+        res[c] = vals
+    if not lines:
         raise InputError("no data rows after the header", path)
     return res
-
-
-def _isfloat(v: str) -> bool:
-    try:
-        float(v)
-        return True
-    except ValueError:
-        return False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,10 +208,14 @@ def _find_config(start: Path) -> Path:
 def _constellation(config: Path, experiment: str, report: list) -> str:
     table = config / "experiments.csv"
     if table.is_file():
-        with open(table, newline="", encoding="utf-8") as fh:
-            for row in csv.DictReader(fh):
-                if row.get("experiment", "").strip() == experiment and row.get("anchor_constellation"):
-                    return row["anchor_constellation"].strip()
+        try:
+            with open(table, newline="", encoding="utf-8-sig") as fh:
+                for row in csv.DictReader(fh):
+                    if (row.get("experiment") or "").strip() == experiment and row.get("anchor_constellation"):
+                        return str(row["anchor_constellation"]).strip()
+        except (UnicodeDecodeError, csv.Error, OSError) as exc:
+            raise InputError(f"unreadable CSV ({' '.join(str(exc).split())[:120]}); pass --constellation",
+                             table) from None
     report.append(f"{table.name}: experiment {experiment!r} not listed; assumed anchor constellation '0'")
     return "0"
 
@@ -304,7 +318,7 @@ def convert_miluv(
     range_m = uwb["range"][keep]
     range_tag = np.where(fwd, fr, to)[keep]
     range_anchor = np.where(fwd, to, fr)[keep]
-    range_rows = np.flatnonzero(keep) + 2  # CSV line numbers
+    range_rows = uwb["_lines"][keep]  # CSV line numbers
 
     # ---- height ---------------------------------------------------------------------------
     height_t = height_m = None
@@ -322,8 +336,9 @@ def convert_miluv(
             bias = 0.0
             report.append(f"{bias_yaml.name}: no height bias for {robot}; used 0")
         height_t, height_m = h["timestamp"], h["range"] - bias
-        floor = np.nanmin(h["range"])
-        n_floor = int(np.sum(h["range"] <= floor + 1e-6))
+        finite = h["range"][np.isfinite(h["range"])]
+        floor = float(finite.min()) if finite.size else float("nan")
+        n_floor = int(np.sum(finite <= floor + 1e-6))
         report.append(f"{h_path.name}: height = range − bias ({bias:+.4f} m); {n_floor} reading(s) sit at the "
                       f"sensor minimum {floor:.3f} m (robot on the ground; height is clipped there)")
 
@@ -338,8 +353,9 @@ def convert_miluv(
     if "timeshift_s" in timeshift:
         try:
             t_epoch = int(timeshift["timeshift_s"]) + int(timeshift.get("timeshift_ns", 0)) * 1e-9
-        except ValueError:
+        except (TypeError, ValueError):
             t_epoch = None
+            report.append(f"{ts_path.name}: timeshift_s/timeshift_ns are not integers; epoch not recorded")
 
     lever = np.mean(np.asarray(list(tags.values())), axis=0).tolist()
     meta = {
@@ -369,9 +385,8 @@ def convert_miluv(
         labels={"imu": f"{label}/imu_px4.csv", "ranges": f"{label}/uwb_range.csv",
                 "anchors": f"{anchors_yaml} [{key}]", "truth": f"{label}/mocap.csv",
                 "height": f"{label}/height.csv", "meta": str(tags_yaml)},
-        rows={"imu": np.arange(2, imu_t.shape[0] + 2), "ranges": range_rows,
-              "truth": np.arange(2, truth_pos.shape[0] + 2),
-              "height": None if height_t is None else np.arange(2, height_t.shape[0] + 2)},
+        rows={"imu": imu["_lines"], "ranges": range_rows, "truth": mocap["_lines"],
+              "height": None if height_t is None else h["_lines"]},
     )
     write_dataset(ds, out)
     return ds

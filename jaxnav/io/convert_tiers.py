@@ -26,6 +26,7 @@ relative to the earliest of the stamps used; that origin (Unix ns) is ``meta.tim
 from __future__ import annotations
 
 import re
+import warnings
 from collections import defaultdict
 from pathlib import Path
 
@@ -95,7 +96,8 @@ def convert_tiers(src: str | Path, out_dir: str | Path, *, name: str | None = No
     n_height_out = 0
     n_skew = defaultdict(int)
     try:
-        with AnyReader([path], default_typestore=typestore) as reader:
+        with warnings.catch_warnings(record=True) as caught, AnyReader([path], default_typestore=typestore) as reader:
+            warnings.simplefilter("always")
             topics = {c.topic: c.msgtype for c in reader.connections}
             wanted = [c for c in reader.connections
                       if c.topic in (IMU_TOPIC, HEIGHT_TOPIC) or RANGE_RE.match(c.topic)
@@ -130,13 +132,24 @@ def convert_tiers(src: str | Path, out_dir: str | Path, *, name: str | None = No
     except InputError:
         raise
     except Exception as exc:  # rosbags raises its own ReaderError/… for corrupt input
-        raise InputError(f"not a readable ROS1 bag ({type(exc).__name__}: {exc})", path) from None
+        detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
+        raise InputError(f"not a readable ROS1 bag, or truncated ({detail}); re-record or re-download it "
+                         "(a bag cut short may be repaired with 'rosbag reindex')", path) from None
 
+    for w in caught:
+        report.append(f"{path.name}: reader warning: {' '.join(str(w.message).split())[:200]}")
     for topic, n in n_skew.items():
         report.append(f"{path.name}: {topic}: {n} message(s) without a usable header stamp used the bag time")
     if not anchor_pos:
         raise InputError("no /dwm1001/anchor/<id>/position topic; anchors are unknown "
                          f"(topics: {', '.join(sorted(topics))})", path, "topics")
+    unknown = sorted({r[1] for r in ranges} - set(anchor_pos))
+    if unknown:
+        n_rows = sum(1 for r in ranges if r[1] in unknown)
+        raise InputError(f"{n_rows} range message(s) name anchor(s) {', '.join(unknown)} that never publish "
+                         f"/dwm1001/anchor/<id>/position (anchors with a position: "
+                         f"{', '.join(sorted(anchor_pos)) or 'none'}); record their position topics or filter those "
+                         "range topics out of the bag", path, f"/dwm1001/tag/*/to/anchor/{unknown[0]}/distance")
     if len(mocap) > 1:
         report.append(f"{path.name}: several mocap bodies ({', '.join(sorted(mocap))}); used "
                       f"{sorted(mocap)[0]!r}")
@@ -155,7 +168,8 @@ def convert_tiers(src: str | Path, out_dir: str | Path, *, name: str | None = No
     for a in anchor_ids:
         xyz = np.asarray([p[1:] for p in anchor_pos[a]], float)
         med = np.median(xyz, axis=0)
-        dev = np.linalg.norm(xyz - med, axis=1)
+        with np.errstate(all="ignore"):
+            dev = np.linalg.norm(xyz - med, axis=1)
         A.append(med)
         off = int((dev > 0.05).sum())
         if off:

@@ -29,8 +29,21 @@ Repair policy (the same for files and arrays)
 * Truth quaternions with ``| |q| - 1 | > 1e-12`` are normalised and counted (float32 sources show
   ~1e-7); zero quaternions are dropped like NaN rows.
 * A range naming an anchor that ``anchors.csv`` lacks, fewer than 3 anchors, duplicate anchor ids,
-  missing files/columns, empty files, non-numeric cells and time spans that do not overlap the IMU
-  span are errors.
+  anchors that coincide or lie on one line, anchor coordinates beyond ``MAX_ANCHOR_M`` (not a local
+  frame), missing files/columns, empty files, non-numeric cells and time spans that do not overlap
+  the IMU span (or ranges of which most lie outside it) are errors.
+* IMU units (see :mod:`jaxnav.io.imu_csv`): an accelerometer whose median |a| says g or milli-g, or a
+  gyro whose rate statistics say deg/s, is an error naming the fix — unless ``meta.json`` declares
+  ``"units": {"accel": "g", "gyro": "deg/s"}``, in which case the reader converts and reports it
+  (and the declaration is rewritten to the SI units of the converted arrays).  IMU rows with a
+  component beyond ``MAX_ACCEL_MS2`` / ``MAX_GYRO_RADS`` are corrupt: dropped and counted; if more
+  than half are, the file is rejected.
+* IMU clock: a backward step of more than ``MAX_BACKWARD_S`` (0.5 s) in file order is a clock
+  reset or two joined recordings: an error naming the line (smaller backward steps are sorted and
+  reported).  A median step over 1 s (time not in seconds) and a forward gap over
+  ``MAX_IMU_GAP_S`` (10 s) are errors; gaps over max(0.25 s, 20 median steps) are reported.
+  Absolute (epoch) time stamps are reported; :func:`to_flight` re-bases them to the first IMU
+  stamp when the Flight dtype cannot resolve the IMU step at that magnitude (float32).
 """
 from __future__ import annotations
 
@@ -44,6 +57,7 @@ from typing import Any, NamedTuple, Optional, Sequence
 import numpy as np
 
 from jaxnav.errors import InputError
+from jaxnav.io import imu_csv as _imu
 from jaxnav.io.imu_csv import IMU_COLUMNS, write_imu_csv
 
 #: Ranges above this [m] are physically implausible for UWB (wrong units or a corrupt row).
@@ -53,6 +67,13 @@ MAX_HEIGHT_M = 1000.0
 #: Quaternions whose norm differs from 1 by more than this are normalised (and counted); the
 #: tolerance sits above float64 round-off so that a written, normalised file reads back unchanged.
 QUAT_NORM_TOL = 1e-12
+#: Anchor coordinates beyond this [m] are not in a local navigation frame (e.g. ECEF): an error.
+MAX_ANCHOR_M = 1.0e4
+#: Anchors whose second principal extent is below this [m] lie on one line (or coincide): an error.
+MIN_ANCHOR_SPREAD_M = 0.01
+#: Declarable IMU units (meta.json "units") and their factor to SI.
+ACCEL_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "g": _imu.G0, "mg": _imu.G0 / 1000.0}
+GYRO_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "dps": math.pi / 180.0}
 
 FILES = {
     "imu": "imu.csv",
@@ -381,7 +402,8 @@ def _check_overlap(label: str, path, t: np.ndarray, t_ref: np.ndarray, what: str
     if t[-1] < t_ref[0] or t[0] > t_ref[-1]:
         raise InputError(
             f"{what} time span [{t[0]:.6g}, {t[-1]:.6g}] s does not overlap the IMU span "
-            f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s; put all files on one time base (seconds)",
+            f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s{_time_base_hint(t, t_ref)}; put all files on one time base "
+            "(seconds)",
             path,
             "column t",
         )
@@ -407,6 +429,14 @@ def _clean_meta(meta: Any, path) -> dict:
         raise InputError('"report" must be a list of strings (the repairs of earlier conversions)', path, "report")
     if meta.get("time_offsets") is not None and not isinstance(meta["time_offsets"], dict):
         raise InputError('"time_offsets" must be an object {name: seconds}', path, "time_offsets")
+    units = meta.get("units")
+    if units is not None:
+        if not isinstance(units, dict):
+            raise InputError('"units" must be an object like {"accel": "g", "gyro": "deg/s"}', path, "units")
+        for key, table in (("accel", ACCEL_UNITS), ("gyro", GYRO_UNITS)):
+            u = units.get(key)
+            if u is not None and u not in table:
+                raise InputError(f'"units.{key}" must be one of {", ".join(table)}, got {u!r}', path, f"units.{key}")
     return meta
 
 
@@ -478,24 +508,138 @@ def make_dataset(
 
     meta = _clean_meta(meta, labels.get("meta", "meta"))
     ids = np.asarray([_norm_id(a) for a in np.asarray(anchor_ids).reshape(-1)], dtype=str)
-    return _assemble(
-        anchor_ids=ids,
-        anchors=np.asarray(anchors, float),
-        anchor_src=src("anchors", ids.shape[0]),
-        imu=None if imu_t is None else (imu_t, accel, gyro),
-        imu_src=None if imu_t is None else src("imu", np.asarray(imu_t).reshape(-1).shape[0]),
-        ranges=None if range_t is None else (range_t, range_anchor, range_m, range_tag),
-        range_src=None if range_t is None else src("ranges", np.asarray(range_t).reshape(-1).shape[0]),
-        truth=None if truth_t is None else (truth_t, truth_pos, truth_quat),
-        truth_src=None if truth_t is None else src("truth", np.asarray(truth_t).reshape(-1).shape[0]),
-        height=None if height_t is None else (height_t, height_m),
-        height_src=None if height_t is None else src("height", np.asarray(height_t).reshape(-1).shape[0]),
-        uwb=None if uwb_pos_t is None else (uwb_pos_t, uwb_pos),
-        uwb_src=None if uwb_pos_t is None else src("uwb_positions", np.asarray(uwb_pos_t).reshape(-1).shape[0]),
-        meta=meta,
-        report=report,
-        require_imu=require_imu,
-    )
+    with np.errstate(all="ignore"):  # corrupt huge values: handled by the checks, not warned about
+        return _assemble(
+            anchor_ids=ids,
+            anchors=np.asarray(anchors, float),
+            anchor_src=src("anchors", ids.shape[0]),
+            imu=None if imu_t is None else (imu_t, accel, gyro),
+            imu_src=None if imu_t is None else src("imu", np.asarray(imu_t).reshape(-1).shape[0]),
+            ranges=None if range_t is None else (range_t, range_anchor, range_m, range_tag),
+            range_src=None if range_t is None else src("ranges", np.asarray(range_t).reshape(-1).shape[0]),
+            truth=None if truth_t is None else (truth_t, truth_pos, truth_quat),
+            truth_src=None if truth_t is None else src("truth", np.asarray(truth_t).reshape(-1).shape[0]),
+            height=None if height_t is None else (height_t, height_m),
+            height_src=None if height_t is None else src("height", np.asarray(height_t).reshape(-1).shape[0]),
+            uwb=None if uwb_pos_t is None else (uwb_pos_t, uwb_pos),
+            uwb_src=None if uwb_pos_t is None else src("uwb_positions", np.asarray(uwb_pos_t).reshape(-1).shape[0]),
+            meta=meta,
+            report=report,
+            require_imu=require_imu,
+        )
+
+
+def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
+    """The IMU rules of the module docstring: NaN rows, clock resets, sorting, duplicates, units,
+    corrupt rows, time units, gaps and epoch stamps.  Returns ``(t, accel, gyro, src)``.
+
+    ``meta["units"]`` (declared units) is rewritten to SI after a conversion."""
+    vals = np.hstack([acc, gyr])
+    n0 = t.shape[0]
+    t, vals, src, _ = _drop_nonfinite(src, t, vals, IMU_COLUMNS, report, "IMU")
+    if t.shape[0] < 2:
+        raise InputError(f"only {t.shape[0]} usable IMU row(s) of {n0} (need at least 2); supply finite numbers",
+                         src.path)
+    # a clock reset first (its stamps may collide with earlier ones): file order, re-sent rows aside
+    kept = np.sort(np.unique(np.column_stack([t, vals]), axis=0, return_index=True)[1])
+    jump = _imu.backward_jump(t[kept])
+    if jump is not None:
+        i, size, n = jump
+        fs = src.take(kept)
+        tk = t[kept]
+        raise InputError(f"IMU time goes back by {size:.6g} s (t={float(tk[i])!r} after t={float(tk[i - 1])!r} at "
+                         f"{fs.at(i - 1)}; {n} later row(s) repeat that past): the clock was reset or two "
+                         "recordings were joined; split the recording there into two datasets or fix the time "
+                         "stamps", src.path, f"{fs.at(i)}, column t")
+    idx = _sort_dedupe(src, [t], vals, report, "IMU")  # raises on conflicting duplicates
+    t, vals, src = t[idx], vals[idx], src.take(idx)
+    acc, gyr = vals[:, :3], vals[:, 3:]
+
+    # units: declared (converted, reported) or detected (an error naming the fix)
+    units = dict(meta.get("units") or {})
+    for key, table, cols in (("accel", ACCEL_UNITS, "ax,ay,az"), ("gyro", GYRO_UNITS, "gx,gy,gz")):
+        u = units.get(key)
+        if u is None:
+            continue
+        f = table[u]
+        if f != 1.0:
+            if key == "accel":
+                acc = acc * f
+            else:
+                gyr = gyr * f
+            report.append(f"{src.label}: converted {key} from {u} to {'m/s^2' if key == 'accel' else 'rad/s'} "
+                          f"(x {f:.8g}) as meta.json \"units\" declares")
+        units[key] = "m/s^2" if key == "accel" else "rad/s"
+    if meta.get("units") is not None:
+        meta["units"] = units
+    # the canonical file may declare its units; a converter must convert from its source's units
+    fix = ' (or declare {"units": {"%s": "%s"}} in meta.json to have the reader convert)' \
+        if src.label == FILES["imu"] else "%.0s%.0s"
+    if "accel" not in units:
+        prob = _imu.accel_unit_problem(acc)
+        if prob is not None and prob[0] in ("g", "mg"):
+            raise InputError(prob[1] + fix % ("accel", prob[0]), src.path, "columns ax,ay,az")
+        if prob is not None:
+            report.append(f"{src.label}: warning: {prob[1]}")
+    if "gyro" not in units:
+        msg = _imu.gyro_unit_problem(gyr)
+        if msg is not None:
+            raise InputError(msg + fix % ("gyro", "deg/s"), src.path, "columns gx,gy,gz")
+
+    # corrupt rows
+    absurd = _imu.implausible_imu_rows(acc, gyr)
+    if absurd.any():
+        i = int(np.flatnonzero(absurd)[0])
+        what = (f"{int(absurd.sum())} of {absurd.size} IMU row(s) with |accel| > {_imu.MAX_ACCEL_MS2:g} m/s² or "
+                f"|gyro| > {_imu.MAX_GYRO_RADS:g} rad/s")
+        if absurd.sum() * 2 > absurd.size:
+            raise InputError(f"{what}; check the units (accel m/s², gyro rad/s)", src.path, f"{src.at(i)}")
+        report.append(f"{src.label}: dropped {what} (corrupt; first at {src.at(i)})")
+        ok = ~absurd
+        t, acc, gyr, src = t[ok], acc[ok], gyr[ok], src.take(ok)
+        if t.shape[0] < 2:
+            raise InputError("fewer than 2 plausible IMU rows remain", src.path)
+
+    # clock
+    err, notes = _imu.clock_problems(t)
+    if err is not None:
+        raise InputError(err[0], src.path, f"{src.at(err[1])}, column t")
+    for msg, i in notes:
+        report.append(f"{src.label}: {msg} (at {src.at(i)})")
+    if abs(t[0]) > 1e6:
+        report.append(f"{src.label}: warning: time stamps start at {t[0]:.10g} s{_imu.epoch_note(float(t[0]))}; "
+                      "fine in float64, and to_flight re-bases them for float32")
+    return t, acc, gyr, src
+
+
+def _time_base_hint(t: np.ndarray, t_ref: np.ndarray) -> str:
+    """Why two time spans may disagree: absolute epoch vs relative stamps, or another time unit."""
+    a, b = float(np.median(np.abs(t))), float(np.median(np.abs(t_ref)))
+    ea, eb = a >= _imu.EPOCH_S, b >= _imu.EPOCH_S
+    if ea != eb:
+        which = "these stamps are absolute (Unix epoch) and the IMU's are relative" if ea else \
+            "the IMU stamps are absolute (Unix epoch) and these are relative"
+        return f"; {which}: subtract the IMU start time (meta.json time_offsets records it)"
+    span, ref_span = float(np.ptp(t)), float(np.ptp(t_ref))
+    if ref_span > 0 and span > 0:
+        r = span / ref_span
+        for unit, f in (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9)):
+            if 0.3 * f < r < 3 * f:
+                return f"; these stamps span {r:.3g}x the IMU span: are they in {unit}?"
+    return ""
+
+
+def _check_inside(label: str, src: _Src, t: np.ndarray, t_ref: np.ndarray, what: str) -> None:
+    """Most rows of a stream must lie within the IMU span (else the time bases differ)."""
+    if t.size == 0 or t_ref.size < 2:
+        return
+    half = 0.5 * float(np.median(np.diff(t_ref)))
+    inside = (t >= t_ref[0] - half) & (t <= t_ref[-1] + half)
+    if inside.sum() * 2 < t.size:
+        i = int(np.flatnonzero(~inside)[0])
+        raise InputError(f"only {int(inside.sum())} of {t.size} {what} rows lie within the IMU span "
+                         f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s (first outside: t={float(t[i])!r}){_time_base_hint(t, t_ref)}; "
+                         "put all files on one time base (seconds)", src.path, f"{src.at(i)}, column t")
 
 
 def _shape_check(x, shape_tail, label, what):
@@ -531,6 +675,17 @@ def _assemble(
     if anchors.shape[0] < 3:
         raise InputError(f"only {anchors.shape[0]} anchor(s); UWB positioning needs at least 3 "
                          "(add anchors to the anchors file)", anchor_src.path)
+    far = np.abs(anchors).max(axis=1) > MAX_ANCHOR_M
+    if far.any():
+        i = int(np.flatnonzero(far)[0])
+        raise InputError(f"anchor {str(anchor_ids[i])!r} lies {np.abs(anchors[i]).max():.4g} m from the origin; "
+                         f"anchors must be in a local navigation frame (z up, within {MAX_ANCHOR_M:g} m), not "
+                         "e.g. ECEF: subtract a local origin", anchor_src.path, f"{anchor_src.at(i)}, columns x,y,z")
+    spread = np.linalg.svd(anchors - anchors.mean(axis=0), compute_uv=False)
+    if spread[1] / math.sqrt(anchors.shape[0]) < MIN_ANCHOR_SPREAD_M:
+        raise InputError(f"the {anchors.shape[0]} anchors {'coincide' if spread[0] < 1e-9 else 'lie on one line'} "
+                         f"(second principal spread {spread[1] / math.sqrt(anchors.shape[0]):.3g} m); ranges "
+                         "cannot fix a position: check the anchor coordinates", anchor_src.path, "columns x,y,z")
 
     # ---- IMU -----------------------------------------------------------------------------
     if imu is None:
@@ -545,20 +700,7 @@ def _assemble(
         if acc.shape[0] != t.shape[0] or gyr.shape[0] != t.shape[0]:
             raise InputError(f"IMU arrays disagree in length: t {t.shape[0]}, accel {acc.shape[0]}, "
                              f"gyro {gyr.shape[0]}", imu_src.path)
-        imu_t, vals, imu_src = _clean_series(imu_src, t, np.hstack([acc, gyr]), IMU_COLUMNS, report, "IMU",
-                                             min_rows=2)
-        accel, gyro = vals[:, :3], vals[:, 3:]
-        g = float(np.median(np.linalg.norm(accel, axis=1)))
-        if 0.3 < g < 3.0:
-            report.append(f"{imu_src.label}: warning: median |accel| is {g:.3g} m/s², which looks like "
-                          "units of g; accel must be m/s² (multiply by 9.80665)")
-        w = float(np.median(np.linalg.norm(gyro, axis=1)))
-        if w > 20.0:
-            report.append(f"{imu_src.label}: warning: median |gyro| is {w:.3g} rad/s, which looks like "
-                          "deg/s; gyro must be rad/s (multiply by pi/180)")
-        if imu_t[0] > 1e6:
-            report.append(f"{imu_src.label}: warning: time stamps start at {imu_t[0]:.6g} s (absolute "
-                          "epoch?); float32 runs lose precision — subtract a start time")
+        imu_t, accel, gyro, imu_src = _clean_imu(imu_src, t, acc, gyr, meta, report)
 
     # ---- ranges --------------------------------------------------------------------------
     if ranges is None:
@@ -626,6 +768,7 @@ def _assemble(
         range_tag = None if tags is None else tags[order]
         if imu_t.size:
             _check_overlap(src2.label, src2.path, range_t, imu_t, "range")
+            _check_inside(src2.label, src2.take(order), range_t, imu_t, "range")
 
     # ---- truth ---------------------------------------------------------------------------
     truth_t = truth_pos = truth_quat = None
@@ -741,6 +884,8 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     if meta_path.is_file():
         try:
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise InputError(f"cannot read meta.json ({exc.strerror or exc})", meta_path) from None
         except UnicodeDecodeError:
             raise InputError("not a UTF-8 text file; meta.json must be UTF-8 JSON", meta_path) from None
         except json.JSONDecodeError as exc:
@@ -803,12 +948,13 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
         uwb = (cols["t"], np.column_stack([cols[c] for c in ("x", "y", "z")]))
         uwb_src = fsrc(p, lines)
 
-    return _assemble(
-        anchor_ids=anchor_ids, anchors=anchors, anchor_src=anchor_src,
-        imu=imu, imu_src=imu_src, ranges=ranges, range_src=range_src,
-        truth=truth, truth_src=truth_src, height=height, height_src=height_src,
-        uwb=uwb, uwb_src=uwb_src, meta=meta, report=report, require_imu=bool(has_imu),
-    )
+    with np.errstate(all="ignore"):  # corrupt huge values: handled by the checks, not warned about
+        return _assemble(
+            anchor_ids=anchor_ids, anchors=anchors, anchor_src=anchor_src,
+            imu=imu, imu_src=imu_src, ranges=ranges, range_src=range_src,
+            truth=truth, truth_src=truth_src, height=height, height_src=height_src,
+            uwb=uwb, uwb_src=uwb_src, meta=meta, report=report, require_imu=bool(has_imu),
+        )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -846,6 +992,14 @@ def write_dataset(ds: Dataset, out_dir: str | Path) -> Path:
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError("output path exists and is not a directory; choose a folder name", out)
+    try:
+        return _write_dataset(ds, out)
+    except OSError as exc:
+        raise InputError(f"cannot write the dataset ({exc.strerror or exc}); choose a writable folder",
+                         getattr(exc, "filename", None) or out) from None
+
+
+def _write_dataset(ds: Dataset, out: Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     written = set()
 
@@ -913,7 +1067,8 @@ def _range_columns(ds: Dataset, msgs: list, labels: bool = False):
     Returns ``(anchors (C, 3), lever (3,) or (C, 3), column index per range row (R,))``.
     """
     tags = (ds.meta or {}).get("tags") or {}
-    if ds.range_tag is None or not tags or (ds.meta or {}).get("lever_arm") is not None:
+    arms = {tuple(np.round(np.asarray(v, float), 9)) for v in tags.values()}
+    if ds.range_tag is None or len(arms) <= 1:
         if labels:
             return [(None, str(a)) for a in ds.anchor_ids]
         return ds.anchors, ds.lever_arm, ds.range_anchor
@@ -967,6 +1122,19 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         raise _no_imu_error(Path(str((ds.meta or {}).get("name", "dataset"))), ds.meta or {})
     msgs: list[str] = []
     t = ds.imu_t
+    t_flight = t
+    if dtype is not None and np.dtype(dtype).kind == "f" and t.shape[0] > 1:
+        # a low-precision Flight cannot hold absolute stamps: re-base them to the first IMU stamp
+        eps = float(np.finfo(np.dtype(dtype)).eps)
+        step = float(np.median(np.diff(t)))
+        if np.abs(t).max() * eps > 1e-3 * step and t[0] != 0.0:
+            t_flight = t - t[0]
+            msgs.append(f"to_flight: IMU times re-based by {float(t[0])!r} s (t = 0 at the first IMU sample) so that "
+                        f"{np.dtype(dtype).name} resolves the {step * 1e3:.3g} ms step")
+        res = float(np.abs(t_flight).max()) * eps
+        if res > 0.01 * step:
+            msgs.append(f"to_flight: warning: {np.dtype(dtype).name} resolves t only to {res:.2g} s at the end of "
+                        f"the flight ({100 * res / step:.2g}% of the IMU step)")
     anchors, lever, col = _range_columns(ds, msgs)
     ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, anchors.shape[0])
     half0 = 0.5 * (t[1] - t[0])
@@ -993,8 +1161,15 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
                 msgs.append(f"to_flight: {int(in_gap.sum())} IMU step(s) lie in truth gaps > {gap:.3g} s "
                             "and are marked truth-invalid")
             truth_valid = truth_valid & ~in_gap
+    height = height_mask = None
+    if ds.height_t is not None and ds.height_t.shape[0] > 0:
+        hv, hm_, hcoll = place_ranges(t, ds.height_t, np.zeros(ds.height_t.shape[0], int), ds.height_m, 1)
+        height, height_mask = jnp.asarray(hv[:, 0]), jnp.asarray(hm_[:, 0])
+        if hcoll:
+            msgs.append(f"to_flight: {hcoll} height reading(s) fell on an IMU step already holding one "
+                        "(the later one was kept)")
     flight = Flight(
-        t=jnp.asarray(t),
+        t=jnp.asarray(t_flight),
         accel=jnp.asarray(ds.accel),
         gyro=jnp.asarray(ds.gyro),
         ranges=jnp.asarray(ranges),
@@ -1003,6 +1178,8 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         truth_pos=None if truth_pos is None else jnp.asarray(truth_pos),
         truth_valid=None if truth_valid is None else jnp.asarray(truth_valid),
         lever_arm=jnp.asarray(lever),
+        height=height,
+        height_mask=height_mask,
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)
