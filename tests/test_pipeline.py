@@ -17,7 +17,7 @@ def test_demo_json_is_one_object_and_two_level_beats_the_baselines(capsys, tmp_p
     assert out.strip().count("\n") == 0
     assert obj["n_imu"] == 6000 and obj["dataset"].startswith("sim:circle")
     m = obj["methods"]
-    assert set(m) == {"uwb_only", "basic", "denoised", "two_level", "two_level_paper"}
+    assert set(m) == {"uwb_only", "basic", "denoised", "two_level", "two_level_paper", "eskf", "eskf_smoothed"}
     for s in m.values():
         assert {"mean_error_m", "rmse_m", "max_error_m"} <= set(s) and s["healthy"]
     # Figure 9's ordering on the simulated flight (IMU with turn-on biases, σ_r = 0.1 m)
@@ -26,6 +26,23 @@ def test_demo_json_is_one_object_and_two_level_beats_the_baselines(capsys, tmp_p
     assert m["two_level"]["mean_error_m"] < 0.1
     for f in ("fig7_trajectories.png", "fig8_zoom.png", "fig9_errors.png"):
         assert (tmp_path / f).stat().st_size > 10_000
+
+
+def test_demo_accepts_an_allan_noise_file(capsys, tmp_path):
+    """The identified σ_w, σ_b, τ_b (``jaxnav allan --json``) feed the two-level model's Q."""
+    from jaxnav.noise import save_noise_json, identify_imu
+    import jax
+    from jaxnav.noise_model import imu_error, table1_mpu6000
+
+    nz = table1_mpu6000()
+    n = 100 * 600
+    ea, _ = imu_error(jax.random.PRNGKey(3), n, 0.01, nz.sigma_w_acc, nz.sigma_b_acc, nz.tau_b_acc)
+    eg, _ = imu_error(jax.random.PRNGKey(4), n, 0.01, nz.sigma_w_gyr, nz.sigma_b_gyr, nz.tau_b_gyr)
+    path = tmp_path / "noise.json"
+    save_noise_json(identify_imu(np.asarray(ea), np.asarray(eg), 100.0), path)
+    assert main(["demo", "--json", "--duration", "30", "--methods", "two_level", "--noise", str(path)]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["methods"]["two_level"]["healthy"] and obj["methods"]["two_level"]["mean_error_m"] < 0.2
 
 
 def test_demo_table_mentions_every_method(capsys):

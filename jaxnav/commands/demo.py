@@ -18,6 +18,7 @@ def add_parser(sub):
     p.add_argument("--duration", type=float, default=120.0, help="flight length [s] (default 120)")
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all of the paper's)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
+    p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
     p.set_defaults(func=run)
 
 
@@ -28,17 +29,24 @@ def run(args) -> int:
     import jax.numpy as jnp
 
     from jaxnav.flight import with_dtype
-    from jaxnav.pipeline import PAPER_METHODS, run_methods, summarize
+    from jaxnav.pipeline import METHODS, run_methods, summarize
     from jaxnav.report import result_json, table, write_figures
     from jaxnav.sim import SimConfig, simulate
 
-    methods = PAPER_METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = SimConfig(trajectory=args.trajectory, duration=args.duration)
     flight, _ = simulate(jax.random.PRNGKey(args.seed), cfg)
     if args.float32:
         flight = with_dtype(flight, jnp.float32)
     log = (lambda m: None) if args.json else (lambda m: print(f"  running {m} ...", file=sys.stderr))
-    results, _ = run_methods(flight, methods, progress=log)
+    from jaxnav.config import preset
+
+    cfg = preset("sim")
+    if args.noise:
+        from jaxnav.noise import load_noise_json
+
+        cfg = cfg._replace(noise=load_noise_json(args.noise))  # eqs 76–79 from the Allan fit
+    results, _ = run_methods(flight, methods, cfg, progress=log)
     summary = summarize(flight, results)
     name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
     if args.out:

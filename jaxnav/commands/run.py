@@ -15,6 +15,8 @@ def add_parser(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
+    p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
+    p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
     p.set_defaults(func=run)
 
 
@@ -33,6 +35,12 @@ def run(args) -> int:
     flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None)
     kind = args.kind or kind_of(ds.meta)
     cfg = preset(kind)
+    if args.noise:
+        from jaxnav.noise import load_noise_json
+
+        cfg = cfg._replace(noise=load_noise_json(args.noise))  # σ_w, σ_b, τ_b → eqs 76–79
+    if args.no_height:
+        cfg = cfg._replace(use_height=False)
     methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     bar = None
     if not args.json:
