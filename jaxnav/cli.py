@@ -12,7 +12,7 @@ import sys
 
 from jaxnav.errors import JaxnavError
 
-COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert")
+COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert", "sweep", "tune")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,644 @@
+"""Throughput of the 26-state two-level EKF: jaxnav against a NumPy loop, filterpy, dynamax and a
+plain dense JAX EKF, single runs and batches, forward and gradient.
+
+Problem: the simulator's circle flight (``jaxnav.sim``), 100 Hz IMU, 4 anchors at 10 Hz, 120 s
+(12 000 steps), the sound two-level model ``MODELS["two_level"]`` with the ``sim`` preset
+(Table 1 noise, σ_r = 0.1 m, no gate), raw IMU.
+
+Implementations (every one runs the same model and the same numbers):
+
+* ``numpy``      — a plain NumPy port of the model and of the engine's step (sequential scalar
+  Joseph updates, injection when a range was used, predict), one Python loop; the reference for
+  the position differences;
+* ``filterpy``   — ``filterpy.kalman.ExtendedKalmanFilter`` driven in a loop: one scalar
+  ``update`` per present range (filterpy's Joseph form), ``F``/``Q`` set per step, ``predict_x``
+  overridden with the model transition, the injection done on ``ekf.x``/``ekf.P`` in between;
+* ``dynamax``    — ``dynamax.nonlinear_gaussian_ssm.extended_kalman_filter`` (jitted).  It has no
+  hook for the injection, no missing-measurement mask and only a precomputed process covariance,
+  so it runs the equivalent formulation: the injection is folded into the dynamics
+  (``f(x, u) = transition(inject(x), u)``, its Jacobian by ``jacfwd`` = ``F·T``, the same as injecting
+  P then predicting — exact up to rounding, since the injection is the identity when no range
+  was used), absent ranges enter as rows with ``h = 0`` and ``y = 0`` (``H`` row 0, zero gain), the
+  update is dynamax's batch update of all 4 ranges at once (not sequential), and the
+  state-dependent ``G Q Gᵀ`` is precomputed per step along the NumPy reference trajectory (given
+  to dynamax as a (T, n, n) array; that preparation is not timed);
+* ``dense_jax``  — the textbook JAX EKF: one jitted ``lax.scan`` of a dense step with ``jax.jacfwd``
+  Jacobians of the model's transition, noise input, range function and injection, a batch
+  (4×4 ``S``, ``solve``) masked update in Joseph form;
+* ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32), and batched through
+  :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around 0.1 m);
+* gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
+  log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
+  blocks), against the forward run; ``grad_temp_mb`` is XLA's temporary buffer size of that
+  compiled function (and, for comparison, of the plain un-checkpointed gradient).
+
+Timings exclude compilation (each jitted function is run once first) and are the best of
+``--repeat`` runs.  Steps/s of a batch count every run's steps (B·T / seconds).
+
+Usage::
+
+    python benchmarks/throughput.py [--json] [--quick] [--repeat 3]
+
+``--quick`` (a smoke run): a 5 s flight for the single runs, 10-step runs for the batches, batch
+sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
+each jitted program costs 5–25 s of XLA compilation on a 2-core CPU, which is most of its time.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxnav import filter as kf  # noqa: E402
+from jaxnav import sweep as sw  # noqa: E402
+from jaxnav import tune as tn  # noqa: E402
+from jaxnav.flight import with_dtype  # noqa: E402
+from jaxnav.models import MODELS  # noqa: E402
+from jaxnav.sim import SimConfig, simulate  # noqa: E402
+
+# ------------------------------------------------------------------------------------------------
+# NumPy port of the sound two-level model (jaxnav/models/two_level.py, TwoLevelConfig.sound())
+
+_P, _V, _Q = slice(0, 3), slice(3, 6), slice(6, 10)
+_DP, _DV, _DQ, _DA, _DW = slice(10, 13), slice(13, 16), slice(16, 20), slice(20, 23), slice(23, 26)
+_N = 26
+_I3, _I4 = np.eye(3), np.eye(4)
+
+
+def np_cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def np_skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def np_qmul(p, q):
+    w = p[0] * q[0] - p[1:] @ q[1:]
+    v = p[0] * q[1:] + q[0] * p[1:] + np_cross(p[1:], q[1:])
+    return np.concatenate([[w], v])
+
+
+def np_qleft(q):
+    q0, q1, q2, q3 = q
+    return np.array([[q0, -q1, -q2, -q3], [q1, q0, -q3, q2], [q2, q3, q0, -q1], [q3, -q2, q1, q0]])
+
+
+def np_qright(q):
+    q0, q1, q2, q3 = q
+    return np.array([[q0, -q1, -q2, -q3], [q1, q0, q3, -q2], [q2, -q3, q0, q1], [q3, q2, -q1, q0]])
+
+
+def np_rotmat(q):
+    q0, q1, q2, q3 = q
+    return np.array([
+        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q0 * q2 + q1 * q3)],
+        [2 * (q0 * q3 + q1 * q2), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
+        [2 * (q1 * q3 - q0 * q2), 2 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3]])
+
+
+def np_drot(q, a):
+    """∂(C(q) a)/∂q, (3, 4)."""
+    q0, qv = q[0], q[1:]
+    c0 = 2.0 * (q0 * a + np_cross(qv, a))
+    cv = 2.0 * ((qv @ a) * _I3 + np.outer(qv, a) - np.outer(a, qv) - q0 * np_skew(a))
+    return np.column_stack([c0, cv])
+
+
+def np_omega(w):
+    return 0.5 * np_qright(np.concatenate([[0.0], w]))
+
+
+def np_xi(q):
+    return 0.5 * np_qleft(q)[:, 1:]
+
+
+def _half(theta):
+    n2 = theta @ theta
+    if n2 < 1e-6:
+        return 1.0 - n2 / 8.0 + n2 * n2 / 384.0, 0.5 - n2 / 48.0 + n2 * n2 / 3840.0, -1.0 / 24.0 + n2 / 960.0
+    n = np.sqrt(n2)
+    c, s = np.cos(0.5 * n), np.sin(0.5 * n)
+    return c, s / n, (0.5 * c * n - s) / (n2 * n)
+
+
+def np_qexp(theta):
+    c, f1, _ = _half(theta)
+    return np.concatenate([[c], f1 * theta])
+
+
+def np_dqexp(theta):
+    _, f1, f2 = _half(theta)
+    return np.vstack([-0.5 * f1 * theta[None, :], f1 * _I3 + f2 * np.outer(theta, theta)])
+
+
+def np_normjac(q):
+    n = np.sqrt(q @ q)
+    qh = q / n
+    return (_I4 - np.outer(qh, qh)) / n
+
+
+class NumpyTwoLevel:
+    """The sound two-level model in NumPy (same equations as ``jaxnav.models.two_level``)."""
+
+    def __init__(self, noise, g0):
+        self.sw_a, self.sb_a, self.tau_a = (np.asarray(noise.sigma_w_acc), np.asarray(noise.sigma_b_acc),
+                                            np.asarray(noise.tau_b_acc))
+        self.sw_g, self.sb_g, self.tau_g = (np.asarray(noise.sigma_w_gyr), np.asarray(noise.sigma_b_gyr),
+                                            np.asarray(noise.tau_b_gyr))
+        self.g = np.array([0.0, 0.0, -float(g0)])
+
+    def raw(self, x, u, dt):
+        a, w = u[:3], u[3:]
+        p, v, q, dp, dv, dq, da, dw = x[_P], x[_V], x[_Q], x[_DP], x[_DV], x[_DQ], x[_DA], x[_DW]
+        C = np_rotmat(q)
+        v1 = v + (C @ a + self.g) * dt
+        p1 = p + 0.5 * (v + v1) * dt
+        q1 = np_qmul(q, np_qexp(w * dt))
+        dv1 = dv + (np_drot(q, a) @ dq) * dt + (C @ da) * dt
+        dp1 = dp + 0.5 * (dv + dv1) * dt
+        dq1 = dq + (np_omega(w) @ dq + np_xi(q) @ dw) * dt
+        return np.concatenate([p1, v1, q1, dp1, dv1, dq1, (1 - dt / self.tau_a) * da, (1 - dt / self.tau_g) * dw])
+
+    @staticmethod
+    def reset(x):
+        q = x[_Q] + x[_DQ]
+        x = x.copy()
+        x[_P] += x[_DP]
+        x[_V] += x[_DV]
+        x[_Q] = q / np.sqrt(q @ q)
+        x[10:20] = 0.0
+        return x
+
+    @staticmethod
+    def reset_jac(x):
+        Nq = np_normjac(x[_Q] + x[_DQ])
+        T = np.eye(_N)
+        T[_P, _DP] = _I3
+        T[_V, _DV] = _I3
+        T[_Q, _Q] = Nq
+        T[_Q, _DQ] = Nq
+        T[10:20, 10:20] = 0.0
+        return T
+
+    def transition(self, x, u, dt):
+        return self.reset(self.raw(x, u, dt))
+
+    def jacobians(self, x, u, dt):
+        a, w = u[:3], u[3:]
+        q, dq, da, dw = x[_Q], x[_DQ], x[_DA], x[_DW]
+        C = np_rotmat(q)
+        dv_dq_n = np_drot(q, a) * dt
+        dv_da_n = C * dt
+        dq_dq_n = np_qright(np_qexp(w * dt))
+        dq_dw_n = np_qleft(q) @ np_dqexp(w * dt) * dt
+        F = np.zeros((_N, _N))
+        F[_P, _P] = _I3
+        F[_P, _V] = _I3 * dt
+        F[_P, _Q] = 0.5 * dt * dv_dq_n
+        F[_V, _V] = _I3
+        F[_V, _Q] = dv_dq_n
+        F[_Q, _Q] = dq_dq_n
+        dv_q = (np_drot(dq, a) + np_drot(q, da)) * dt
+        dv_dq = np_drot(q, a) * dt
+        F[_DV, _DV] = _I3
+        F[_DV, _Q] = dv_q
+        F[_DV, _DQ] = dv_dq
+        F[_DV, _DA] = C * dt
+        F[_DP, _DP] = _I3
+        F[_DP, _DV] = _I3 * dt
+        F[_DP, _Q] = 0.5 * dt * dv_q
+        F[_DP, _DQ] = 0.5 * dt * dv_dq
+        F[_DP, _DA] = 0.5 * dt * C * dt
+        F[_DQ, _DQ] = _I4 + np_omega(w) * dt
+        F[_DQ, _DW] = np_xi(q) * dt
+        F[_DQ, _Q] = np_omega(dw) * dt
+        F[_DA, _DA] = np.diag((1 - dt / self.tau_a) * np.ones(3))
+        F[_DW, _DW] = np.diag((1 - dt / self.tau_g) * np.ones(3))
+        G = np.zeros((_N, 12))
+        M = np.stack([np_drot(q, e) @ dq for e in _I3], axis=1) * dt  # M[i, j] = ∂(drot(q, a) dq)_i/∂a_j
+        G[_P, 0:3] = 0.5 * dt * dv_da_n
+        G[_V, 0:3] = dv_da_n
+        G[_DV, 0:3] = M
+        G[_DP, 0:3] = 0.5 * dt * M
+        G[_Q, 3:6] = dq_dw_n
+        G[_DQ, 3:6] = np_xi(dq) * dt
+        G[_DA, 6:9] = _I3
+        G[_DW, 9:12] = _I3
+        T = self.reset_jac(self.raw(x, u, dt))
+        return T @ F, T @ G
+
+    def process_cov(self, dt):
+        return np.diag(np.concatenate([self.sw_a ** 2 / dt, self.sw_g ** 2 / dt, dt * self.sb_a ** 2,
+                                       dt * self.sb_g ** 2]))
+
+    @staticmethod
+    def measure(x, anchor):
+        d = x[_P] - anchor
+        r = np.sqrt(d @ d)
+        H = np.zeros(_N)
+        H[_P] = d / r
+        return r, H
+
+    def inject(self, x, P):
+        T = self.reset_jac(x)
+        return self.reset(x), T @ P @ T.T
+
+
+def _inputs(flight):
+    t = np.asarray(flight.t)
+    dt = np.concatenate([np.diff(t), [np.median(np.diff(t))]])
+    u = np.concatenate([np.asarray(flight.accel), np.asarray(flight.gyro)], axis=1)
+    return u, dt, np.asarray(flight.ranges), np.asarray(flight.range_mask), np.asarray(flight.anchors)
+
+
+def numpy_ekf(m: NumpyTwoLevel, flight, x0, P0, sigma_r):
+    """The engine's step in NumPy: sequential scalar Joseph updates, injection, predict."""
+    u, dt, z, mask, anchors = _inputs(flight)
+    x, P = np.array(x0), np.array(P0)
+    R = float(sigma_r) ** 2
+    eye = np.eye(_N)
+    out = np.empty((len(dt), 3))
+    for k in range(len(dt)):
+        used = False
+        for j in np.flatnonzero(mask[k]):
+            h, H = m.measure(x, anchors[j])
+            PHt = P @ H
+            S = H @ PHt + R
+            K = PHt / S
+            A = eye - np.outer(K, H)
+            P = A @ P @ A.T + np.outer(K, K) * R
+            P = 0.5 * (P + P.T)
+            x = x + K * (z[k, j] - h)
+            used = True
+        if used:
+            x, P = m.inject(x, P)
+        out[k] = x[_P]
+        F, G = m.jacobians(x, u[k], dt[k])
+        x = m.transition(x, u[k], dt[k])
+        P = F @ P @ F.T + G @ m.process_cov(dt[k]) @ G.T
+        P = 0.5 * (P + P.T)
+    return out
+
+
+def filterpy_ekf(m: NumpyTwoLevel, flight, x0, P0, sigma_r):
+    """filterpy's ExtendedKalmanFilter in a loop (scalar updates, injection between calls)."""
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    u, dt, z, mask, anchors = _inputs(flight)
+
+    class EKF(ExtendedKalmanFilter):
+        def predict_x(self, uk=0):
+            self.x = m.transition(self.x, uk, self._dt)
+
+    ekf = EKF(dim_x=_N, dim_z=1)
+    ekf.x = np.array(x0)
+    ekf.P = np.array(P0)
+    R = np.array([[float(sigma_r) ** 2]])
+    out = np.empty((len(dt), 3))
+    for k in range(len(dt)):
+        used = False
+        for j in np.flatnonzero(mask[k]):
+            a = anchors[j]
+            ekf.update(np.array([z[k, j]]), HJacobian=lambda x, a=a: m.measure(x, a)[1][None, :],
+                       Hx=lambda x, a=a: np.array([m.measure(x, a)[0]]), R=R)
+            used = True
+        if used:
+            ekf.x, ekf.P = m.inject(ekf.x, ekf.P)
+        out[k] = ekf.x[_P]
+        F, G = m.jacobians(ekf.x, u[k], dt[k])
+        ekf.F = F
+        ekf.Q = G @ m.process_cov(dt[k]) @ G.T
+        ekf._dt = dt[k]
+        ekf.predict(u[k])
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# JAX peers
+
+
+def dense_run(model, params, flight, x0, P0):
+    """A plain dense EKF step with jax.jacfwd Jacobians, scanned (positions (T, 3))."""
+    dtype = x0.dtype
+    anchors = flight.anchors.astype(dtype)
+    n = x0.shape[0]
+    eye = jnp.eye(n, dtype=dtype)
+    sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (anchors.shape[0],))
+    R = jnp.diag(sig ** 2)
+    zero3 = jnp.zeros(3, dtype)
+    hx = lambda x: jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)  # noqa: E731
+    inj = lambda x: model.inject(x, eye)[0]  # noqa: E731
+    f = lambda x, u, dt: model.transition(x, u, dt, params)  # noqa: E731
+    fw = lambda w, x, u, dt: model.transition_noise(x, u, w, dt, params)  # noqa: E731
+    w0 = jnp.zeros(model.noise_dim, dtype)
+
+    def step(carry, inp):
+        x, P = carry
+        u, dt, z, m = inp
+        H = jax.jacfwd(hx)(x) * m[:, None]
+        y = jnp.where(m, z - hx(x), 0.0)
+        S = H @ P @ H.T + R
+        K = jnp.linalg.solve(S, H @ P).T
+        x = x + K @ y
+        A = eye - K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+        anym = jnp.any(m)
+        J = jax.jacfwd(inj)(x)
+        x = jnp.where(anym, inj(x), x)
+        P = jnp.where(anym, J @ P @ J.T, P)
+        pos = model.position(x)
+        F = jax.jacfwd(f)(x, u, dt)
+        G = jax.jacfwd(fw)(w0, x, u, dt)
+        x = f(x, u, dt)
+        P = F @ P @ F.T + G @ model.process_cov(params, dt) @ G.T
+        return (x, 0.5 * (P + P.T)), pos
+
+    t = flight.t
+    dt = jnp.concatenate([jnp.diff(t), jnp.median(jnp.diff(t))[None]]).astype(dtype)
+    u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(dtype)
+    _, pos = jax.lax.scan(step, (x0, P0), (u, dt, flight.ranges.astype(dtype), flight.range_mask))
+    return pos
+
+
+def dynamax_setup(model, params, flight, x0, P0, ref_post):
+    """Arguments of dynamax's EKF for the folded formulation (see the module docstring)."""
+    dtype = x0.dtype
+    anchors = flight.anchors.astype(dtype)
+    M = anchors.shape[0]
+    eye = jnp.eye(x0.shape[0], dtype=dtype)
+    zero3 = jnp.zeros(3, dtype)
+    t = flight.t
+    dt = jnp.concatenate([jnp.diff(t), jnp.median(jnp.diff(t))[None]]).astype(dtype)
+    u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(dtype)
+    mask = flight.range_mask.astype(dtype)
+    # inputs[t] = [u_{t-1}, dt_{t-1}, mask_t]: dynamax predicts t → t+1 with inputs[t+1]
+    u_prev = jnp.concatenate([jnp.zeros((1, 6), dtype), u[:-1]])
+    dt_prev = jnp.concatenate([jnp.ones((1,), dtype) * dt[0], dt[:-1]])
+    inputs = jnp.concatenate([u_prev, dt_prev[:, None], mask], axis=1)
+
+    def f(x, inp):
+        xi = model.inject(x, eye)[0]
+        return model.transition(xi, inp[:6], inp[6], params)
+
+    def h(x, inp):
+        r = jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)
+        return jnp.where(inp[7:7 + M] > 0, r, 0.0)
+
+    y = jnp.where(flight.range_mask, flight.ranges.astype(dtype), 0.0)
+    sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (M,))
+
+    # Q_t for the step into t (dynamax reads dynamics_covariance[t+1] when predicting t → t+1)
+    def gqg(x, uk, dk):
+        _, G = model.jacobians(x, uk, dk, params)
+        return G @ model.process_cov(params, dk) @ G.T
+
+    Qs = jax.jit(jax.vmap(gqg))(ref_post, u, dt)
+    Qs = jnp.concatenate([Qs[:1], Qs[:-1]])
+    return (f, h), (x0, P0, Qs, jnp.diag(sig ** 2), y, inputs)
+
+
+def dynamax_run_fn(fns):
+    """Jitted dynamax EKF over the arrays of :func:`dynamax_setup` → injected positions (T, 3)."""
+    from dynamax.nonlinear_gaussian_ssm import ParamsNLGSSM, extended_kalman_filter
+
+    f, h = fns
+
+    def run(m0, S0, Qs, R, y, inputs):
+        dparams = ParamsNLGSSM(initial_mean=m0, initial_covariance=S0, dynamics_function=f,
+                               dynamics_covariance=Qs, emission_function=h, emission_covariance=R)
+        post = extended_kalman_filter(dparams, y, inputs=inputs, output_fields=["filtered_means"])
+        xm = post.filtered_means
+        return xm[:, 0:3] + xm[:, 10:13]  # the injected position p + δp
+
+    return jax.jit(run)
+
+
+# ------------------------------------------------------------------------------------------------
+
+
+COMPILE_S: dict = {}
+
+
+def warm(name, fn):
+    """First call (compilation + one run), timed into COMPILE_S."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    COMPILE_S[name] = time.perf_counter() - t0
+
+
+def best_time(fn, repeat):
+    ts = []
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        jax.block_until_ready(out)
+        ts.append(time.perf_counter() - t0)
+    return min(ts), out
+
+
+def machine_info():
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    vers = {}
+    for mod in ("jax", "jaxlib", "numpy", "filterpy", "dynamax", "optax"):
+        try:
+            vers[mod] = __import__(mod).__version__
+        except Exception:  # noqa: BLE001
+            vers[mod] = None
+    try:
+        load = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        load = None
+    return {"cpu": cpu, "cores": os.cpu_count(), "load_avg_1_5_15min": load, "platform": platform.platform(), "python": platform.python_version(),
+            "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(), "versions": vers}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
+    ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
+    ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 10)")
+    ap.add_argument("--batch-steps", type=int, default=None,
+                    help="steps per run in the batched timings (default 1000, quick 100)")
+    ap.add_argument("--cache", default=os.environ.get("JAX_COMPILATION_CACHE_DIR"),
+                    help="persistent XLA compilation cache directory (default $JAX_COMPILATION_CACHE_DIR; "
+                         "timings never include compilation, the cache only shortens the wall time)")
+    args = ap.parse_args(argv)
+    if args.cache:
+        jax.config.update("jax_compilation_cache_dir", args.cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    quick = args.quick
+    repeat = args.repeat or (1 if quick else 3)
+    duration = args.duration or (5.0 if quick else 120.0)
+    batch_steps = args.batch_steps or (10 if quick else 1000)
+    log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))  # noqa: E731
+    t_start = time.perf_counter()
+
+    flight, truth = simulate(jax.random.PRNGKey(0), SimConfig(duration=duration))
+    prep = sw.prepare(flight, "two_level_raw")
+    model = MODELS["two_level"]
+    params = prep.params
+    x0, P0 = sw.initial(model, model.dim, "none", params, prep.start)
+    T = int(flight.t.shape[0])
+    sigma_r = float(np.asarray(params.sigma_r).ravel()[0])
+    res = {"problem": {"duration_s": duration, "steps": T, "anchors": int(flight.anchors.shape[0]), "imu_hz": 100,
+                       "range_hz": 10, "model": "two_level (26 states)", "batch_steps": batch_steps,
+                       "repeat": repeat, "quick": quick}}
+    single, pos = {}, {}
+
+    npm = NumpyTwoLevel(params.noise, float(params.g0))
+    log(f"numpy loop ({T} steps) ...")
+    t, pos["numpy"] = best_time(lambda: numpy_ekf(npm, flight, x0, P0, sigma_r), 1)
+    single["numpy"] = T / t
+    log("filterpy ...")
+    try:
+        t, pos["filterpy"] = best_time(lambda: filterpy_ekf(npm, flight, x0, P0, sigma_r), 1)
+        single["filterpy"] = T / t
+    except ImportError:
+        single["filterpy"] = None
+
+    log("jaxnav f64 / f32 ...")
+    run64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
+    warm("jaxnav_f64", run64)
+    t, pos["jaxnav_f64"] = best_time(run64, repeat)
+    single["jaxnav_f64"] = T / t
+    f32 = with_dtype(flight, jnp.float32)
+    p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
+    x32, P32 = x0.astype(jnp.float32), P0.astype(jnp.float32)
+    run32 = lambda: kf.run(model, p32, f32, x32, P32).position  # noqa: E731
+    warm("jaxnav_f32", run32)
+    t, pos["jaxnav_f32"] = best_time(run32, repeat)
+    single["jaxnav_f32"] = T / t
+
+    log("dense jacfwd EKF ...")
+    dense = jax.jit(dense_run, static_argnums=0)
+    warm("dense_jax_f64", lambda: dense(model, params, flight, x0, P0))
+    t, pos["dense_jax_f64"] = best_time(lambda: dense(model, params, flight, x0, P0), repeat)
+    single["dense_jax_f64"] = T / t
+
+    log("dynamax ...")
+    try:
+        # reference posteriors (after injection) for dynamax's precomputed G Q Gᵀ
+        ref_post = kf.run(model, params, flight, x0, P0).x
+        fns, dargs = dynamax_setup(model, params, flight, x0, P0, ref_post)
+        dyn = dynamax_run_fn(fns)
+        warm("dynamax", lambda: dyn(*dargs))
+        t, pos["dynamax"] = best_time(lambda: dyn(*dargs), repeat)
+        single["dynamax"] = T / t
+    except ImportError:
+        single["dynamax"] = None
+    res["single"] = single
+
+    ref = pos["numpy"]
+    res["max_position_diff_m"] = {k: float(np.max(np.abs(np.asarray(v, float) - ref))) for k, v in pos.items()
+                                  if k != "numpy"}
+    late = np.asarray(flight.t) >= 5.0  # after the start-up transient
+    if late.any():
+        res["max_position_diff_after_5s_m"] = {k: float(np.max(np.abs(np.asarray(v, float)[late] - ref[late])))
+                                               for k, v in pos.items() if k != "numpy"}
+    res["mean_error_m"] = {k: float(np.mean(np.linalg.norm(np.asarray(v, float) - np.asarray(truth.pos), axis=1)))
+                           for k, v in pos.items()}
+
+    # batches: B runs of `batch_steps` steps, σ_r spread around its value
+    log("batches ...")
+    fb = jax.tree_util.tree_map(lambda a: a, flight)
+    short = fb._replace(**{k: getattr(fb, k)[:batch_steps] for k in sw.time_leaves(fb)})
+    # --quick skips B = 16, 128 and the float32 batches (reported as null): compilation dominates
+    batch_total = {"jaxnav_f64": dict.fromkeys(("1", "16", "128", "1024")),
+                   "jaxnav_f32": dict.fromkeys(("1", "16", "128", "1024")),
+                   "dense_vmap_f64": {"1024": None}, "dense_vmap_f32": {"1024": None}}
+    sizes = (1, 1024) if quick else (1, 16, 128, 1024)
+    for dname, dt_ in (("f64", jnp.float64),) if quick else (("f64", jnp.float64), ("f32", jnp.float32)):
+        pr = sw.prepare(short, "two_level_raw", dtype=dt_)
+        b = sw.make_batch([pr])
+        for B in sizes:
+            vals = (sigma_r * np.exp(np.linspace(-0.5, 0.5, B)))[:, None].astype(np.dtype(dt_))
+            fn = lambda: sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), jnp.asarray(vals),  # noqa: E731
+                                           b.params, b.flights, b.starts)["mean_error_m"]
+            warm(f"jaxnav_{dname}_B{B}", fn)
+            t, _ = best_time(fn, repeat if B < 1024 else 1)
+            batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t
+            log(f"  jaxnav {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
+        # dense vmap at B = 1024
+        fl_d = sw.pad_flight(pr.flight, batch_steps)
+        p_d = jax.tree_util.tree_map(lambda a: a[0], b.params)
+        xd, Pd = sw.initial(model, model.dim, "none", p_d, pr.start)
+        B = 1024
+        vals = jnp.asarray((sigma_r * np.exp(np.linspace(-0.5, 0.5, B))).astype(np.dtype(dt_)))
+
+        def dense_err(s, fl_d=fl_d, p_d=p_d, xd=xd, Pd=Pd):
+            pos_ = dense_run(model, p_d._replace(sigma_r=s), fl_d, xd, Pd)
+            return jnp.mean(sw.safe_norm(pos_ - fl_d.truth_pos))
+
+        dv = jax.jit(jax.vmap(dense_err))
+        warm(f"dense_vmap_{dname}_B{B}", lambda: dv(vals))
+        t, _ = best_time(lambda: dv(vals), 1)
+        batch_total[f"dense_vmap_{dname}"][str(B)] = B * batch_steps / t
+        log(f"  dense vmap {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
+    res["batch_total"] = batch_total
+
+    # gradient vs forward on the full flight
+    log("gradient ...")
+    bt = sw.make_batch([prep])
+    names = ("sigma_r", "sigma_w_acc")
+    th = jnp.zeros(2)
+    vg = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_: tn.objective(
+        th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_)))
+    t0 = time.perf_counter()
+    vg_c = vg.lower(th, bt.params, bt.flights, bt.starts).compile()
+    COMPILE_S["value_and_grad"] = time.perf_counter() - t0
+    mem = vg_c.memory_analysis()
+    t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat)
+    t_f = T / single["jaxnav_f64"]
+    res["grad_over_forward"] = t_g / t_f
+    res["grad_seconds"] = t_g
+    res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
+    if not quick:
+        vg0 = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_: tn.objective(
+            th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, block=0)))
+        mem0 = vg0.lower(th, bt.params, bt.flights, bt.starts).compile().memory_analysis()
+        res["grad_temp_mb_unchecked"] = None if mem0 is None else mem0.temp_size_in_bytes / 2**20
+    res["compile_s"] = dict(COMPILE_S)
+    res["machine"] = machine_info()
+    res["seconds_total"] = time.perf_counter() - t_start
+
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"problem: {T} steps ({duration:g} s, 100 Hz IMU, 4 anchors at 10 Hz), two_level 26 states; "
+          f"batches of {batch_steps}-step runs")
+    print(f"{'single run':<16}{'steps/s':>12}{'max |Δp| vs numpy [m]':>26}")
+    for k, v in single.items():
+        d = res["max_position_diff_m"].get(k)
+        print(f"{k:<16}{'n/a' if v is None else f'{v:12.4g}':>12}{'ref' if k == 'numpy' else f'{d:.2e}':>26}")
+    print("batched (total steps/s):")
+    for k, d in batch_total.items():
+        print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
+    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f}   grad temp: {res['grad_temp_mb']:.1f} MB"
+          + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else ""))
+    print(f"total {res['seconds_total']:.1f} s on {res['machine']['cpu']} ({res['machine']['cores']} cores)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,276 @@
+"""Gradient tuning of filter parameters: optax Adam on log-parametrised noise scales.
+
+Parameters and objective
+------------------------
+The tuned vector θ holds one log-multiplier per named parameter (the names of
+:data:`jaxnav.sweep.PARAM_PATHS`): the parameter is ``base · exp(θ)``, so every value stays
+positive, per-axis ratios of the base are kept (a Q *scale* per sensor and noise kind), and a step
+in θ is a relative change.  Typical choices: ``sigma_w_acc``, ``sigma_w_gyr`` (Q, white noise),
+``sigma_b_acc``, ``sigma_b_gyr`` (Q, bias drive), ``sigma_r`` (R), ``tau_b_acc``, ``tau_b_gyr``
+(bias correlation time).
+
+Objectives:
+
+* ``nll`` — the innovation negative log-likelihood per range, ``Σ ½(log 2πS + min(NIS, cap))/N``
+  (the prediction-error decomposition of the likelihood; no truth needed; the cap makes outliers
+  weigh the same under every hypothesis — as in :func:`jaxnav.calibrate.innovation_nll`);
+* ``truth`` — the mean 3-D position error against truth [m] over the truth-valid steps.
+
+Memory: √T rematerialisation
+----------------------------
+Reverse-mode through a T-step scan stores every step's residuals (≈ 180 KB per step for the
+26-state model: 1.09 GB for 6000 steps).  :func:`blocked_stats` instead cuts the flight into
+``B ≈ √T`` blocks of ``L ≈ √T`` steps and runs an outer ``lax.scan`` over the blocks whose body —
+one call of the unchanged engine :func:`jaxnav.filter.run` on the block, started from the carried
+``(x, P)`` — is wrapped in ``jax.checkpoint``.  The backward pass stores only the B block carries
+and recomputes one block at a time, so memory grows like ``B·n² + L·(residuals per step)``
+∝ √T, for ≈ one extra forward pass of compute.
+
+How the carry crosses a block boundary without touching the engine: each block is given one extra
+step — the first step of the next block with its ranges masked out — and is run with
+``store_predictions=True``; the prediction stored at the block's last real step (``x_pred[L−1]``,
+``P_pred[L−1]``) is exactly the prior the next block starts from (the extra step provides the true
+``dt`` to it; its own outputs are discarded).  The flight is padded to ``B·L + 1`` steps with
+:func:`jaxnav.sweep.pad_flight`.  The result equals the single ``run`` to rounding, with one
+exception: the re-acquisition clock of ``params.recover_after`` restarts at each block boundary
+(the engine does not expose it) — irrelevant when ``recover_after`` is ``inf`` (the ``sim``
+preset), a delay of at most one block of the recovery rule otherwise.
+"""
+from __future__ import annotations
+
+import math
+import time
+from functools import partial
+from typing import NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import filter as kf
+from jaxnav.errors import InputError
+from jaxnav.flight import Flight
+from jaxnav.models.base import FilterParams, Model
+from jaxnav.sweep import (Batch, Prepared, _check_name, get_param, initial, make_batch, pad_flight,
+                          reduce_stats, scale_param, step_stats, time_leaves)
+
+OBJECTIVES = ("nll", "truth")
+#: default tuned parameters: Q white-noise scales per sensor and R
+DEFAULT_PARAMS = ("sigma_w_acc", "sigma_w_gyr", "sigma_r")
+
+
+def block_length(T: int) -> int:
+    """≈ √T steps per checkpointed block."""
+    return max(1, int(math.ceil(math.sqrt(T))))
+
+
+def _blocks(flight: Flight, L: int) -> tuple[Flight, int]:
+    """(B, L+1)-shaped blocks of the time-indexed leaves; block b holds steps b·L … b·L+L, the
+    last of which (the next block's first step) has its ranges masked out."""
+    T = flight.t.shape[0]
+    B = int(math.ceil(T / L))
+    fl = pad_flight(flight, B * L + 1)
+    idx = np.arange(B)[:, None] * L + np.arange(L + 1)[None, :]
+    blk = {k: getattr(fl, k)[idx] for k in time_leaves(fl)}
+    for k in blk:  # the extra step measures nothing and counts in no metric
+        if k.endswith("mask") or k == "truth_valid":
+            blk[k] = blk[k].at[:, L].set(False)
+    return fl._replace(**blk), B
+
+
+def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, block: int | None = None,
+                  cap: float = 16.0, checkpoint: bool = True) -> dict:
+    """Totals of :func:`jaxnav.sweep.step_stats` over the flight, computed block by block with
+    ``jax.checkpoint`` (see the module docstring).  ``block`` steps per block (default ≈ √T);
+    ``block=0`` is the plain single run (no blocks); ``checkpoint=False`` keeps the blocks but
+    stores every step for reverse mode (for comparisons).  ``flight`` must have its optional leaves
+    filled (:func:`jaxnav.sweep.pad_flight` does it)."""
+    T = flight.t.shape[0]
+    if block == 0:  # the plain single run (reverse mode then stores every step)
+        est = kf.run(model, params, flight, x0, P0)
+        s = step_stats(est, flight, cap)
+        return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
+    L = block_length(T) if block is None else min(int(block), T)
+    blocks, B = _blocks(flight, L)
+
+    def body(carry, blk):
+        x, P = carry
+        f = blocks._replace(**blk)
+        est = kf.run(model, params, f, x, P, store_predictions=True)
+        s = step_stats(est, f, cap)
+        tot = {k: (jnp.all(v[:L]) if k == "healthy" else jnp.sum(v[:L])) for k, v in s.items()}
+        return (est.x_pred[L - 1], est.P_pred[L - 1]), tot
+
+    if checkpoint:
+        body = jax.checkpoint(body, prevent_cse=False)
+    xs = {k: getattr(blocks, k) for k in time_leaves(blocks)}
+    _, tot = jax.lax.scan(body, (x0, P0), xs)
+    return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in tot.items()}
+
+
+def apply_theta(params: FilterParams, names: Sequence[str], theta) -> FilterParams:
+    """``params`` with each named parameter multiplied by ``exp(θ_i)``."""
+    for i, n in enumerate(names):
+        params = scale_param(params, n, jnp.exp(theta[i]))
+    return params
+
+
+def objective_value(stats: dict, objective: str):
+    """Scalar objective from totals: per-range NLL or mean position error [m]."""
+    r = reduce_stats(stats)
+    return r["nll"] if objective == "nll" else r["mean_error_m"]
+
+
+@partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "objective", "block", "cap",
+                                   "checkpoint"))
+def objective(theta, model, base_dim, bias, names, objective, params, flights, starts, block=None,
+              cap=16.0, checkpoint=True):
+    """Objective at θ averaged over the batch's flights (a Python loop inside jit: F is small)."""
+    F = flights.t.shape[0]
+    vals = []
+    for f in range(F):
+        fl = jax.tree_util.tree_map(lambda a: a[f], flights)
+        p = apply_theta(jax.tree_util.tree_map(lambda a: a[f], params), names, theta)
+        st = jax.tree_util.tree_map(lambda a: a[f], starts)
+        x0, P0 = initial(model, base_dim, bias, p, st)
+        vals.append(objective_value(blocked_stats(model, p, fl, x0, P0, block, cap, checkpoint), objective))
+    return sum(vals) / F
+
+
+def _batch_args(batch: Batch):
+    return dict(model=batch.model, base_dim=batch.base_dim, bias=batch.bias)
+
+
+def make_objective(batch: Batch, names: Sequence[str], objective_kind: str = "nll", block: int | None = None,
+                   cap: float = 16.0, checkpoint: bool = True):
+    """``f(θ)`` and ``jax.value_and_grad(f)`` for a batch (both jitted)."""
+    names = tuple(names)
+    if objective_kind not in OBJECTIVES:
+        raise InputError(f"unknown objective {objective_kind!r}; choose from {list(OBJECTIVES)}", field="--objective")
+    kw = dict(_batch_args(batch), names=names, objective=objective_kind, block=block, cap=cap, checkpoint=checkpoint)
+    data = (batch.params, batch.flights, batch.starts)
+
+    def f(theta):
+        return objective(jnp.asarray(theta, batch.flights.accel.dtype), params=data[0], flights=data[1],
+                         starts=data[2], **kw)
+
+    vg = jax.jit(jax.value_and_grad(lambda th, p, fl, st: objective(th, params=p, flights=fl, starts=st, **kw)))
+
+    def f_and_grad(theta):
+        return vg(jnp.asarray(theta, batch.flights.accel.dtype), *data)
+
+    return f, f_and_grad
+
+
+class TuneResult(NamedTuple):
+    """names; start and final values (per name: the leaf as a list); θ (log-multipliers from the
+    start); objective history (steps+1 values, the last at the final θ); seconds."""
+
+    names: tuple
+    objective: str
+    start: dict
+    final: dict
+    theta: np.ndarray
+    history: list
+    grad_norm: list
+    seconds: float
+
+
+def _values(params: FilterParams, names) -> dict:
+    return {n: np.asarray(get_param(params, n)).tolist() for n in names}
+
+
+def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: str = "nll", steps: int = 50,
+         lr: float = 0.3, block: int | None = None, cap: float = 16.0, progress: bool = False,
+         decay: bool = True, b1: float = 0.5) -> TuneResult:
+    """Adam (optax) on θ = log-multipliers of ``names`` from the batch's base parameters.
+
+    ``lr`` is the step size on the log-multipliers (0.3 ≈ 35 % per step at first); with ``decay``
+    it follows a cosine schedule down to 5 % of ``lr`` at the last step.  ``b1 = 0.5`` (less
+    momentum than Adam's 0.9) and the decay damp the overshoot on the sharply identified σ_r:
+    with them ~15–20 steps converge from a 10× wrong start (with b1 = 0.9 and a constant step,
+    σ_r still oscillates by ±30 % after 30 steps)."""
+    import optax
+
+    names = tuple(names)
+    for n in names:
+        _check_name(n, "--params")
+    if steps < 0:
+        raise InputError(f"--steps must be >= 0 (got {steps})", field="--steps")
+    if objective_kind == "truth" and not bool(np.any(np.asarray(batch.flights.truth_valid))):
+        raise InputError("objective 'truth' needs a flight with truth; use --objective nll", field="--objective")
+    _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
+    theta = jnp.zeros(len(names), batch.flights.accel.dtype)
+    sched = optax.cosine_decay_schedule(lr, max(int(steps), 1), alpha=0.05) if decay else lr
+    opt = optax.adam(sched, b1=b1)
+    state = opt.init(theta)
+    hist, gn = [], []
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=steps, desc="tune", unit="step", file=sys.stderr, leave=False)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        v, g = f_and_grad(theta)
+        if not (np.isfinite(float(v)) and np.all(np.isfinite(np.asarray(g)))):
+            break
+        hist.append(float(v))
+        gn.append(float(jnp.linalg.norm(g)))
+        upd, state = opt.update(g, state, theta)
+        theta = optax.apply_updates(theta, upd)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix_str(f"{objective_kind}={float(v):.4f}")
+    v, _ = f_and_grad(theta)
+    hist.append(float(v))
+    if bar is not None:
+        bar.close()
+    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
+    return TuneResult(names, objective_kind, _values(p0, names), _values(apply_theta(p0, names, theta), names),
+                      np.asarray(theta), hist, gn, time.perf_counter() - t0)
+
+
+def tuned_params(params: FilterParams, res: TuneResult) -> FilterParams:
+    """Apply a tuning result's multipliers to (another flight's) parameters."""
+    return apply_theta(params, res.names, jnp.asarray(res.theta))
+
+
+def evaluate(batch: Batch, names: Sequence[str] = (), theta=None) -> list[dict]:
+    """Per-flight metrics (mean error, NLL, …) of the single engine run at θ (default 0)."""
+    out = []
+    F = batch.flights.t.shape[0]
+    for f in range(F):
+        fl = jax.tree_util.tree_map(lambda a: a[f], batch.flights)
+        p = jax.tree_util.tree_map(lambda a: a[f], batch.params)
+        if theta is not None and len(names):
+            p = apply_theta(p, tuple(names), jnp.asarray(theta, fl.accel.dtype))
+        st = jax.tree_util.tree_map(lambda a: a[f], batch.starts)
+        m = _eval_jit(batch.model, batch.base_dim, batch.bias, p, fl, st)
+        out.append({k: float(v) for k, v in m.items()})
+    return out
+
+
+@partial(jax.jit, static_argnames=("model", "base_dim", "bias"))
+def _eval_jit(model, base_dim, bias, params, flight, start):
+    from jaxnav.sweep import run_metrics
+
+    return run_metrics(model, base_dim, bias, (), jnp.zeros(0), params, flight, start)
+
+
+def prepare_batch(prepared: Sequence[Prepared], start_values: dict | None = None) -> Batch:
+    """A batch whose base parameters have ``start_values`` (name → value) set first."""
+    if start_values:
+        prepared = [p._replace(params=_set_all(p.params, start_values)) for p in prepared]
+    return make_batch(prepared)
+
+
+def _set_all(params, values: dict):
+    from jaxnav.sweep import set_param
+
+    for n, v in values.items():
+        _check_name(n, "--start")
+        params = set_param(params, n, v)
+    return params

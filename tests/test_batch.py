@@ -1,0 +1,196 @@
+"""Batched and differentiable runs: vmapped sweeps, padding, sharding, gradients, tuning, CLI."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import filter as kf
+from jaxnav import sweep as sw
+from jaxnav import tune as tn
+from jaxnav.cli import main
+from jaxnav.sim import SimConfig, simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _sim(duration, seed=0):
+    return simulate(jax.random.PRNGKey(seed), SimConfig(duration=duration))[0]
+
+
+def _head(flight, n):
+    return flight._replace(**{k: getattr(flight, k)[:n] for k in sw.time_leaves(flight)})
+
+
+@pytest.fixture(scope="module")
+def sim30():
+    """The 30 s simulated circle flight (seed 0); shorter tests take its first steps."""
+    return _sim(30.0)
+
+
+def test_sweep_minimum_is_the_simulators_tau_b_and_sigma_r():
+    # 60 s flight, raw IMU (the simulator's noise is then the filter's true noise): on a 3 × 3 grid
+    # the mean position error is least at the simulator's τ_b,a = 100 s and σ_r = 0.1 m.
+    prep = sw.prepare(_sim(60.0), "two_level_raw", name="sim60")
+    batch = sw.make_batch([prep])
+    spec = {"tau_b_acc": [10.0, 100.0, 1000.0], "sigma_r": [0.03, 0.1, 0.3]}
+    res = sw.sweep(batch, tuple(spec), sw.grid_points(spec), chunk=9, progress=False, spec=spec)
+    best = sw.best(res)
+    assert (best["tau_b_acc"], best["sigma_r"]) == (100.0, 0.1)
+    assert all(r["healthy"] for r in sw.rows(res))
+    # the innovation likelihood (no truth) picks the same σ_r
+    assert sw.best(res, by="nll")["sigma_r"] == 0.1
+
+
+def test_padded_run_equals_unpadded_on_the_common_prefix(sim30):
+    # padding is model-independent: the 10-state basic model keeps this test fast
+    full, short = _head(sim30, 500), _head(_sim(30.0, seed=3), 321)
+    p_full, p_short = sw.prepare(full, "basic"), sw.prepare(short, "basic")
+    batch = sw.make_batch([p_full, p_short])
+    assert batch.flights.t.shape == (2, 500) and batch.n_steps == (500, 321)
+    model = batch.model
+    x0, P0 = sw.initial(model, batch.base_dim, batch.bias, p_short.params, p_short.start)
+    filled = sw.pad_flight(short, 321)  # optional leaves filled in, no step added
+    ref = kf.run(model, p_short.params, filled, x0, P0)
+    padded = jax.tree_util.tree_map(lambda a: a[1], batch.flights)
+    est = kf.run(model, p_short.params, padded, x0, P0)
+    for f in ("x", "P_diag", "position", "innovation", "innovation_var", "nis", "accepted", "healthy"):
+        np.testing.assert_array_equal(np.asarray(getattr(est, f))[:321], np.asarray(getattr(ref, f)), err_msg=f)
+    assert bool(jnp.all(est.healthy))
+    # the padded steps change (almost) nothing and count in no metric
+    assert float(jnp.max(jnp.abs(est.x[-1] - est.x[320]))) < 1e-6
+    assert not bool(jnp.any(padded.range_mask[321:])) and not bool(jnp.any(padded.truth_valid[321:]))
+    # padded range columns (mask always False) change nothing either
+    wide = sw.pad_flight(short, 321, n_cols=6)
+    pw = p_short.params._replace(sigma_r=jnp.concatenate([p_short.params.sigma_r, jnp.full(2, 0.1)]))
+    est_w = kf.run(model, pw, wide, x0, P0)
+    np.testing.assert_array_equal(np.asarray(est_w.x), np.asarray(ref.x))
+    np.testing.assert_array_equal(np.asarray(est_w.P_diag), np.asarray(ref.P_diag))
+    # the batched sweep's metrics of the padded flight equal those of its unpadded run
+    res = sw.sweep(batch, ("sigma_r",), np.array([[float(p_short.params.sigma_r[0])]]), progress=False)
+    single = sw.reduce_stats(sw.step_stats(ref, filled))
+    for k in ("mean_error_m", "nll", "n_truth", "n_ranges"):
+        np.testing.assert_allclose(res.metrics[k][0, 1], float(single[k]), rtol=1e-12, err_msg=k)
+
+
+_SHARD_SCRIPT = textwrap.dedent("""
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    from jaxnav import sweep as sw
+    from jaxnav.sim import SimConfig, simulate
+    assert len(jax.devices()) == 2, jax.devices()
+    fl = [simulate(jax.random.PRNGKey(s), SimConfig(duration=3.0))[0] for s in (0, 1)]
+    fl[1] = fl[1]._replace(**{k: getattr(fl[1], k)[:200] for k in sw.time_leaves(fl[1])})  # padded batch
+    batch = sw.make_batch([sw.prepare(f, "basic") for f in fl])
+    spec = {"sigma_r": [0.05, 0.1, 0.2], "sigma_w_acc": [0.003, 0.03]}
+    v = sw.grid_points(spec)
+    a = sw.sweep(batch, tuple(spec), v, chunk=3, shard=True, progress=False)
+    b = sw.sweep(batch, tuple(spec), v, chunk=3, shard=False, progress=False)
+    assert a.n_devices == 2 and a.chunk == 4 and b.n_devices == 1
+    for k in a.metrics:
+        assert a.metrics[k].shape == (6, 2), a.metrics[k].shape
+        if k in ("n_truth", "n_ranges", "healthy"):
+            assert np.array_equal(a.metrics[k], b.metrics[k]), k
+        else:  # XLA compiles the partitioned program differently: equal to a few ulp, not bitwise
+            np.testing.assert_allclose(a.metrics[k], b.metrics[k], rtol=1e-12, atol=0, err_msg=k)
+    print("SHARDED_EQUAL", max(float(np.max(np.abs(a.metrics[k] / b.metrics[k] - 1))) for k in ("mean_error_m", "nll")))
+""")
+
+
+@pytest.mark.slow
+def test_sharded_equals_unsharded_on_two_host_devices():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "SHARDED_EQUAL" in out.stdout
+
+
+@pytest.mark.slow
+def test_gradients_match_central_finite_differences(sim30):
+    # both objectives through the √T-checkpointed blocks, float64, at an off-nominal point
+    prep = sw.prepare(_head(sim30, 300), "two_level_raw")
+    batch = sw.make_batch([prep])
+    names = ("sigma_r", "sigma_w_acc", "tau_b_acc")
+    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
+    fl = jax.tree_util.tree_map(lambda a: a[0], batch.flights)
+    st = jax.tree_util.tree_map(lambda a: a[0], batch.starts)
+
+    def both(theta, block=None):
+        p = tn.apply_theta(p0, names, theta)
+        x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, p, st)
+        s = tn.blocked_stats(batch.model, p, fl, x0, P0, block)
+        return jnp.stack([tn.objective_value(s, "nll"), tn.objective_value(s, "truth")])
+
+    theta = jnp.array([0.3, -0.4, 0.2])
+    f = jax.jit(both)
+    J = np.asarray(jax.jit(jax.jacrev(both))(theta))
+    # blocks (⌈√300⌉ = 18 steps) reproduce the single run
+    np.testing.assert_allclose(np.asarray(f(theta)), np.asarray(jax.jit(lambda t: both(t, 0))(theta)), rtol=1e-12)
+    h = 1e-5
+    fd = np.stack([(np.asarray(f(theta + h * e)) - np.asarray(f(theta - h * e))) / (2 * h)
+                   for e in np.eye(3)], axis=1)
+    assert np.all(np.abs(J) > 0)
+    np.testing.assert_allclose(J, fd, rtol=1e-4, atol=0)
+
+
+@pytest.mark.slow
+def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong(sim30):
+    # 30 s, raw IMU: σ_r (R) and the accelerometer white noise σ_w,a (Q) both started 10× too large
+    prep = sw.prepare(sim30, "two_level_raw")
+    names = ("sigma_r", "sigma_w_acc")
+    true = {n: np.asarray(sw.get_param(prep.params, n)) for n in names}
+    batch = tn.prepare_batch([prep], {n: 10 * float(np.mean(true[n])) for n in names})
+    res = tn.tune(batch, names, "nll", steps=16)
+    for n in names:
+        ratio = np.mean(res.final[n]) / np.mean(true[n])
+        assert 0.7 < ratio < 1.3, (n, ratio)
+    assert res.history[-1] < res.history[0]
+
+
+def _one_json(capsys):
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1
+    return json.loads(out[0])
+
+
+def test_cli_sweep_and_tune_json(capsys, tmp_path):
+    csv, png = tmp_path / "s.csv", tmp_path / "s.png"
+    rc = main(["sweep", "demo", "--duration", "3", "--method", "basic", "--param", "sigma_r=0.05,0.2",
+               "--param", "tau_b=10,100", "--chunk", "3", "--json", "--csv", str(csv), "--plot", str(png)])
+    assert rc == 0
+    obj = _one_json(capsys)
+    assert obj["n_points"] == 4 and obj["params"] == ["sigma_r", "tau_b"] and obj["mode"] == "grid"
+    assert obj["best"]["mean_error_m"] is not None
+    assert csv.read_text().count("\n") == 5 and png.stat().st_size > 1000
+    rc = main(["sweep", "demo", "--duration", "3", "--method", "basic", "--param", "sigma_r=0.05,0.2",
+               "--param", "tau_b=10,100", "--chunk", "3", "--samples", "5", "--json"])
+    obj = _one_json(capsys)
+    assert rc == 0 and obj["mode"] == "samples" and obj["n_points"] == 5
+    assert all(0.05 <= r["sigma_r"] <= 0.2 and 10 <= r["tau_b"] <= 100 for r in obj["rows"])
+    rc = main(["tune", "demo", "--duration", "3", "--method", "basic", "--params", "sigma_r", "--steps", "2",
+               "--objective", "truth", "--json"])
+    assert rc == 0
+    obj = _one_json(capsys)
+    assert obj["steps"] == 2 and len(obj["history"]) == 3 and obj["train"][0]["after"]["mean_error_m"] > 0
+
+
+@pytest.mark.parametrize("argv", [
+    ["sweep", "demo", "--param", "bogus=1,2"],
+    ["sweep", "demo", "--param", "sigma_r=0.1,abc"],
+    ["sweep", "demo", "--param", "sigma_r"],
+    ["sweep", "demo", "--param", "sigma_r=-1"],
+    ["sweep", "demo"],
+    ["tune", "demo", "--params", "bogus"],
+])
+def test_cli_bad_param_exit_2_one_line(argv, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"jaxnav {argv[0]}: error:")
