@@ -1,7 +1,6 @@
 """The canonical dataset layout: round trip, validation corpus, fuzzing, converters on real data, CLI."""
 from __future__ import annotations
 
-import argparse
 import csv
 import tempfile
 from pathlib import Path
@@ -572,28 +571,10 @@ def test_tiers_errors(tmp_path):
 
 
 def _cli(argv: list[str]) -> int:
-    """``jaxnav.cli.main`` when it lists ``convert`` (and all its commands exist), else the same logic."""
-    import importlib.util
-
+    """The real ``jaxnav`` entry point (every command is registered)."""
     import jaxnav.cli as cli
 
-    if "convert" in cli.COMMANDS and all(
-        importlib.util.find_spec(f"jaxnav.commands.{n}") is not None for n in cli.COMMANDS
-    ):
-        return cli.main(argv)
-    from jaxnav.commands import convert
-    from jaxnav.errors import JaxnavError
-
-    parser = argparse.ArgumentParser(prog="jaxnav")
-    convert.add_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except JaxnavError as exc:
-        import sys
-
-        print(f"jaxnav {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    return cli.main(argv)
 
 
 def test_cli_convert(shared_data, tmp_path, capsys):
