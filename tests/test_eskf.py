@@ -22,7 +22,7 @@ from jaxnav.models.base import InitStd, default_params
 from jaxnav.sim import SimConfig, default_sim_params, simulate
 from jaxnav.smooth import rts_smooth, run_and_smooth
 
-from test_filter_engine import _linear_model, linear_problem
+from test_filter_engine import _linear_model, _numpy_kf, linear_problem
 
 RUNS = 100
 CFG = SimConfig(duration=30.0)
@@ -151,21 +151,7 @@ def test_eskf_is_consistent_nees_and_nis(monte_carlo):
 
 def _numpy_rts(A, B, Qw, x0, P0, Hs, zs, masks, r):
     """Textbook KF (batch update) followed by the textbook RTS smoother, NumPy."""
-    x, P = x0.copy(), P0.copy()
-    xf, Pf, xp, Pp = [], [], [], []
-    for z, m in zip(zs, masks):
-        if m.any():
-            H = np.hstack([Hs[m], np.zeros((m.sum(), len(x) - 3))])
-            S = H @ P @ H.T + np.diag(r[m] ** 2)
-            K = P @ H.T @ np.linalg.inv(S)
-            x = x + K @ (z[m] - H @ x)
-            P = (np.eye(len(x)) - K @ H) @ P
-        xf.append(x.copy())
-        Pf.append(P.copy())
-        x = A @ x
-        P = A @ P @ A.T + B @ Qw @ B.T
-        xp.append(x.copy())
-        Pp.append(P.copy())
+    xf, Pf, xp, Pp = _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r, return_priors=True)
     xs, Ps = [xf[-1]], [Pf[-1]]
     for k in range(len(zs) - 2, -1, -1):
         C = Pf[k] @ A.T @ np.linalg.inv(Pp[k])

@@ -38,10 +38,13 @@ def _linear_model(A, B, n):
                  attitude=lambda x: None)
 
 
-def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r):
-    """Textbook KF (batch update of the present measurements, eqs 58–62), NumPy."""
+def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r, return_priors=False):
+    """Textbook KF (batch update of the present measurements, eqs 58–62), NumPy.
+
+    Returns posteriors (x (T, n), P (T, n, n)), and with ``return_priors`` also the priors of the
+    next step (for an RTS reference)."""
     x, P = x0.copy(), P0.copy()
-    out_x, out_P = [], []
+    out_x, out_P, pri_x, pri_P = [], [], [], []
     for z, m in zip(zs, masks):
         if m.any():
             H = np.hstack([Hs[m], np.zeros((m.sum(), len(x) - 3))])
@@ -53,6 +56,10 @@ def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r):
         out_P.append(P.copy())
         x = A @ x
         P = A @ P @ A.T + B @ Qw @ B.T
+        pri_x.append(x.copy())
+        pri_P.append(P.copy())
+    if return_priors:
+        return np.array(out_x), np.array(out_P), np.array(pri_x), np.array(pri_P)
     return np.array(out_x), np.array(out_P)
 
 
