@@ -435,19 +435,24 @@ def run_filter(model, params, flight: Flight, x0, P0, *, policy: str = "report",
                smoothed: bool = False):
     """One filter method of :func:`jaxnav.pipeline.run_methods` under a health policy.
 
-    Returns ``(estimates, position (T, 3) ndarray, first_bad, report)``; ``first_bad`` is the
-    first unhealthy step of the returned estimates (−1 if none; for the smoothed method also the
-    first non-finite smoothed position), as before.
+    Returns ``(estimates, position (T, 3) ndarray, first_bad, report, attitude (T, 4) ndarray)``;
+    ``first_bad`` is the first unhealthy step of the returned estimates (−1 if none; for the
+    smoothed method also the first non-finite smoothed position); ``attitude`` is the body →
+    navigation quaternion ``[w, x, y, z]`` of the filtered (or smoothed) states.
     """
+    import jax
+
     if smoothed:
         from jaxnav.smooth import rts_smooth
 
         est, report = run_checked(model, params, flight, x0, P0, policy=policy, name=name, full_cov=True,
                                   store_predictions=True, full_check=True)
-        pos = np.asarray(rts_smooth(model, est).position)
+        sm = rts_smooth(model, est)
+        pos, xs = np.asarray(sm.position), sm.x
     else:
         est, report = run_checked(model, params, flight, x0, P0, policy=policy, name=name)
-        pos = np.asarray(est.position)
+        pos, xs = np.asarray(est.position), est.x
+    att = np.asarray(jax.vmap(model.attitude)(xs))
     bad = kf.first_unhealthy(est)
     if bad < 0 and not np.all(np.isfinite(pos)):
         bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
@@ -455,7 +460,7 @@ def run_filter(model, params, flight: Flight, x0, P0, *, policy: str = "report",
             report.update(healthy=False, first_bad=bad, problem="non-finite smoothed position",
                           time_s=float(np.asarray(flight.t)[bad]), n_bad_steps=int((~np.isfinite(pos).all(1)).sum()))
             enforce(report, policy)
-    return est, pos, bad, report
+    return est, pos, bad, report, att
 
 
 def check_positions(position: np.ndarray, valid: np.ndarray, t=None, *, policy: str = "report",

@@ -55,7 +55,8 @@ ALL_METHODS = ("uwb_only",) + tuple(_FILTER_METHODS)
 class MethodResult(NamedTuple):
     """position (T, 3) [m]; valid (T,) where an estimate exists; estimates (filters only);
     seconds of wall time (compilation included); first_bad step (−1 if healthy); health: the
-    :mod:`jaxnav.health` report dict (first bad step, time, problem, repairs)."""
+    :mod:`jaxnav.health` report dict (first bad step, time, problem, repairs); attitude (T, 4)
+    body → navigation quaternion ``[w, x, y, z]`` (filters only, else None)."""
 
     position: np.ndarray
     valid: np.ndarray
@@ -63,6 +64,7 @@ class MethodResult(NamedTuple):
     seconds: float
     first_bad: int
     health: Optional[dict] = None
+    attitude: Optional[np.ndarray] = None
 
 
 class RunInfo(NamedTuple):
@@ -162,9 +164,9 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
-        est, pos, bad, hrep = _health.run_filter(model, params, fl, x0, P0, policy=health, name=name,
+        est, pos, bad, hrep, att = _health.run_filter(model, params, fl, x0, P0, policy=health, name=name,
                                                  smoothed=smoothed)
-        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep)
+        out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
     return out, RunInfo(cfg, cal, latency, profile)
 
 
