@@ -109,6 +109,14 @@ class Model(NamedTuple):
     respect to the error ``dx`` and the checker differentiates through ``⊞``/``⊟``.
     blocks : (name, start, stop) of each state block, for reports and the Jacobian checker.
     noise_blocks : (name, start, stop) of each block of the noise vector w.
+
+    Optional structured hooks (speed only: the engine's dense formulas are the reference and the
+    fallback; used only when ``structured_for == (dim, n_err)``, see :meth:`structured`):
+    ``predict_cov(x, u, dt, params, P, C=None) -> (P1, FC)`` gives ``P1 = F P Fᵀ + G Q Gᵀ`` (eq 59)
+    from the block structure of F and G, and ``FC = F C`` for a cross-covariance C (n_err, k) with
+    states outside the model (None without C) so that combinators can compose it;
+    ``reset_block(x, dx) -> (s, J_b)`` says that ``reset_jac`` is the identity except the square
+    block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
     """
 
     name: str
@@ -133,6 +141,14 @@ class Model(NamedTuple):
     reset_jac: Callable = None
     measure_height: Callable = None
     measure_height_jac: Callable = None
+    predict_cov: Callable = None
+    reset_block: Callable = None
+    structured_for: tuple = None
+
+    def structured(self) -> bool:
+        """Whether the optional structured hooks were written for this model's dimensions (a model
+        copied with ``_replace`` and extra states falls back to the dense engine path)."""
+        return self.structured_for == (self.dim, self.n_err)
 
     @property
     def n_err(self) -> int:
