@@ -52,6 +52,32 @@ def write_figures(out: Path, flight: Flight, results: dict, title: str = "") -> 
     return paths
 
 
+def write_trajectories(out: Path, t, results: dict, truth=None) -> dict[str, Path]:
+    """Each method's trajectory as ``out/<method>.tum`` and the truth as ``out/truth.tum``
+    (TUM format, :mod:`jaxnav.io.tum`), so that ``evo_ape tum out/truth.tum out/eskf.tum`` works.
+
+    t : (T,) timestamps of the estimates [s] in the time base of the truth (the dataset's own
+    stamps, not a re-based float32 clock).  results : method → :class:`~jaxnav.pipeline.MethodResult`
+    (rows where ``valid``; filters carry their attitude, multilateration is position only and gets
+    the identity quaternion).  truth : optional ``(t (K,), position (K, 3), quat_wxyz (K, 4) or None)``
+    at the truth's own rate, not interpolated.  Returns name → path.
+    """
+    from jaxnav.io.tum import write_tum
+
+    out = Path(out)
+    paths = {}
+    for name, r in results.items():
+        note = "" if r.attitude is not None else "; position only (identity quaternion)"
+        paths[name] = write_tum(out / f"{name}.tum", t, r.position, r.attitude, r.valid,
+                                header=f"jaxnav {name}: t x y z qx qy qz qw (body -> navigation){note}")
+    if truth is not None:
+        tt, tp, tq = truth
+        note = "" if tq is not None else "; no attitude recorded (identity quaternion)"
+        paths["truth"] = write_tum(out / "truth.tum", tt, tp, tq,
+                                   header=f"truth: t x y z qx qy qz qw (body -> navigation){note}")
+    return paths
+
+
 def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     """Constant time offset [s] between truth and each estimate that minimises the mean error,
     searched over ±``window`` — reported only; the metrics use no alignment."""
@@ -110,6 +136,14 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
         ax = s["mean_abs_axis_m"]
         lines.append(f"| {name} | {s['mean_error_m']:.3f} | {s['rmse_m']:.3f} | {s['max_error_m']:.3f} | "
                      f"{ax[0]:.3f} | {ax[1]:.3f} | {ax[2]:.3f} | {offs.get(name, float('nan')):+.2f} |")
+    tum = obj.get("trajectories")
+    if tum:
+        lines += ["", "## Trajectories (TUM format, for evo)", "",
+                  "Each method's trajectory is in `<method>.tum` (`t x y z qx qy qz qw`, the dataset's own "
+                  "time stamps); `truth.tum` holds the truth samples at their own rate (not interpolated). "
+                  "`evo_ape tum truth.tum eskf.tum` without `-a`/`-s` applies no alignment either, so it "
+                  "reproduces the table above up to evo's timestamp association (nearest pose within 10 ms).",
+                  "", ", ".join(f"`{Path(v).name}`" for v in tum.values())]
     lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
     if ds.report:
         lines += ["", "## What the reader repaired", ""] + [f"- {m}" for m in ds.report]

@@ -5,13 +5,14 @@ import json
 import sys
 
 import jax
+import numpy as np
 
 from jaxnav.errors import InputError
 
 
 def add_parser(sub):
     p = sub.add_parser("demo", help="simulate a paper-like flight and compare the methods")
-    p.add_argument("--out", help="directory for the PNG figures (Figures 7–9)")
+    p.add_argument("--out", help="directory for the PNG figures (Figures 7–9) and the TUM trajectories (<method>.tum, truth.tum)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the simulation (default 0)")
     p.add_argument("--trajectory", choices=("circle", "figure8"), default="circle")
@@ -30,12 +31,12 @@ def run(args) -> int:
 
     from jaxnav.flight import with_dtype
     from jaxnav.pipeline import METHODS, run_methods, summarize
-    from jaxnav.report import result_json, table, write_figures
+    from jaxnav.report import result_json, table, write_figures, write_trajectories
     from jaxnav.sim import SimConfig, simulate
 
     methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = SimConfig(trajectory=args.trajectory, duration=args.duration)
-    flight, _ = simulate(jax.random.PRNGKey(args.seed), cfg)
+    flight, truth = simulate(jax.random.PRNGKey(args.seed), cfg)
     if args.float32:
         flight = with_dtype(flight, jnp.float32)
     log = (lambda m: None) if args.json else (lambda m: print(f"  running {m} ...", file=sys.stderr))
@@ -51,6 +52,9 @@ def run(args) -> int:
     name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
     if args.out:
         paths = write_figures(args.out, flight, results, title=name)
+        t = np.asarray(flight.t, float)
+        tum = write_trajectories(args.out, t, results, (t, np.asarray(truth.pos), np.asarray(truth.quat)))
+        paths += list(tum.values())
     if args.json:
         print(json.dumps(result_json(name, flight, summary)))
     else:

@@ -11,7 +11,7 @@ def add_parser(sub):
     p = sub.add_parser("run", help="run every method on a dataset directory (canonical layout)")
     p.add_argument("dir", help="dataset directory (imu.csv, ranges.csv, anchors.csv[, truth.csv])")
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all)")
-    p.add_argument("--out", help="directory for figures, report.md and results.json")
+    p.add_argument("--out", help="directory for figures, report.md, results.json and <method>.tum / truth.tum")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
@@ -29,7 +29,7 @@ def run(args) -> int:
     from jaxnav.config import kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import METHODS, run_methods, summarize
-    from jaxnav.report import result_json, table, time_offset, write_figures, write_report
+    from jaxnav.report import result_json, table, time_offset, write_figures, write_report, write_trajectories
 
     ds = read_dataset(args.dir)
     flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None)
@@ -68,6 +68,9 @@ def run(args) -> int:
     if args.out:
         out = Path(args.out)
         figs = write_figures(out, flight, results, title=ds.name)
+        truth = None if ds.truth_t is None else (ds.truth_t, ds.truth_pos, ds.truth_quat)
+        tum = write_trajectories(out, ds.imu_t, results, truth)
+        obj["trajectories"] = {k: str(v) for k, v in tum.items()}
         write_report(out / "report.md", ds, flight, summary, info, obj, figs)
         (out / "results.json").write_text(json.dumps(obj, indent=1))
     if args.json:
