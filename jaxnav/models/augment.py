@@ -121,3 +121,140 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
         measure_height=mh, measure_height_jac=mhj,
     )
+
+
+def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple | None = None,
+                 rw: float = 0.0, name: str | None = None) -> Model:
+    """``model`` with constant sensor-delay states [s] appended: ``d_r`` (every range column) and/or
+    ``d_h`` (the height sensor); ``ranges`` / ``height`` are ``(prior mean, prior 1-σ)`` or None.
+
+    A reading stamped at ``t`` was taken at ``t − d``; to first order in ``d`` (the states of every
+    model start with ``p``, ``v``, and so do their error states)::
+
+        r(t) = ‖p(t − d_r) + C ℓ − a‖ ≈ h_r(x) − d_r · ûᵀ v,   û = (p − a)/‖p − a‖
+        z(t) = h_z(x(t − d_h))        ≈ h_z(x) − d_h · v_z
+
+    (``û`` leaves out the lever arm — a few cm against metres of range — so the Jacobian stays exact
+    for the model as written.)  ``H`` gains ``−d_r (I − ûûᵀ) v/‖p − a‖`` on δp, ``−d_r û`` on δv and
+    ``−ûᵀv`` on ``d_r`` (height: ``−d_h`` on δv_z, ``−v_z`` on ``d_h``).  The delays are random
+    constants (``rw`` [s/√s] lets them wander); F is the identity on them.
+    """
+    n, ne, m = model.dim, model.n_err, model.noise_dim
+    use_r, use_h = ranges is not None, height is not None and model.measure_height is not None
+    B = int(use_r) + int(use_h)
+    if B == 0:
+        return model
+    ir, ih = 0, int(use_r)  # offsets of d_r, d_h among the appended states
+
+    def transition(x, u, dt, params):
+        return jnp.concatenate([model.transition(x[:n], u, dt, params), x[n:]])
+
+    def transition_noise(x, u, w, dt, params):
+        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params), x[n:] + w[m:]])
+
+    def jacobians(x, u, dt, params):
+        F0, G0 = model.jacobians(x[:n], u, dt, params)
+        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(jnp.eye(B, dtype=x.dtype))
+        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
+        return F, G
+
+    def process_cov(params: FilterParams, dt):
+        Q0 = model.process_cov(params, dt)
+        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(
+            jnp.eye(B, dtype=Q0.dtype) * (rw * rw * dt))
+
+    def _los(x, anchor):
+        d = x[0:3] - anchor
+        r2 = jnp.sum(d * d)
+        r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
+        return jnp.where(r2 > 0, d / r, 0.0), r
+
+    measure, measure_jac = model.measure, model.measure_jac
+    if use_r:
+        def measure(x, anchor, lever, col=0):
+            u_los, _ = _los(x, anchor)
+            return model.measure(x[:n], anchor, lever, col) - x[n + ir] * (u_los @ x[3:6])
+
+        def measure_jac(x, anchor, lever, col=0):
+            u_los, r = _los(x, anchor)
+            v, d = x[3:6], x[n + ir]
+            dp = (v - u_los * (u_los @ v)) / r
+            H = jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
+            return H.at[0:3].add(-d * dp).at[3:6].add(-d * u_los).at[ne + ir].set(-(u_los @ v))
+
+    mh, mhj = model.measure_height, model.measure_height_jac
+    if mh is not None:
+        def mh(x):
+            z = model.measure_height(x[:n])
+            return z - x[n + ih] * x[5] if use_h else z
+
+        def mhj(x):
+            H = jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
+            if use_h:
+                H = H.at[5].add(-x[n + ih]).at[ne + ih].set(-x[5])
+            return H
+
+    def inject(x, P):
+        xb, P0 = model.inject(x[:n], P[:ne, :ne])
+        J = model.inject_jac(x[:n])
+        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
+        return jnp.concatenate([xb, x[n:]]), P
+
+    def inject_jac(x):
+        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.inject_jac(x[:n]))
+
+    priors = [p for p in (ranges if use_r else None, height if use_h else None) if p is not None]
+
+    def init(params: FilterParams, p0, v0, q0):
+        x0, P0 = model.init(params, p0, v0, q0)
+        mean = jnp.asarray([float(p[0]) for p in priors], x0.dtype)
+        sd = jnp.asarray([float(p[1]) for p in priors], x0.dtype)
+        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(sd**2))
+        return jnp.concatenate([x0, mean]), P
+
+    plus = minus = reset = None
+    if model.boxplus is not None:
+        def plus(x, dx):
+            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
+
+        def minus(x1, x0):
+            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
+    if model.reset_jac is not None:
+        def reset(x, dx):
+            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
+
+    blocks = model.blocks + ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
+        ((("latency_h", ne + ih, ne + ih + 1),) if use_h else ())
+    return model._replace(
+        name=name or f"{model.name}+latency", dim=n + B, noise_dim=m + B, blocks=blocks,
+        noise_blocks=model.noise_blocks + (("w_lat", m, m + B),),
+        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
+        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
+        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
+        attitude=lambda x: model.attitude(x[:n]),
+        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
+        measure_height=mh, measure_height_jac=mhj,
+    )
+
+
+def with_height_noise_growth(model: Model, length: float, name: str | None = None) -> Model:
+    """A height sensor whose noise grows with the distance it reads, ``σ(z) = σ_h (1 + z/L)``
+    (a time-of-flight ranger: fewer photons back from farther), through the variance-stabilising
+    transform ``φ(z) = L log(1 + z/L)`` (``φ' = 1/(1 + z/L)``, so ``φ(z_meas)`` has the constant
+    1-σ ``σ_h`` to first order): ``measure_height`` returns ``φ(h(x))``, its Jacobian
+    ``φ'(h(x)) H``.  The flight's heights must be given as ``φ(z)`` too
+    (:func:`jaxnav.models.base.height_transform`); the engine and its χ² gate are unchanged.
+    """
+    from jaxnav.models.base import height_transform
+
+    if model.measure_height is None or not length or length == float("inf"):
+        return model
+
+    def mh(x):
+        return height_transform(model.measure_height(x), length)
+
+    def mhj(x):
+        z = model.measure_height(x)
+        return model.measure_height_jac(x) / (1.0 + jnp.maximum(z, 0.0) / length)
+
+    return model._replace(name=name or f"{model.name}+hgrow", measure_height=mh, measure_height_jac=mhj)

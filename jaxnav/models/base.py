@@ -196,3 +196,12 @@ def height_and_jac(p: Array, q: Array):
     dc = jnp.stack([2 * q0, -2 * q1, -2 * q2, 2 * q3]) * (c33 > 0.1)
     dd_dp = jnp.zeros(3, p.dtype).at[2].set(1.0 / c)
     return d, dd_dp, -p[2] / (c * c) * dc
+
+
+def height_transform(z, length):
+    """``φ(z) = L log(1 + z/L)`` for ``z ≥ 0`` (``z`` below the floor: ``φ = z``), the
+    variance-stabilising transform of a height reading whose 1-σ grows like ``σ_h (1 + z/L)``
+    (see :func:`jaxnav.models.augment.with_height_noise_growth`); ``φ'(z) = 1/(1 + max(z, 0)/L)``."""
+    z = jnp.asarray(z)
+    zp = jnp.maximum(z, 0.0)
+    return jnp.where(z > 0, length * jnp.log1p(zp / length), z)

@@ -1,0 +1,51 @@
+"""Model combinators of :mod:`jaxnav.models.augment` beyond the range biases: the sensor-delay
+states and the height noise that grows with the reading."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav.jacobians import check_model
+from jaxnav.models import MODELS
+from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias
+from jaxnav.models.base import height_transform
+
+
+def _stack(name):
+    m = with_range_bias(MODELS[name], 8, common_only=True)
+    return with_height_noise_growth(with_latency(m, (0.0, 0.1), (0.0, 0.1)), 0.5)
+
+
+@pytest.mark.parametrize("name", ["eskf", "two_level"])
+def test_delay_and_height_noise_jacobians_agree_with_autodiff(name):
+    m = _stack(name)
+    rep = check_model(m, n_states=10, seed=2)
+    for kind in ("F", "G", "H", "T", "R"):
+        for blk, (d, r) in rep[kind].items():
+            assert r <= 1e-9, f"{name} {kind} {blk}: rel {r:.2e} abs {d:.2e}"
+    # the delay enters the range and the height rows, with the velocity
+    assert {"range/latency_r", "range/v", "height/latency_h", "height/v"} <= set(rep["H"])
+
+
+def test_delayed_range_is_the_range_from_where_the_tag_was():
+    """r(t) = |p(t − d) − a| to first order: the model's range at (p, v, d) matches the range from
+    p − v d up to O(d²)."""
+    m = with_latency(MODELS["eskf"], (0.0, 0.1))
+
+    p, v, d = jnp.array([0.5, -0.3, 1.0]), jnp.array([1.2, 0.4, -0.5]), 0.05
+    x = jnp.concatenate([p, v, jnp.array([1.0, 0, 0, 0]), jnp.zeros(6), jnp.array([d])])
+    a = jnp.array([3.0, -2.0, 1.8])
+    r = m.measure(x, a, jnp.zeros(3))
+    exact = jnp.linalg.norm(p - v * d - a)
+    assert abs(float(r - exact)) < 1.5 * float(jnp.sum(v * v)) * d * d / float(jnp.linalg.norm(p - a))
+    assert abs(float(r - jnp.linalg.norm(p - a))) > 0.02  # the delay term is there (|v|·d ≈ 6.6 cm)
+
+
+def test_height_transform_stabilises_a_noise_that_grows_with_the_reading():
+    """Readings with 1-σ σ_h (1 + z/L) have the constant 1-σ σ_h after φ (delta method)."""
+    rng = np.random.default_rng(0)
+    L, s = 0.5, 0.01
+    for z in (0.1, 0.6, 1.4):
+        meas = z + s * (1 + z / L) * rng.standard_normal(20000)
+        assert np.std(np.asarray(height_transform(meas, L))) == pytest.approx(s, rel=0.03)
+    assert float(height_transform(-0.01, L)) == -0.01  # below the floor: identity, continuous slope
