@@ -42,6 +42,12 @@ class RunConfig(NamedTuple):
     init : initial 1-σ.  align_s : gravity-alignment window [s].
     use_height : use the height sensor when the flight has one (``height.csv``).
     sigma_h : its noise 1-σ [m] (the χ² gate also rejects floor/obstacle jumps).
+    sigma_h_length : L [m] of a height noise growing with the reading, ``σ_h (1 + z/L)``
+        (``inf``: constant σ_h; :func:`jaxnav.models.augment.with_height_noise_growth`).
+    accel_limit : [m/s²] specific-force magnitude beyond which IMU samples are clipped to it (the
+        vehicle's thrust envelope; ``inf``: none) — see :func:`jaxnav.pipeline.clip_impacts`.
+    latency_r, latency_h : ``(prior mean, prior 1-σ)`` [s] of a constant delay state of the ranges
+        and of the height sensor (:func:`jaxnav.models.augment.with_latency`), or None (no state).
     """
 
     kind: str
@@ -60,6 +66,10 @@ class RunConfig(NamedTuple):
     align_s: float = 0.5
     use_height: bool = True
     sigma_h: float = 0.05
+    sigma_h_length: float = float("inf")
+    latency_r: tuple | None = None
+    latency_h: tuple | None = None
+    accel_limit: float = float("inf")
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
@@ -72,11 +82,14 @@ PRESETS = {
         kind="sim", noise=table1_mpu6000(), sigma_r=0.1, calibrate_sigma_r=False, sigma_r_floor=0.02,
         bias="none", range_bias0=0.3, range_bias_dev=0.1, gate=float("inf"), huber_k=float("inf"),
         recover_after=float("inf"), latency_grid=(), init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01)),
+    # crazyflie: no UWB latency search or delay state — UWB, IMU and ToF share the Crazyflie log clock
+    # (within ±20 ms on these flights) and a delay is not observable against heading on circular
+    # motion (docs/real_data.md); impacts beyond 2.5 g (touchdown shocks) clipped.
     "crazyflie": RunConfig(
         kind="crazyflie", noise=_noise(0.05, 1e-3, 5e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.03, bias="common", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1),
-        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03),
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
+        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03, accel_limit=2.5 * 9.81),
     "px4": RunConfig(
         kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,

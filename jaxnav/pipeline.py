@@ -32,8 +32,8 @@ from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.metrics import position_errors
 from jaxnav.models import MODELS
-from jaxnav.models.augment import with_range_bias
-from jaxnav.models.base import FilterParams, Model, default_params
+from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias
+from jaxnav.models.base import FilterParams, Model, default_params, height_transform
 from jaxnav.multilateration import multilaterate
 
 METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper", "eskf", "eskf_smoothed")
@@ -69,12 +69,15 @@ class MethodResult(NamedTuple):
 
 class RunInfo(NamedTuple):
     """What the run decided from the data: the calibration, the UWB latency [s] (and its NLL
-    profile), the configuration used."""
+    profile, when searched), the configuration used; ``delays``: the delay states estimated online
+    (``latency_r`` / ``latency_h`` → ``{"method", "s", "sd"}``, final estimate of the first filter
+    method that carries them), ``latency_s`` is then the range delay."""
 
     config: RunConfig
     calibration: Calibration
     latency_s: float
     latency_profile: dict
+    delays: dict = {}
 
 
 def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Flight:
@@ -85,12 +88,51 @@ def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Fli
     return flight._replace(accel=jnp.asarray(acc, flight.accel.dtype), gyro=jnp.asarray(gyr, flight.gyro.dtype))
 
 
-def build_model(name: str, cfg: RunConfig, n_cols: int) -> Model:
-    """The state model of ``name`` with the configuration's range-bias states appended."""
+def build_model(name: str, cfg: RunConfig, n_cols: int, heights: bool = False) -> Model:
+    """The state model of ``name`` with the configuration's range-bias states appended, then its
+    delay states (``cfg.latency_r``, ``cfg.latency_h``).  ``heights=True``: the height noise grows
+    with the reading (``cfg.sigma_h_length``); the flight's heights must then be passed through
+    :func:`prepare_heights`."""
     m = MODELS[name]
-    if cfg.bias == "none":
-        return m
-    return with_range_bias(m, n_cols, shared=cfg.bias == "shared", common_only=cfg.bias == "common")
+    if cfg.bias != "none":
+        m = with_range_bias(m, n_cols, shared=cfg.bias == "shared", common_only=cfg.bias == "common")
+    if cfg.latency_r is not None or cfg.latency_h is not None:
+        m = with_latency(m, cfg.latency_r, cfg.latency_h)
+    if heights:
+        m = with_height_noise_growth(m, cfg.sigma_h_length)
+    return m
+
+
+def prepare_heights(flight: Flight, cfg: RunConfig) -> Flight:
+    """The flight with its heights variance-stabilised for ``build_model(..., heights=True)``
+    (``φ(z) = L log(1 + z/L)``, :func:`jaxnav.models.base.height_transform`); unchanged when the
+    noise does not grow (``L = inf``) or the flight has no heights."""
+    if flight.height is None or not np.isfinite(cfg.sigma_h_length):
+        return flight
+    return flight._replace(height=height_transform(flight.height, cfg.sigma_h_length).astype(flight.height.dtype))
+
+
+def clip_impacts(flight: Flight, limit: float) -> Flight:
+    """The flight with every accelerometer sample whose magnitude exceeds ``limit`` [m/s²] scaled
+    down to it.  A multirotor's specific force stays within its thrust envelope (a Crazyflie's
+    thrust-to-weight ratio is about 2); what the log shows beyond it are touchdown and bump shocks
+    of a few ms caught by one 20–30 ms sample (2–4 g), which the INS would integrate as if they
+    lasted the whole sample (+0.3…0.8 m/s at a landing)."""
+    if not np.isfinite(limit):
+        return flight
+    a = flight.accel
+    nrm = jnp.linalg.norm(a, axis=-1, keepdims=True)
+    return flight._replace(accel=jnp.where(nrm > limit, a * (limit / nrm), a).astype(a.dtype))
+
+
+def _delay_estimates(model: Model, est, name: str) -> dict:
+    """Final estimate and 1-σ of the delay states of a filter run (``{}`` when it has none)."""
+    out = {}
+    for blk, a, _ in model.blocks:
+        if blk in ("latency_r", "latency_h"):
+            i = model.dim - (model.n_err - a)  # delay states are appended: same offset from the end
+            out[blk] = {"method": name, "s": float(est.x[-1, i]), "sd": float(np.sqrt(est.P_diag[-1, a]))}
+    return out
 
 
 def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
@@ -136,6 +178,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
     if not cfg.use_height:
         flight = flight._replace(height=None, height_mask=None)
     cal = calibrate(flight, cfg)
+    flight = clip_impacts(flight, cfg.accel_limit)
     params = build_params(cfg, cal, dtype)
     latency, profile = 0.0, {}
     if cfg.latency_grid:
@@ -146,7 +189,9 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         latency, profile = estimate_latency(ref, params, flight, x0, P0, cfg.latency_grid)
         dt = float(np.median(np.diff(np.asarray(flight.t))))
         flight = shift_ranges(flight, int(round(latency / dt)))
+    flight = prepare_heights(flight, cfg)
     denoised = None
+    delays: dict = {}
     out = {}
     for name in methods:
         if progress is not None:
@@ -159,7 +204,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
                                      time.perf_counter() - t0, -1, hrep)
             continue
         model_name, use_denoised, smoothed = _FILTER_METHODS[name]
-        model = build_model(model_name, cfg, M)
+        model = build_model(model_name, cfg, M, heights=True)
         if use_denoised and denoised is None:
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised else flight
@@ -167,7 +212,11 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         est, pos, bad, hrep, att = _health.run_filter(model, params, fl, x0, P0, policy=health, name=name,
                                                  smoothed=smoothed)
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
-    return out, RunInfo(cfg, cal, latency, profile)
+        if not delays and est is not None and bad < 0:
+            delays = _delay_estimates(model, est, name)
+    if "latency_r" in delays:
+        latency = delays["latency_r"]["s"]
+    return out, RunInfo(cfg, cal, latency, profile, delays)
 
 
 def summarize(flight: Flight, results: dict[str, MethodResult]) -> dict:
