@@ -99,11 +99,13 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
 
 
 def shift_ranges(flight: Flight, steps: int) -> Flight:
-    """Move every range ``steps`` IMU steps earlier (a UWB latency of ``steps·Δt``)."""
+    """Move every range ``steps`` IMU steps earlier (a UWB latency of ``steps·Δt``; negative:
+    later).  The rows that wrap around are emptied."""
     if steps == 0:
         return flight
-    r = jnp.roll(flight.ranges, -steps, axis=0).at[-steps:].set(0.0)
-    m = jnp.roll(flight.range_mask, -steps, axis=0).at[-steps:].set(False)
+    cut = slice(-steps, None) if steps > 0 else slice(0, -steps)
+    r = jnp.roll(flight.ranges, -steps, axis=0).at[cut].set(0.0)
+    m = jnp.roll(flight.range_mask, -steps, axis=0).at[cut].set(False)
     return flight._replace(ranges=r, range_mask=m)
 
 
@@ -117,7 +119,11 @@ def innovation_nll(est: kf.Estimates, mask, gate: float = 16.0) -> jax.Array:
 def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[float, dict]:
     """Profile-likelihood UWB latency [s] over ``grid_s`` (rounded to whole IMU steps).
 
-    Returns ``(best delay [s], {delay: NLL})``; the filter runs are vmapped over the delays.
+    Returns ``(best delay [s], {delay: NLL per range})``; the filter runs are vmapped over the delays.
+    A grid may hold negative delays (ranges moved later) so that a minimum at its lower end can be
+    told from a boundary: on the Crazyflie flights the NLL keeps falling below 0 s (by ~0.005 nats
+    per range per 75 ms, ~150 nats in all — small per range, not flat), towards delays no logged
+    range can have, so a grid over [0, 100] ms returns its boundary 0 (docs/real_data.md).
     """
     dt = float(np.median(np.diff(np.asarray(flight.t))))
     steps = sorted({int(round(d / dt)) for d in grid_s})
