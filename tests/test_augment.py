@@ -1,5 +1,5 @@
 """Model combinators of :mod:`jaxnav.models.augment` beyond the range biases: the sensor-delay
-states and the height noise that grows with the reading."""
+states, the Gauss–Markov range errors and the height noise that grows with the reading."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,12 +7,13 @@ import pytest
 
 from jaxnav.jacobians import check_model
 from jaxnav.models import MODELS
-from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias
+from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
 from jaxnav.models.base import height_transform
 
 
 def _stack(name):
     m = with_range_bias(MODELS[name], 8, common_only=True)
+    m = with_range_gm(m, np.linspace(0.02, 0.1, 8), 0.3)
     return with_height_noise_growth(with_latency(m, (0.0, 0.1), (0.0, 0.1)), 0.5)
 
 
@@ -24,7 +25,8 @@ def test_delay_and_height_noise_jacobians_agree_with_autodiff(name):
         for blk, (d, r) in rep[kind].items():
             assert r <= 1e-9, f"{name} {kind} {blk}: rel {r:.2e} abs {d:.2e}"
     # the delay enters the range and the height rows, with the velocity
-    assert {"range/latency_r", "range/v", "height/latency_h", "height/v"} <= set(rep["H"])
+    assert {"range/latency_r", "range/v", "height/latency_h", "height/v", "range/range_gm"} <= set(rep["H"])
+    assert "range_gm/range_gm" in rep["F"] and "range_gm/w_gm" in rep["G"]
 
 
 def test_delayed_range_is_the_range_from_where_the_tag_was():
@@ -49,3 +51,35 @@ def test_height_transform_stabilises_a_noise_that_grows_with_the_reading():
         meas = z + s * (1 + z / L) * rng.standard_normal(20000)
         assert np.std(np.asarray(height_transform(meas, L))) == pytest.approx(s, rel=0.03)
     assert float(height_transform(-0.01, L)) == -0.01  # below the floor: identity, continuous slope
+
+
+@pytest.mark.parametrize("ranges,height", [(None, (0.0, 0.1)), ((0.0, 0.1), None)])
+def test_one_delay_alone_keeps_the_other_sensor_model_as_it_was(ranges, height):
+    base = with_range_bias(MODELS["eskf"], 8, common_only=True)
+    m = with_latency(base, ranges, height)
+    x0, _ = base.init(__import__("jaxnav.models.base", fromlist=["default_params"]).default_params(),
+                      jnp.array([0.3, 0.2, 1.0]), jnp.array([0.5, -0.4, 0.3]), jnp.array([1.0, 0, 0, 0]))
+    x = jnp.concatenate([x0, jnp.array([0.07])])
+    a = jnp.array([3.0, -2.0, 1.8])
+    r, z = m.measure(x, a, jnp.zeros(3), 2), m.measure_height(x)
+    if ranges is None:
+        assert float(r) == pytest.approx(float(base.measure(x0, a, jnp.zeros(3), 2)))
+        assert float(z) == pytest.approx(float(base.measure_height(x0)) - 0.07 * 0.3)
+    else:
+        assert float(z) == pytest.approx(float(base.measure_height(x0)))
+    assert m.measure_jac(x, a, jnp.zeros(3), 2).shape == (m.n_err,)
+
+
+def test_gauss_markov_range_error_keeps_its_stationary_variance():
+    """P ← φ² P + σ²(1 − φ²) leaves the stationary σ² unchanged at any step length, and the error
+    decorrelates as exp(−Δt/τ)."""
+    sig = np.array([0.05, 0.12])
+    m = with_range_gm(MODELS["basic"], sig, 0.3)
+    p = __import__("jaxnav.models.base", fromlist=["default_params"]).default_params()
+    x0, P0 = m.init(p, jnp.zeros(3), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
+    for dt in (0.02, 0.03, 0.5):
+        F, G = m.jacobians(x0, jnp.array([0, 0, 9.81, 0, 0, 0.0]), dt, p)
+        Q = m.process_cov(p, dt)
+        P1 = F @ P0 @ F.T + G @ Q @ G.T
+        assert np.allclose(np.diag(P1)[-2:], sig**2)
+        assert np.allclose(np.diag(F)[-2:], np.exp(-dt / 0.3))

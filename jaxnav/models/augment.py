@@ -169,7 +169,12 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
         r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
         return jnp.where(r2 > 0, d / r, 0.0), r
 
-    measure, measure_jac = model.measure, model.measure_jac
+    def measure(x, anchor, lever, col=0):
+        return model.measure(x[:n], anchor, lever, col)
+
+    def measure_jac(x, anchor, lever, col=0):
+        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
+
     if use_r:
         def measure(x, anchor, lever, col=0):
             u_los, _ = _los(x, anchor)
@@ -258,3 +263,92 @@ def with_height_noise_growth(model: Model, length: float, name: str | None = Non
         return model.measure_height_jac(x) / (1.0 + jnp.maximum(z, 0.0) / length)
 
     return model._replace(name=name or f"{model.name}+hgrow", measure_height=mh, measure_height_jac=mhj)
+
+
+def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> Model:
+    """``model`` with a first-order Gauss–Markov range error per range column appended:
+    ``r_j = h_j(x) + e_j``, ``e_{k+1} = φ e_k + w_k``, ``φ = exp(−Δt/τ)``, ``Var(w_k) = σ_j²(1 − φ²)``
+    (stationary 1-σ ``σ_j``, correlation time ``τ`` [s]; the initial 1-σ is ``σ_j`` too) — the
+    time-correlated part of the UWB error (multipath that changes as the tag moves) that a white R
+    would count as independent at every range.  ``sigma`` (M,) [m] is static (a column with
+    ``σ_j = 0`` keeps a state that stays at zero)."""
+    import numpy as np
+
+    sig = jnp.asarray(np.asarray(sigma, float))
+    n, ne, m = model.dim, model.n_err, model.noise_dim
+    B = int(sig.shape[0])
+
+    def phi(dt, dtype):
+        return jnp.exp(-jnp.asarray(dt, dtype) / tau)
+
+    def transition(x, u, dt, params):
+        return jnp.concatenate([model.transition(x[:n], u, dt, params), phi(dt, x.dtype) * x[n:]])
+
+    def transition_noise(x, u, w, dt, params):
+        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params),
+                                phi(dt, x.dtype) * x[n:] + w[m:]])
+
+    def jacobians(x, u, dt, params):
+        F0, G0 = model.jacobians(x[:n], u, dt, params)
+        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(
+            phi(dt, x.dtype) * jnp.eye(B, dtype=x.dtype))
+        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
+        return F, G
+
+    def process_cov(params: FilterParams, dt):
+        Q0 = model.process_cov(params, dt)
+        f = phi(dt, Q0.dtype)
+        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(
+            jnp.diag(sig.astype(Q0.dtype) ** 2 * (1.0 - f * f)))
+
+    def measure(x, anchor, lever, col=0):
+        return model.measure(x[:n], anchor, lever, col) + (jnp.arange(B) == col).astype(x.dtype) @ x[n:]
+
+    def measure_jac(x, anchor, lever, col=0):
+        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), (jnp.arange(B) == col).astype(x.dtype)])
+
+    mh = mhj = None
+    if model.measure_height is not None:
+        def mh(x):
+            return model.measure_height(x[:n])
+
+        def mhj(x):
+            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
+
+    def inject(x, P):
+        xb, P0 = model.inject(x[:n], P[:ne, :ne])
+        J = model.inject_jac(x[:n])
+        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
+        return jnp.concatenate([xb, x[n:]]), P
+
+    def inject_jac(x):
+        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.inject_jac(x[:n]))
+
+    def init(params: FilterParams, p0, v0, q0):
+        x0, P0 = model.init(params, p0, v0, q0)
+        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(
+            jnp.diag(sig.astype(x0.dtype) ** 2))
+        return jnp.concatenate([x0, jnp.zeros(B, x0.dtype)]), P
+
+    plus = minus = reset = None
+    if model.boxplus is not None:
+        def plus(x, dx):
+            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
+
+        def minus(x1, x0):
+            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
+    if model.reset_jac is not None:
+        def reset(x, dx):
+            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
+
+    return model._replace(
+        name=name or f"{model.name}+gm", dim=n + B, noise_dim=m + B,
+        blocks=model.blocks + (("range_gm", ne, ne + B),),
+        noise_blocks=model.noise_blocks + (("w_gm", m, m + B),),
+        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
+        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
+        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
+        attitude=lambda x: model.attitude(x[:n]),
+        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
+        measure_height=mh, measure_height_jac=mhj,
+    )
