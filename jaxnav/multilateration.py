@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from jaxnav.flight import Flight
@@ -127,3 +128,39 @@ def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float =
     _, (pos, ok, n, rms, b) = jax.lax.scan(step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype),
                                                          flight.range_mask))
     return Fixes(pos, ok, n, rms, b)
+
+
+def static_fix(flight: Flight, t_end: float, p_start: Array | None = None, iters: int = 30,
+               cauchy: float = 0.3) -> tuple[np.ndarray, int, int]:
+    """One robust position fix from every range taken while the vehicle stands still.
+
+    Sparse ranging (MILUV: about one range per second in all) never holds four fresh ranges in
+    one epoch, but a vehicle that stands still for its first seconds sees the same position in
+    all of them: every range with ``t ≤ t_end`` becomes one row of a single Cauchy-weighted
+    Gauss–Newton solve (:func:`_solve`), the anchor-plane mirror resolved as in
+    :func:`multilaterate`.  The tag lever arms are left out (the yaw is unknown at rest); they
+    bias the fix by at most their length.
+
+    Returns ``(p (3,) [m], ranges used, distinct range columns used)``; p is NaN when fewer than
+    4 distinct columns are in the window.
+    """
+    t = np.asarray(flight.t)
+    mask = np.asarray(flight.range_mask) & (t <= t_end)[:, None]
+    k, j = np.nonzero(mask)
+    anchors_all = np.asarray(flight.anchors)
+    n_cols = len(np.unique(j))
+    if n_cols < 4:
+        return np.full(3, np.nan), int(k.size), n_cols
+    a = jnp.asarray(anchors_all[j])
+    r = jnp.asarray(np.asarray(flight.ranges)[k, j])
+    w = jnp.ones(k.size, a.dtype)
+    if p_start is None:
+        c = jnp.mean(jnp.asarray(anchors_all), 0)
+        spread_z = anchors_all[:, 2].max() - anchors_all[:, 2].min()
+        p_start = c.at[2].set(anchors_all[:, 2].min() - 1.0 if spread_z < 1.0 else c[2])
+    p, _, _ = _solve(jnp.asarray(p_start, a.dtype), a, r, w, iters, 1e-6, cauchy)
+    z_plane = anchors_all[:, 2].mean()
+    if anchors_all[:, 2].max() - anchors_all[:, 2].min() < 1.0 and (p[2] - z_plane) * (p_start[2] - z_plane) < 0:
+        p = p.at[2].set(2 * z_plane - p[2])
+        p, _, _ = _solve(p, a, r, w, iters, 1e-6, cauchy)
+    return np.asarray(p, float), int(k.size), n_cols

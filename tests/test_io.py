@@ -392,6 +392,16 @@ def test_miluv_real(shared_data, tmp_path, robot):
     # height = range − bias agrees with mocap z in flight
     z = np.interp(back.height_t, back.truth_t, back.truth_pos[:, 2])
     assert abs(np.median(back.height_m - z)) < 0.06
+    # readings clipped at the laser's minimum (on the ground it reads ~0.25 m above mocap z) are
+    # left out: none is kept at the laser's minimum, and the first kept ones (the climb) are
+    # far closer to mocap than the clipped ones were (~0.25 m above it on the ground)
+    assert any("left out of height.csv" in m for m in ds.report)
+    with open(src.parent / "height.csv", newline="") as fh:
+        raw = np.asarray([float(r["range"]) for r in csv.DictReader(fh)])
+    floor = raw.min()
+    assert back.height_t.size == int(np.sum(raw > floor + 1e-6))
+    first = back.height_t < back.height_t[0] + 1.0
+    assert np.median(np.abs(back.height_m[first] - z[first])) < 0.1
     g = np.linalg.norm(back.accel[:100].mean(0))
     assert 9.7 < g < 9.9
 

@@ -335,12 +335,21 @@ def convert_miluv(
         else:
             bias = 0.0
             report.append(f"{bias_yaml.name}: no height bias for {robot}; used 0")
-        height_t, height_m = h["timestamp"], h["range"] - bias
         finite = h["range"][np.isfinite(h["range"])]
         floor = float(finite.min()) if finite.size else float("nan")
-        n_floor = int(np.sum(finite <= floor + 1e-6))
+        clipped = h["range"] <= floor + 1e-6
+        n_floor = int(np.sum(clipped))
+        # A reading at the sensor minimum only says "at most this high" (on the ground the laser
+        # reads ~0.25 m above the true height): it is not a measurement of the height, so it is left
+        # out rather than fed to the filter as one.  Heights above the minimum are kept as they are.
+        if n_floor >= 2:
+            keep_h = ~clipped
+        else:
+            keep_h = np.ones(h["range"].shape[0], bool)
+        height_t, height_m = h["timestamp"][keep_h], h["range"][keep_h] - bias
         report.append(f"{h_path.name}: height = range − bias ({bias:+.4f} m); {n_floor} reading(s) sit at the "
-                      f"sensor minimum {floor:.3f} m (robot on the ground; height is clipped there)")
+                      f"sensor minimum {floor:.3f} m (robot on the ground, the reading is clipped there)"
+                      + (" and were left out of height.csv" if n_floor >= 2 else ""))
 
     timeshift = {}
     ts_path = robot_dir.parent / "timeshift.yaml"
