@@ -46,6 +46,9 @@ class RunConfig(NamedTuple):
         (``inf``: constant σ_h; :func:`jaxnav.models.augment.with_height_noise_growth`).
     accel_limit : [m/s²] specific-force magnitude beyond which IMU samples are clipped to it (the
         vehicle's thrust envelope; ``inf``: none) — see :func:`jaxnav.pipeline.clip_impacts`.
+    range_gm_tau : τ [s] of a first-order Gauss–Markov range error per column (0: none), which
+        takes the fraction ``range_gm_frac`` of each column's calibrated variance σ_r² (the white R
+        keeps the rest; :func:`jaxnav.models.augment.with_range_gm`).
     latency_r, latency_h : ``(prior mean, prior 1-σ)`` [s] of a constant delay state of the ranges
         and of the height sensor (:func:`jaxnav.models.augment.with_latency`), or None (no state).
     """
@@ -70,6 +73,8 @@ class RunConfig(NamedTuple):
     latency_r: tuple | None = None
     latency_h: tuple | None = None
     accel_limit: float = float("inf")
+    range_gm_tau: float = 0.0
+    range_gm_frac: float = 0.5
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:

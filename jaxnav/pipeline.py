@@ -32,7 +32,7 @@ from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.metrics import position_errors
 from jaxnav.models import MODELS
-from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias
+from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
 from jaxnav.models.base import FilterParams, Model, default_params, height_transform
 from jaxnav.multilateration import multilaterate
 
@@ -88,19 +88,31 @@ def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Fli
     return flight._replace(accel=jnp.asarray(acc, flight.accel.dtype), gyro=jnp.asarray(gyr, flight.gyro.dtype))
 
 
-def build_model(name: str, cfg: RunConfig, n_cols: int, heights: bool = False) -> Model:
+def build_model(name: str, cfg: RunConfig, n_cols: int, heights: bool = False, sigma_r=None) -> Model:
     """The state model of ``name`` with the configuration's range-bias states appended, then its
+    Gauss–Markov range errors (``cfg.range_gm_tau > 0`` and the calibrated ``sigma_r`` (M,) given:
+    stationary 1-σ ``√frac·σ_r``; the params' white σ_r must then be :func:`white_sigma_r`), then its
     delay states (``cfg.latency_r``, ``cfg.latency_h``).  ``heights=True``: the height noise grows
     with the reading (``cfg.sigma_h_length``); the flight's heights must then be passed through
     :func:`prepare_heights`."""
     m = MODELS[name]
     if cfg.bias != "none":
         m = with_range_bias(m, n_cols, shared=cfg.bias == "shared", common_only=cfg.bias == "common")
+    if cfg.range_gm_tau > 0 and sigma_r is not None:
+        m = with_range_gm(m, np.sqrt(cfg.range_gm_frac) * np.asarray(sigma_r, float), cfg.range_gm_tau)
     if cfg.latency_r is not None or cfg.latency_h is not None:
         m = with_latency(m, cfg.latency_r, cfg.latency_h)
     if heights:
         m = with_height_noise_growth(m, cfg.sigma_h_length)
     return m
+
+
+def white_sigma_r(cfg: RunConfig, params: FilterParams) -> FilterParams:
+    """Params whose σ_r keeps only the white part ``√(1 − frac)·σ_r`` when the configuration
+    carries Gauss–Markov range errors (``build_model(..., sigma_r=...)``); unchanged otherwise."""
+    if cfg.range_gm_tau <= 0:
+        return params
+    return params._replace(sigma_r=params.sigma_r * jnp.sqrt(1.0 - cfg.range_gm_frac))
 
 
 def prepare_heights(flight: Flight, cfg: RunConfig) -> Flight:
@@ -204,12 +216,12 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
                                      time.perf_counter() - t0, -1, hrep)
             continue
         model_name, use_denoised, smoothed = _FILTER_METHODS[name]
-        model = build_model(model_name, cfg, M, heights=True)
+        model = build_model(model_name, cfg, M, heights=True, sigma_r=cal.sigma_r)
         if use_denoised and denoised is None:
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
-        est, pos, bad, hrep, att = _health.run_filter(model, params, fl, x0, P0, policy=health, name=name,
+        est, pos, bad, hrep, att = _health.run_filter(model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name,
                                                  smoothed=smoothed)
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
         if not delays and est is not None and bad < 0:
