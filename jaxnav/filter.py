@@ -3,9 +3,11 @@
 Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
 
 1. **update** with the ranges present at step k (``range_mask[k]``): one scalar EKF update per
-   anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``),
-   re-linearising after each; a range whose normalised innovation squared exceeds the χ² gate is
-   rejected (its NIS is still logged).  Missing anchors have K = 0 — no branch, no ``lax.cond``.
+   anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``, evaluated
+   in O(n²) as the rank-2 update of :func:`joseph`), re-linearising after each; a range whose
+   normalised innovation squared exceeds the χ² gate is rejected (its NIS is still logged).
+   Missing anchors have K = 0, which leaves P unchanged bit for bit; a step with no range at all
+   skips the chain (``lax.cond``, exact; a select under a vmap over flights).
    Optionally (``params.huber_k`` finite) a range whose normalised innovation ``|y|/√S`` exceeds
    k is down-weighted by the Huber weight: its R is inflated by ``(|y|/√S)/k`` (see :func:`update`).
 2. **inject** the model's error states if any range was accepted (Algorithm 1, steps 7–8).
@@ -15,7 +17,8 @@ Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
    restarts, so a filter that has lost lock re-acquires within a few ``recover_after``.
 3. **record** the posterior at ``t_k``.
 4. **predict** to ``t_{k+1}`` with the IMU sample ``u_k`` (eqs 58–59, Algorithm 1 steps 1–3):
-   ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised.
+   ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised; through the model's structured
+   ``predict_cov`` where it has one (same matrix, fewer flops), else densely (:func:`predict`).
 
 Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
 and ``jax.grad`` through :func:`run` work unchanged.
@@ -87,30 +90,59 @@ def _recover(params: FilterParams, P, since, present, accepted, dt):
     return P, since
 
 
+def joseph(P, K, b, S):
+    """Joseph-form covariance update (eq 62) in O(n²).
+
+    For ``b = P Hᵀ`` (n,) and ``S = H b + R`` (the R actually used), and *any* gain K (n,):
+    ``(I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K bᵀ − b Kᵀ + S K Kᵀ`` (expand and use ``H P Hᵀ = H b``),
+    a symmetric rank-2 correction, so a zero gain (rejected or absent range) returns P exactly.
+    """
+    return _sym(P - jnp.outer(K, b) - jnp.outer(b, K) + S * jnp.outer(K, K))
+
+
+def joseph_dense(P, K, H, R):
+    """The dense Joseph form ``(I − K H) P (I − K H)ᵀ + K R Kᵀ`` (O(n³)); reference for :func:`joseph`."""
+    A = jnp.eye(P.shape[0], dtype=P.dtype) - jnp.outer(K, H)
+    return _sym(A @ P @ A.T + jnp.outer(K, K) * R)
+
+
+def reset_cov(model: Model, x, dx, P):
+    """Error-state reset ``P ← J P Jᵀ`` with ``J = model.reset_jac(x, dx)``.
+
+    With ``model.reset_block`` (``(x, dx) -> (s, J_b)``: J is the identity except the square block
+    ``J[s:s+k, s:s+k] = J_b``) only those k rows and columns are touched, O(k n²)."""
+    if model.reset_block is None or not model.structured():
+        J = model.reset_jac(x, dx)
+        return _sym(J @ P @ J.T)
+    s, Jb = model.reset_block(x, dx)
+    k = Jb.shape[0]
+    P = P.at[s:s + k, :].set(Jb @ P[s:s + k, :])
+    P = P.at[:, s:s + k].set(P[:, s:s + k] @ Jb.T)
+    return _sym(P)
+
+
 def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R):
     """One scalar EKF update (Joseph form, χ² gate, optional Huber reweighting, error-state reset).
 
     z, h : measured and predicted value; H : (n_err,) Jacobian; R : noise variance; present : bool.
     Returns ``(x, P, y, S, nis, accepted)`` with y, S, NIS zero where nothing is present.
+    ``b = P Hᵀ``, ``S = H b + R`` (eq 61), ``K = b/S`` (eq 60), ``x ← x ⊞ K y`` (eq 59), P by
+    :func:`joseph` (eq 62); with Huber, S and K use the inflated R.
     """
-    n = model.n_err
     PHt = P @ H
-    S = H @ PHt + R
+    HPH = H @ PHt
+    S = HPH + R
     y = jnp.where(present, z - h, 0.0)  # a NaN in an absent cell must not reach x through K·y
     nis = y * y / S
     ok = present & (nis <= params.gate)
-    K = PHt / S
     huber = jnp.isfinite(params.huber_k)
     Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
-    K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
-    R = jnp.where(huber, Rh, R)
-    K = jnp.where(ok, K, 0.0)
+    Su = jnp.where(huber, HPH + Rh, S)  # the S of the R actually used
+    K = jnp.where(ok, PHt / Su, 0.0)
     dx = K * y
-    A = jnp.eye(n, dtype=x.dtype) - jnp.outer(K, H)
-    P = _sym(A @ P @ A.T + jnp.outer(K, K) * R)
+    P = joseph(P, K, PHt, Su)
     if model.reset_jac is not None:  # error-state models: reset after injecting dx
-        J = model.reset_jac(x, dx)
-        P = _sym(J @ P @ J.T)
+        P = reset_cov(model, x, dx, P)
     x = model.plus(x, dx)
     return (x, P, jnp.where(present, y, 0.0), jnp.where(present, S, 0.0), jnp.where(present, nis, 0.0), ok)
 
@@ -139,20 +171,35 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
         return (x, P), (y, S, nis, ok)
 
     cols = jnp.arange(mask.shape[0])
+    # a scan, not an unrolled chain: the same compiled body for every column, so results do not
+    # depend on how many (padded, never present) columns follow — sweep.py pads with such columns
     (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
     return x, P, y, S, nis, ok
 
 
-def predict(model: Model, params: FilterParams, x, P, u, dt):
-    """EKF prediction (eqs 58–59): ``x ← f(x, u)``, ``P ← F P Fᵀ + G Q Gᵀ``.  Returns (x, P, F)."""
+def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
+    """``F P Fᵀ + G Q Gᵀ`` (eq 59) with the dense ``model.jacobians``; returns (P1, F)."""
     F, G = model.jacobians(x, u, dt, params)
     Qd = model.process_cov(params, dt)
+    return _sym(F @ P @ F.T + G @ Qd @ G.T), F
+
+
+def predict(model: Model, params: FilterParams, x, P, u, dt):
+    """EKF prediction (eqs 58–59): ``x ← f(x, u)``, ``P ← F P Fᵀ + G Q Gᵀ``.  Returns (x, P, F).
+
+    P through ``model.predict_cov`` when the model has it (the same matrix from F's block structure;
+    F itself, for the smoother, still comes from ``model.jacobians`` and is dead code when unused),
+    else :func:`predict_cov_dense`."""
     x1 = model.transition(x, u, dt, params)
-    P1 = _sym(F @ P @ F.T + G @ Qd @ G.T)
-    return x1, P1, F
+    if model.predict_cov is None or not model.structured():
+        P1, F = predict_cov_dense(model, params, x, P, u, dt)
+        return x1, P1, F
+    P1, _ = model.predict_cov(x, u, dt, params, P)
+    F, _ = model.jacobians(x, u, dt, params)
+    return x1, _sym(P1), F
 
 
-@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions"))
+@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll"))
 def run(
     model: Model,
     params: FilterParams,
@@ -161,7 +208,11 @@ def run(
     P0: Array,
     full_cov: bool | tuple = False,
     store_predictions: bool = False,
-) -> Estimates:
+    since0: Array | None = None,
+    t_next: Array | None = None,
+    return_carry: bool = False,
+    unroll: int = 1,
+):
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
 
     Parameters
@@ -174,8 +225,23 @@ def run(
         floats); a ``(start, stop)`` pair gives only that diagonal block, e.g. ``(0, 6)`` for the
         position–velocity covariance needed by a NEES.
     store_predictions : also return priors and transition Jacobians for the RTS smoother.
+    since0 : initial value of the re-acquisition clock [s] (time since the last accepted range;
+        default 0).
+    t_next : time of the step after the flight's last one; the last prediction then spans
+        ``t_next − t[T−1]`` (default: the median step, :func:`~jaxnav.flight.step_lengths`).
+    return_carry : also return the carry after the last step, the prior at ``t_T``:
+        ``(est, (x_pred (n,), P_pred (n, n), since ()))``.  Chaining runs over consecutive pieces of
+        a flight with ``x0, P0, since0 = carry`` and ``t_next`` = the next piece's first time gives
+        the single run's results (to rounding).
+    unroll : ``lax.scan`` unroll factor over the IMU steps (static; results identical).
+
+    Returns :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
     """
-    dt = step_lengths(flight.t).astype(x0.dtype)
+    if t_next is None:
+        dt = step_lengths(flight.t).astype(x0.dtype)
+    else:
+        tt = jnp.concatenate([flight.t, jnp.asarray(t_next, flight.t.dtype)[None]])
+        dt = jnp.diff(tt).astype(x0.dtype)
     u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(x0.dtype)
     anchors = flight.anchors.astype(x0.dtype)
     lever = jnp.zeros(3, x0.dtype) if flight.lever_arm is None else flight.lever_arm.astype(x0.dtype)
@@ -189,7 +255,13 @@ def run(
     def step(carry, inp):
         x, P, since = carry
         uk, dtk, zk, mk, hk, hmk = inp
-        x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
+        # Steps without ranges (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip the update chain: exact, as
+        # absent ranges have K = 0.  A real branch for one flight or a vmap over parameters only;
+        # where the flights (so the masks) are batched, vmap turns it into a select of both.
+        zero = jnp.zeros(mk.shape, x.dtype)
+        x, P, y, S, nis, ok = jax.lax.cond(
+            jnp.any(mk), lambda xP: update(model, params, *xP, zk.astype(x.dtype), mk, anchors, lever),
+            lambda xP: (*xP, zero, zero, zero, jnp.zeros(mk.shape, bool)), (x, P))
         h_ok = jnp.zeros((), bool)
         h_nis = jnp.zeros((), x.dtype)
         if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
@@ -215,9 +287,10 @@ def run(
             out.update(x_pred=xp, P_pred=Pp, F=F)
         return (xp, Pp, since), out
 
-    since0 = jnp.zeros((), x0.dtype)
-    _, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask, hz, hm))
-    return Estimates(**out)
+    since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
+    carry, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask, hz, hm),
+                              unroll=unroll)
+    return (Estimates(**out), carry) if return_carry else Estimates(**out)
 
 
 def first_unhealthy(est: Estimates) -> int:

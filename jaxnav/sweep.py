@@ -461,7 +461,15 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
 
 @partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "cap"))
 def _batch_metrics(model, base_dim, bias, names, values, params, flights, starts, cap=16.0):
-    """values (C, K) × flights (F, ...) → metrics (C, F)."""
+    """values (C, K) × flights (F, ...) → metrics (C, F).
+
+    With one flight the flight axis is dropped inside (not vmapped): the masks then stay unbatched
+    under the vmap over points, so the engine's skip of range-free steps stays a real branch."""
+    if flights.t.shape[0] == 1:
+        one = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
+        p1, f1, s1 = one(params), one(flights), one(starts)
+        out = jax.vmap(lambda v: run_metrics(model, base_dim, bias, names, v, p1, f1, s1, cap))(values)
+        return jax.tree_util.tree_map(lambda a: a[:, None], out)
     per_flight = jax.vmap(lambda v, p, f, s: run_metrics(model, base_dim, bias, names, v, p, f, s, cap),
                           in_axes=(None, 0, 0, 0))
     return jax.vmap(per_flight, in_axes=(0, None, None, None))(values, params, flights, starts)

@@ -26,15 +26,13 @@ one call of the unchanged engine :func:`jaxnav.filter.run` on the block, started
 and recomputes one block at a time, so memory grows like ``B·n² + L·(residuals per step)``
 ∝ √T, for ≈ one extra forward pass of compute.
 
-How the carry crosses a block boundary without touching the engine: each block is given one extra
-step — the first step of the next block with its ranges masked out — and is run with
-``store_predictions=True``; the prediction stored at the block's last real step (``x_pred[L−1]``,
-``P_pred[L−1]``) is exactly the prior the next block starts from (the extra step provides the true
-``dt`` to it; its own outputs are discarded).  The flight is padded to ``B·L + 1`` steps with
-:func:`jaxnav.sweep.pad_flight`.  The result equals the single ``run`` to rounding, with one
-exception: the re-acquisition clock of ``params.recover_after`` restarts at each block boundary
-(the engine does not expose it) — irrelevant when ``recover_after`` is ``inf`` (the ``sim``
-preset), a delay of at most one block of the recovery rule otherwise.
+How the carry crosses a block boundary: each block is one call of :func:`jaxnav.filter.run`
+with ``return_carry=True``, started from the previous block's final carry — the prior
+``(x_pred, P_pred)`` at the block's end and the re-acquisition clock ``since`` of
+``params.recover_after`` (``since0``) — and given the next block's first time (``t_next``) so that
+its last prediction spans the true step.  The chain therefore equals the single ``run`` to
+rounding (``tests/test_fast_paths.py``).  The flight is padded to ``B·L + 1`` steps with
+:func:`jaxnav.sweep.pad_flight` (the padded steps measure nothing and count in no metric).
 """
 from __future__ import annotations
 
@@ -64,18 +62,15 @@ def block_length(T: int) -> int:
     return max(1, int(math.ceil(math.sqrt(T))))
 
 
-def _blocks(flight: Flight, L: int) -> tuple[Flight, int]:
-    """(B, L+1)-shaped blocks of the time-indexed leaves; block b holds steps b·L … b·L+L, the
-    last of which (the next block's first step) has its ranges masked out."""
+def _blocks(flight: Flight, L: int) -> tuple[Flight, jnp.ndarray, int]:
+    """(B, L)-shaped blocks of the time-indexed leaves (block b holds steps b·L … b·L+L−1) and the
+    (B,) times of the step after each block (``t_next`` of :func:`jaxnav.filter.run`)."""
     T = flight.t.shape[0]
     B = int(math.ceil(T / L))
     fl = pad_flight(flight, B * L + 1)
-    idx = np.arange(B)[:, None] * L + np.arange(L + 1)[None, :]
+    idx = np.arange(B)[:, None] * L + np.arange(L)[None, :]
     blk = {k: getattr(fl, k)[idx] for k in time_leaves(fl)}
-    for k in blk:  # the extra step measures nothing and counts in no metric
-        if k.endswith("mask") or k == "truth_valid":
-            blk[k] = blk[k].at[:, L].set(False)
-    return fl._replace(**blk), B
+    return fl._replace(**blk), fl.t[(np.arange(B) + 1) * L], B
 
 
 def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, block: int | None = None,
@@ -91,20 +86,22 @@ def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, bl
         s = step_stats(est, flight, cap)
         return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
     L = block_length(T) if block is None else min(int(block), T)
-    blocks, B = _blocks(flight, L)
+    blocks, t_next, B = _blocks(flight, L)
 
     def body(carry, blk):
-        x, P = carry
+        x, P, since = carry
+        tn = blk.pop("t_next")
         f = blocks._replace(**blk)
-        est = kf.run(model, params, f, x, P, store_predictions=True)
+        est, carry = kf.run(model, params, f, x, P, since0=since, t_next=tn, return_carry=True)
         s = step_stats(est, f, cap)
-        tot = {k: (jnp.all(v[:L]) if k == "healthy" else jnp.sum(v[:L])) for k, v in s.items()}
-        return (est.x_pred[L - 1], est.P_pred[L - 1]), tot
+        tot = {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
+        return carry, tot
 
     if checkpoint:
         body = jax.checkpoint(body, prevent_cse=False)
     xs = {k: getattr(blocks, k) for k in time_leaves(blocks)}
-    _, tot = jax.lax.scan(body, (x0, P0), xs)
+    xs["t_next"] = t_next
+    _, tot = jax.lax.scan(body, (x0, P0, jnp.zeros((), x0.dtype)), xs)
     return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in tot.items()}
 
 

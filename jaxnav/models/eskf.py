@@ -102,6 +102,11 @@ def reset_jac(x: Array, dx: Array) -> Array:
     return jnp.eye(NE, dtype=x.dtype).at[ET, ET].set(right_jacobian(dx[ET]))
 
 
+def reset_block(x: Array, dx: Array):
+    """:func:`reset_jac` as ``(6, J_r(dθ))``: the identity except its attitude block (rows/cols 6:9)."""
+    return 6, right_jacobian(dx[ET])
+
+
 def _phis(params: FilterParams, dt, dtype):
     n = params.noise
     ones = jnp.ones(3, dtype)
@@ -229,6 +234,8 @@ def make_model(name: str = "eskf") -> Model:
         boxplus=boxplus,
         boxminus=boxminus,
         reset_jac=reset_jac,
+        reset_block=reset_block,
+        structured_for=(N, NE),
     )
 
 

@@ -123,6 +123,8 @@ def _raw_transition(x, u, dt, params, cfg, w=None):
 
 
 def _raw_jacobians(x, u, dt, params, cfg):
+    """F (26, 26) and G (26, m) of eqs 70–77 (before the reset), assembled from their blocks by
+    concatenation (one fused op rather than a chain of scatters)."""
     dtype = x.dtype
     a_m, w_m = u[:3], u[3:]
     a_n, w_n = _inputs(x, u, cfg)
@@ -130,42 +132,46 @@ def _raw_jacobians(x, u, dt, params, cfg):
     J = ins_jacobians(q, a_n, w_n, dt)
     eye3 = jnp.eye(3, dtype=dtype)
     C = rot.rotation_matrix(q)
-    F = jnp.zeros((N, N), dtype)
-    # nominal (eqs 70–72): F_11, F_12, F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
-    F = F.at[P, P].set(eye3).at[P, V].set(eye3 * dt).at[P, Q].set(0.5 * dt * J.dv_dq)
-    F = F.at[V, V].set(eye3).at[V, Q].set(J.dv_dq)
-    F = F.at[Q, Q].set(J.dq_dq)
-    if cfg.bias_in_nominal:  # F_27, F_38 (+ F_17)
-        F = F.at[P, DA].set(0.5 * dt * J.dv_da).at[V, DA].set(J.dv_da).at[Q, DW].set(J.dq_dw)
+    z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
+    bn = cfg.bias_in_nominal  # F_27, F_38 (+ F_17)
     # δv (eq 74): F_55, F_56, F_57 and the second-order coupling to q
     dv_q = (rot.d_rotate_dq(dq, a_m) + rot.d_rotate_dq(q, da)) * dt
     dv_dq = rot.d_rotate_dq(q, a_m) * dt
     dv_da = C * dt
-    F = F.at[DV, DV].set(eye3).at[DV, Q].set(dv_q).at[DV, DQ].set(dv_dq).at[DV, DA].set(dv_da)
-    # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
-    F = F.at[DP, DP].set(eye3).at[DP, DV].set(eye3 * dt)
-    F = F.at[DP, Q].set(0.5 * dt * dv_q).at[DP, DQ].set(0.5 * dt * dv_dq).at[DP, DA].set(0.5 * dt * dv_da)
-    # δq (eq 75 corrected): F_66 = I + Ω(w_m)Δt, F_68 = Q(q)Δt, and ∂(Q(q)δw)/∂q = Ω(δw)
-    F = F.at[DQ, DQ].set(jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt)
-    F = F.at[DQ, DW].set(rot.xi_matrix(q) * dt).at[DQ, Q].set(rot.omega_matrix(dw) * dt)
-    # mechanism error model (eqs 76–77): F_77, F_88 (Appendix A's "F_78" is F_88)
     n = params.noise
-    F = F.at[DA, DA].set(jnp.diag(gm_phi(n.tau_b_acc, dt) * jnp.ones(3, dtype)))
-    F = F.at[DW, DW].set(jnp.diag(gm_phi(n.tau_b_gyr, dt) * jnp.ones(3, dtype)))
+    rows = [  # columns: p, v, q, δp, δv, δq, δa, δw
+        # nominal (eqs 70–72): F_11, F_12, F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
+        [eye3, eye3 * dt, 0.5 * dt * J.dv_dq, z(3, 3), z(3, 3), z(3, 4), 0.5 * dt * J.dv_da if bn else z(3, 3), z(3, 3)],
+        [z(3, 3), eye3, J.dv_dq, z(3, 3), z(3, 3), z(3, 4), J.dv_da if bn else z(3, 3), z(3, 3)],
+        [z(4, 3), z(4, 3), J.dq_dq, z(4, 3), z(4, 3), z(4, 4), z(4, 3), J.dq_dw if bn else z(4, 3)],
+        # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
+        [z(3, 3), z(3, 3), 0.5 * dt * dv_q, eye3, eye3 * dt, 0.5 * dt * dv_dq, 0.5 * dt * dv_da, z(3, 3)],
+        [z(3, 3), z(3, 3), dv_q, z(3, 3), eye3, dv_dq, dv_da, z(3, 3)],
+        # δq (eq 75 corrected): F_66 = I + Ω(w_m)Δt, F_68 = Q(q)Δt, and ∂(Q(q)δw)/∂q = Ω(δw)
+        [z(4, 3), z(4, 3), rot.omega_matrix(dw) * dt, z(4, 3), z(4, 3),
+         jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt, z(4, 3), rot.xi_matrix(q) * dt],
+        # mechanism error model (eqs 76–77): F_77, F_88 (Appendix A's "F_78" is F_88)
+        [z(3, 20), jnp.diag(gm_phi(n.tau_b_acc, dt) * jnp.ones(3, dtype)), z(3, 3)],
+        [z(3, 23), jnp.diag(gm_phi(n.tau_b_gyr, dt) * jnp.ones(3, dtype))],
+    ]
+    F = jnp.concatenate([jnp.concatenate(r, axis=1) for r in rows])
 
     if cfg.noise == "paper":  # eq 82: G = [0 … I Δt 0; 0 … 0 I Δt]ᵀ
-        G = jnp.zeros((N, 6), dtype)
-        G = G.at[DA, 0:3].set(eye3 * dt).at[DW, 3:6].set(eye3 * dt)
+        G = jnp.concatenate([z(20, 6), jnp.concatenate([eye3 * dt, z(3, 3)], axis=1),
+                             jnp.concatenate([z(3, 3), eye3 * dt], axis=1)])
     else:
-        G = jnp.zeros((N, 12), dtype)
         # ∂f/∂a_m: nominal (eq 71) and δv (eq 74: (∂C/∂q · a_m) δq is linear in a_m)
         M = jnp.einsum("jik,k->ij", rot.d_rotate_dq(jnp.broadcast_to(q, (3, 4)), eye3), dq) * dt
-        G = G.at[P, 0:3].set(0.5 * dt * J.dv_da).at[V, 0:3].set(J.dv_da)
-        G = G.at[DV, 0:3].set(M).at[DP, 0:3].set(0.5 * dt * M)
-        # ∂f/∂w_m: nominal (eq 72) and δq (eq 75: Ω(w_m) δq = Q(δq) w_m)
-        G = G.at[Q, 3:6].set(J.dq_dw).at[DQ, 3:6].set(rot.xi_matrix(dq) * dt)
-        # bias increments (eqs 19, 76–77)
-        G = G.at[DA, 6:9].set(eye3).at[DW, 9:12].set(eye3)
+        # ∂f/∂w_m: nominal (eq 72) and δq (eq 75: Ω(w_m) δq = Q(δq) w_m); bias increments (eqs 19, 76–77)
+        G = jnp.concatenate([
+            jnp.concatenate([0.5 * dt * J.dv_da, z(3, 9)], axis=1),
+            jnp.concatenate([J.dv_da, z(3, 9)], axis=1),
+            jnp.concatenate([z(4, 3), J.dq_dw, z(4, 6)], axis=1),
+            jnp.concatenate([0.5 * dt * M, z(3, 9)], axis=1),
+            jnp.concatenate([M, z(3, 9)], axis=1),
+            jnp.concatenate([z(4, 3), rot.xi_matrix(dq) * dt, z(4, 6)], axis=1),
+            jnp.concatenate([z(3, 6), eye3, z(3, 3)], axis=1),
+            jnp.concatenate([z(3, 9), eye3], axis=1)])
     return F, G
 
 
@@ -182,6 +188,32 @@ def _reset_jac(x):
     T = jnp.eye(N, dtype=x.dtype)
     T = T.at[P, DP].set(eye3).at[V, DV].set(eye3).at[Q, Q].set(Nq).at[Q, DQ].set(Nq)
     return T.at[DP, DP].set(0.0).at[DV, DV].set(0.0).at[DQ, DQ].set(0.0)
+
+
+#: rows/columns of P that a reset (T) leaves non-zero: p, v, q, δa, δw (δp, δv, δq rows of T are 0)
+KEEP = tuple(range(0, 10)) + tuple(range(20, 26))
+
+
+def _reset_rows(M, Nq):
+    """``(T M)[KEEP]`` for the reset Jacobian T of :func:`_reset_jac` (normalisation Jacobian Nq):
+    rows p + δp, v + δv, Nq (q + δq), δa, δw of M (26, k) → (16, k); the other rows of T M are 0."""
+    return jnp.concatenate([M[P] + M[DP], M[V] + M[DV], Nq @ (M[Q] + M[DQ]), M[DA], M[DW]])
+
+
+def _scatter_keep(core, n_cols=None):
+    """(16, 16) on KEEP × KEEP (or (16, k) on KEEP rows with ``n_cols=k``) → zero-padded (26, ·)."""
+    if n_cols is None:  # concatenations (cheaper than a scatter); KEEP = [0:10] ∪ [20:26]
+        z = jnp.zeros((16, 10), core.dtype)
+        core = jnp.concatenate([core[:, :10], z, core[:, 10:]], axis=1)
+    z = jnp.zeros((10, core.shape[1]), core.dtype)
+    return jnp.concatenate([core[:10], z, core[10:]])
+
+
+def _reset_cov(x, Pm):
+    """``T P Tᵀ`` of the reset (Algorithm 1 step 8 with the reset) in O(n²): T's rows are sums of
+    identity rows (and Nq on q), so ``T P Tᵀ = R(R(P)ᵀ)`` with R = :func:`_reset_rows`."""
+    Nq = normalize_jacobian(x[Q] + x[DQ])
+    return _scatter_keep(_reset_rows(_reset_rows(Pm, Nq).T, Nq))
 
 
 def _inject_keep(x):
@@ -239,10 +271,22 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         _, dp, dq = height_and_jac(x[P], x[Q])
         return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
 
+    predict_cov = None
     if cfg.reset:
-        def inject(x, Pm):
-            T = _reset_jac(x)
-            return _reset(x), T @ Pm @ T.T
+        def inject(x, Pm):  # T P Tᵀ with T = _reset_jac(x), structured
+            return _reset(x), _reset_cov(x, Pm)
+
+        def predict_cov(x, u, dt, params: FilterParams, Pm, C=None):
+            """``(T F) P (T F)ᵀ + (T G) Q (T G)ᵀ`` (eq 59 with the reset) on the 16 rows/columns
+            T keeps, Q diagonal; equals the dense product of :func:`jacobians`."""
+            F, G = _raw_jacobians(x, u, dt, params, cfg)
+            x1 = _raw_transition(x, u, dt, params, cfg)
+            Nq = normalize_jacobian(x1[Q] + x1[DQ])
+            Phi, Gam = _reset_rows(F, Nq), _reset_rows(G, Nq)  # (16, 26), (16, m)
+            q = jnp.diagonal(process_cov(params, dt))
+            core = Phi @ Pm @ Phi.T + (Gam * q) @ Gam.T
+            FC = None if C is None else _scatter_keep(Phi @ C, C.shape[1])
+            return _scatter_keep(core), FC
 
         inject_jac = _reset_jac
     else:
@@ -281,6 +325,8 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         attitude=lambda x: x[Q],
         measure_height=measure_height,
         measure_height_jac=measure_height_jac,
+        predict_cov=predict_cov,
+        structured_for=(N, N),
     )
 
 

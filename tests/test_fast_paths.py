@@ -1,0 +1,218 @@
+"""The engine's fast paths against the dense formulas they replace.
+
+* the O(n²) Joseph update (:func:`jaxnav.filter.joseph`) against ``(I−KH)P(I−KH)ᵀ + KRKᵀ``, and the
+  whole scalar update (gate, Huber, reset) against the previous dense implementation;
+* the models' structured ``predict_cov`` / ``reset_block`` / two-level injection against the dense
+  ``F P Fᵀ + G Q Gᵀ``, ``J P Jᵀ``, ``T P Tᵀ`` of their reference Jacobians, for every model and for
+  range-bias-augmented ones; a model copied with extra states falls back to the dense path;
+* a whole run on the fast path against the same run forced onto the dense path;
+* runs chained through ``return_carry`` / ``since0`` / ``t_next`` (what :mod:`jaxnav.tune`'s
+  checkpointed blocks do) against one run.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import filter as kf
+from jaxnav import sweep as sw
+from jaxnav import tune as tn
+from jaxnav.models import MODELS
+from jaxnav.models.augment import with_range_bias
+from jaxnav.models.base import default_params
+from jaxnav.models.two_level import _reset_jac
+from jaxnav.sim import SimConfig, simulate
+
+
+def _rand_cov(rng, n):
+    A = rng.normal(size=(n, n))
+    return jnp.asarray(A @ A.T / n + 0.1 * np.eye(n))
+
+
+def _rel(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def _dense_scalar_update(model, params, x, P, z, present, h, H, R):
+    """The engine's scalar update before the fast paths (dense Joseph form, dense reset)."""
+    n = model.n_err
+    PHt = P @ H
+    S = H @ PHt + R
+    y = jnp.where(present, z - h, 0.0)
+    nis = y * y / S
+    ok = present & (nis <= params.gate)
+    K = PHt / S
+    huber = jnp.isfinite(params.huber_k)
+    Rh = R * kf._huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
+    K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
+    R = jnp.where(huber, Rh, R)
+    K = jnp.where(ok, K, 0.0)
+    dx = K * y
+    A = jnp.eye(n, dtype=x.dtype) - jnp.outer(K, H)
+    P = kf._sym(A @ P @ A.T + jnp.outer(K, K) * R)
+    if model.reset_jac is not None:
+        J = model.reset_jac(x, dx)
+        P = kf._sym(J @ P @ J.T)
+    return model.plus(x, dx), P, ok
+
+
+def _models():
+    out = dict(MODELS)
+    for name in ("two_level", "eskf", "two_level_paper"):
+        out[name + "+bias"] = with_range_bias(MODELS[name], 4)
+        out[name + "+shared_bias"] = with_range_bias(MODELS[name], 4, shared=True)
+        out[name + "+common_bias"] = with_range_bias(MODELS[name], 4, common_only=True)
+    out["two_level+bias+bias"] = with_range_bias(with_range_bias(MODELS["two_level"], 4), 2)
+    return out
+
+
+MODELS_ALL = _models()
+
+
+def _state(model, rng):
+    """A state near a realistic one: the model's start plus noise (quaternion kept unit)."""
+    params = default_params()._replace(range_bias_rw=jnp.asarray(0.01))
+    q = rng.normal(size=4)
+    x0, _ = model.init(params, jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3)),
+                       jnp.asarray(q / np.linalg.norm(q)))
+    x = np.asarray(x0) + 1e-2 * rng.normal(size=x0.shape)
+    x[6:10] /= np.linalg.norm(x[6:10])
+    return jnp.asarray(x), params
+
+
+def test_joseph_rank2_equals_dense_for_any_gain():
+    rng = np.random.default_rng(0)
+    for n in (6, 15, 26):
+        P, H = _rand_cov(rng, n), jnp.asarray(rng.normal(size=n))
+        R = 0.3
+        b = P @ H
+        S = H @ b + R
+        for K in (b / S, jnp.asarray(rng.normal(size=n)), jnp.zeros(n)):
+            assert _rel(kf.joseph(P, K, b, S), kf.joseph_dense(P, K, H, R)) < 1e-13
+        np.testing.assert_array_equal(kf.joseph(P, jnp.zeros(n), b, S), P)  # zero gain: P bit for bit
+
+
+@pytest.mark.parametrize("name", ["two_level", "eskf", "eskf+shared_bias", "basic"])
+def test_scalar_update_equals_dense_reference(name):
+    model = MODELS_ALL[name]
+    rng = np.random.default_rng(1)
+    x, params = _state(model, rng)
+    P = _rand_cov(rng, model.n_err) * 0.01
+    anchor, lever = jnp.asarray([3.0, -2.0, 2.5]), jnp.asarray([0.02, 0.0, 0.05])
+    h, H = model.measure(x, anchor, lever, 1), model.measure_jac(x, anchor, lever, 1)
+    for gate, huber, dz, present in ((jnp.inf, jnp.inf, 0.05, True), (9.0, jnp.inf, 0.05, True),
+                                     (9.0, jnp.inf, 50.0, True), (jnp.inf, 1.5, 0.4, True),
+                                     (9.0, 1.5, 0.2, False)):
+        p = params._replace(gate=jnp.asarray(gate), huber_k=jnp.asarray(huber))
+        fast = kf.scalar_update(model, p, x, P, h + dz, jnp.asarray(present), h, H, 0.01)
+        ref = _dense_scalar_update(model, p, x, P, h + dz, jnp.asarray(present), h, H, 0.01)
+        assert bool(fast[5]) == bool(ref[2])
+        np.testing.assert_allclose(fast[0], ref[0], rtol=1e-13, atol=1e-15)
+        assert _rel(fast[1], ref[1]) < 1e-13
+    # a NaN in an absent cell never reaches the state
+    nan = kf.scalar_update(model, params, x, P, jnp.nan, jnp.asarray(False), h, H, 0.01)
+    assert bool(jnp.all(jnp.isfinite(nan[0]))) and bool(jnp.all(jnp.isfinite(nan[1])))
+
+
+@pytest.mark.parametrize("name", sorted(MODELS_ALL))
+def test_structured_predict_cov_equals_dense(name):
+    model = MODELS_ALL[name]
+    rng = np.random.default_rng(2)
+    x, params = _state(model, rng)
+    u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 0.5 * rng.normal(size=3)]))
+    dt = 0.01
+    P = _rand_cov(rng, model.n_err)
+    ref, F = kf.predict_cov_dense(model, params, x, P, u, dt)
+    _, P1, F1 = kf.predict(model, params, x, P, u, dt)
+    assert _rel(P1, ref) < 1e-12, name
+    np.testing.assert_array_equal(F1, F)  # F for the smoother still comes from model.jacobians
+    if model.predict_cov is not None:
+        assert model.structured()
+        C = jnp.asarray(rng.normal(size=(model.n_err, 3)))
+        _, FC = model.predict_cov(x, u, dt, params, P, C)
+        assert _rel(FC, F @ C) < 1e-12
+
+
+def test_hooks_of_a_base_are_not_used_on_a_model_with_extra_states():
+    base = MODELS["two_level"]
+    assert base.structured() and base.predict_cov is not None
+    copied = base._replace(dim=base.dim + 1)  # a combinator that forgot the hooks
+    assert not copied.structured()
+    assert with_range_bias(base, 4).structured()  # composed there
+    assert not with_range_bias(base._replace(structured_for=None), 4).structured()
+
+
+@pytest.mark.parametrize("name", ["eskf", "eskf+shared_bias"])
+def test_structured_reset_equals_dense(name):
+    model = MODELS_ALL[name]
+    rng = np.random.default_rng(3)
+    x, _ = _state(model, rng)
+    P = _rand_cov(rng, model.n_err)
+    dx = jnp.asarray(0.05 * rng.normal(size=model.n_err))
+    J = model.reset_jac(x, dx)
+    assert _rel(kf.reset_cov(model, x, dx, P), kf._sym(J @ P @ J.T)) < 1e-13
+
+
+@pytest.mark.parametrize("name", ["two_level", "two_level_paper", "two_level+bias"])
+def test_two_level_structured_injection_equals_dense(name):
+    model = MODELS_ALL[name]
+    rng = np.random.default_rng(4)
+    x, _ = _state(model, rng)
+    x = x.at[10:20].set(jnp.asarray(1e-3 * rng.normal(size=10)))  # non-zero errors to inject
+    P = _rand_cov(rng, model.n_err)
+    T = model.inject_jac(x)
+    _, Pi = model.inject(x, P)
+    assert _rel(Pi, T @ P @ T.T) < 1e-13
+    np.testing.assert_array_equal(_reset_jac(x[:26]), T[:26, :26])
+
+
+@pytest.fixture(scope="module")
+def sim():
+    flight, truth = simulate(jax.random.PRNGKey(5), SimConfig(duration=8.0))
+    prep = sw.prepare(flight, "two_level_raw")
+    return flight, prep
+
+
+@pytest.mark.parametrize("name", ["two_level", "eskf+shared_bias"])
+def test_fast_run_equals_dense_run(sim, name):
+    flight, prep = sim
+    model = MODELS_ALL[name]
+    x0, P0 = sw.initial(MODELS[name.split("+")[0]], MODELS[name.split("+")[0]].dim, "none", prep.params, prep.start)
+    if model.dim > x0.shape[0]:
+        x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
+    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3))
+    fast = kf.run(model, p, flight, x0, P0)
+    dense = kf.run(model._replace(structured_for=None), p, flight, x0, P0)
+    np.testing.assert_array_equal(fast.accepted, dense.accepted)
+    for f in ("x", "P_diag", "innovation", "innovation_var"):
+        assert _rel(getattr(fast, f), getattr(dense, f)) < 1e-11, f
+
+
+def test_chained_runs_equal_one_run(sim):
+    flight, prep = sim
+    model = MODELS["eskf"]
+    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
+    # gate + a short recovery time: the re-acquisition clock must cross the block boundaries
+    p = prep.params._replace(gate=jnp.asarray(2.0), recover_after=jnp.asarray(0.15))
+    one, c_one = kf.run(model, p, flight, x0, P0, return_carry=True)
+    T, L = flight.t.shape[0], 97
+    carry, parts = (x0, P0, jnp.zeros(())), []
+    for a in range(0, T, L):
+        sl = slice(a, min(a + L, T))
+        piece = flight._replace(**{k: getattr(flight, k)[sl] for k in sw.time_leaves(flight)})
+        tn_ = flight.t[sl.stop] if sl.stop < T else None
+        est, carry = kf.run(model, p, piece, *carry[:2], since0=carry[2], t_next=tn_, return_carry=True)
+        parts.append(est)
+    assert int(jnp.sum(one.accepted)) < int(jnp.sum(flight.range_mask))  # some rejected: recovery acts
+    for f in ("x", "P_diag", "nis"):
+        assert _rel(jnp.concatenate([getattr(e, f) for e in parts]), getattr(one, f)) < 1e-12, f
+    np.testing.assert_array_equal(jnp.concatenate([e.accepted for e in parts]), one.accepted)
+    for a, b in zip(carry, c_one):
+        assert _rel(a, b) < 1e-12
+    # tune's checkpointed blocks chain the same way
+    fl = sw.pad_flight(flight, T)
+    tot = tn.blocked_stats(model, p, fl, x0, P0, block=L)
+    ref = tn.blocked_stats(model, p, fl, x0, P0, block=0)
+    for k in ("err", "nll", "n_ranges"):
+        np.testing.assert_allclose(tot[k], ref[k], rtol=1e-12, err_msg=k)
