@@ -104,6 +104,18 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
             J0 = model.reset_jac(x[:n], dx[:ne])
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J0)
 
+    pcov = None
+    if model.predict_cov is not None and model.structured():
+        def pcov(x, u, dt, params, P, C=None):
+            """The base's structured ``predict_cov`` composed with the bias states: random walks,
+            so F = blockdiag(F₀, I) and G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, Δt·rw² I) (P symmetric)."""
+            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
+            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
+            q = jnp.broadcast_to(jnp.asarray(params.range_bias_rw, P.dtype) ** 2 * dt, (B,))
+            Fb = FC[:, :B]
+            P1 = jnp.block([[P0, Fb], [Fb.T, P[ne:, ne:] + jnp.diag(q)]])
+            return P1, None if C is None else jnp.concatenate([FC[:, B:], C[ne:]])
+
     if common_only:
         blocks = model.blocks + (("range_bias_common", ne, ne + 1),)
     elif shared:
@@ -120,6 +132,9 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         attitude=lambda x: model.attitude(x[:n]),
         err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
         measure_height=mh, measure_height_jac=mhj,
+        # structured hooks: predict_cov composed above; the base's reset_block stays valid (J = I on
+        # the biases); without a structured base, the engine's dense path
+        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
     )
 
 
