@@ -1,6 +1,10 @@
 """Accuracy of every method on every real flight in ../shared/data (or $JAXNAV_DATA).
 
-Usage: ``python benchmarks/accuracy.py [--json] [--out FILE.json] [--methods m1,m2] [--flights substr]``
+Usage: ``python benchmarks/accuracy.py [--json] [--out FILE.json] [--methods m1,m2] [--flights substr]
+[--set JSON]``
+
+``--set '{"use_height": false}'`` overrides fields of every preset (an ablation, e.g. of
+docs/real_data.md; lists become tuples, so ``{"latency_h": [0, 0.1]}`` works).
 
 Converts each recording to the canonical layout in a temporary directory, runs every method with
 the one preset of its sensor kind (nothing tuned per flight, nothing taken from truth), and prints a
@@ -47,7 +51,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="also write the JSON object to this file")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--flights", default="", help="only flights whose name contains this")
+    ap.add_argument("--set", default="{}", help="JSON object of RunConfig fields to override (ablations)")
     args = ap.parse_args(argv)
+    override = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(args.set).items()}
     methods = tuple(m for m in args.methods.split(",") if m)
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,12 +64,13 @@ def main(argv=None) -> int:
             ds = load()
             fl = to_flight(ds)
             kind = kind_of(ds.meta)
-            res, info = run_methods(fl, methods, preset(kind))
+            res, info = run_methods(fl, methods, preset(kind)._replace(**override))
             s = summarize(fl, res)
-            rows[name] = {"kind": kind, "latency_s": info.latency_s, "range_offset_m": info.calibration.bias0,
+            rows[name] = {"kind": kind, "latency_s": info.latency_s, "delays": info.delays,
+                          "range_offset_m": info.calibration.bias0,
                           "seconds": time.perf_counter() - t0, "methods": s}
             print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    obj = {"flights": rows, "machine": {"python": platform.python_version(), "jax": jax.__version__,
+    obj = {"flights": rows, "override": override, "machine": {"python": platform.python_version(), "jax": jax.__version__,
                                         "platform": platform.platform(), "cpus": os.cpu_count(),
                                         "device": str(jax.devices()[0])}}
     if args.out:
