@@ -26,7 +26,8 @@ Implementations (every one runs the same model and the same numbers):
   Jacobians of the model's transition, noise input, range function and injection, a batch
   (4×4 ``S``, ``solve``) masked update in Joseph form;
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32), and batched through
-  :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around 0.1 m);
+  :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around 0.1 m; B > 128 as a
+  ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
   blocks), against the forward run; ``grad_temp_mb`` is XLA's temporary buffer size of that
@@ -428,6 +429,8 @@ def dynamax_run_fn(fns):
 
 
 COMPILE_S: dict = {}
+#: jaxnav batches above this many points run as a lax.map over vmapped chunks of it (sweep.py)
+INNER_CHUNK = 128
 
 
 def warm(name, fn):
@@ -574,7 +577,7 @@ def main(argv=None):
         for B in sizes:
             vals = (sigma_r * np.exp(np.linspace(-0.5, 0.5, B)))[:, None].astype(np.dtype(dt_))
             fn = lambda: sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), jnp.asarray(vals),  # noqa: E731
-                                           b.params, b.flights, b.starts)["mean_error_m"]
+                                           b.params, b.flights, b.starts, inner=INNER_CHUNK)["mean_error_m"]
             warm(f"jaxnav_{dname}_B{B}", fn)
             t, _ = best_time(fn, repeat if B < 1024 else 1)
             batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t

@@ -459,12 +459,20 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
     return reduce_stats(step_stats(est, flight, cap))
 
 
-@partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "cap"))
-def _batch_metrics(model, base_dim, bias, names, values, params, flights, starts, cap=16.0):
+@partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "cap", "inner"))
+def _batch_metrics(model, base_dim, bias, names, values, params, flights, starts, cap=16.0, inner=None):
     """values (C, K) × flights (F, ...) → metrics (C, F).
 
     With one flight the flight axis is dropped inside (not vmapped): the masks then stay unbatched
-    under the vmap over points, so the engine's skip of range-free steps stays a real branch."""
+    under the vmap over points, so the engine's skip of range-free steps stays a real branch.
+    ``inner`` (static, dividing C): run the points as a ``lax.map`` over C/inner vmapped chunks, so
+    that one chunk's covariances stay in cache (equal to rounding: compiled per chunk shape)."""
+    C = values.shape[0]
+    if inner is not None and C > inner and C % inner == 0:
+        chunks = values.reshape((C // inner, inner) + values.shape[1:])
+        out = jax.lax.map(lambda v: _batch_metrics(model, base_dim, bias, names, v, params, flights, starts, cap),
+                          chunks)
+        return jax.tree_util.tree_map(lambda a: a.reshape((C,) + a.shape[2:]), out)
     if flights.t.shape[0] == 1:
         one = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
         p1, f1, s1 = one(params), one(flights), one(starts)
