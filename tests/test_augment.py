@@ -83,3 +83,25 @@ def test_gauss_markov_range_error_keeps_its_stationary_variance():
         P1 = F @ P0 @ F.T + G @ Q @ G.T
         assert np.allclose(np.diag(P1)[-2:], sig**2)
         assert np.allclose(np.diag(F)[-2:], np.exp(-dt / 0.3))
+
+
+def test_structured_prediction_of_the_stacked_model_equals_the_dense_formula():
+    """The delay and GM combinators compose the base's structured ``predict_cov`` (two_level):
+    ``P1 = F P Fᵀ + G Q Gᵀ`` and ``F C`` as the dense Jacobians give them."""
+    from jaxnav.jacobians import sample_points
+    from jaxnav.models.base import default_params
+
+    m = _stack("two_level")
+    assert m.structured() and m.predict_cov is not None
+    p = default_params()
+    xs, us = sample_points(jax.random.PRNGKey(3), m, 3)
+    A = jax.random.normal(jax.random.PRNGKey(4), (m.n_err, m.n_err))
+    P = A @ A.T / m.n_err
+    C = jax.random.normal(jax.random.PRNGKey(5), (m.n_err, 2))
+    for x, u in zip(xs, us):
+        F, G = m.jacobians(x, u, 0.02, p)
+        P1, FC = m.predict_cov(x, u, 0.02, p, P, C)
+        assert np.allclose(P1, F @ P @ F.T + G @ m.process_cov(p, 0.02) @ G.T, atol=1e-10)
+        assert np.allclose(FC, F @ C, atol=1e-10)
+    e = _stack("eskf")
+    assert e.structured() and e.reset_block is not None  # the base's reset block stays valid

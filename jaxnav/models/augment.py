@@ -243,9 +243,21 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
         def reset(x, dx):
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
 
+    pcov = None
+    if model.predict_cov is not None and model.structured():
+        def pcov(x, u, dt, params, P, C=None):
+            """The base's structured ``predict_cov`` with the delays: F = blockdiag(F₀, I) and
+            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, Δt·rw² I), as in :func:`with_range_bias`."""
+            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
+            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
+            Fb = FC[:, :B]
+            P1 = jnp.block([[P0, Fb], [Fb.T, P[ne:, ne:] + jnp.eye(B, dtype=P.dtype) * (rw * rw * dt)]])
+            return P1, None if C is None else jnp.concatenate([FC[:, B:], C[ne:]])
+
     blocks = model.blocks + ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
         ((("latency_h", ne + ih, ne + ih + 1),) if use_h else ())
     return model._replace(
+        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
         name=name or f"{model.name}+latency", dim=n + B, noise_dim=m + B, blocks=blocks,
         noise_blocks=model.noise_blocks + (("w_lat", m, m + B),),
         transition=transition, transition_noise=transition_noise, jacobians=jacobians,
@@ -356,7 +368,20 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
         def reset(x, dx):
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
 
+    pcov = None
+    if model.predict_cov is not None and model.structured():
+        def pcov(x, u, dt, params, P, C=None):
+            """The base's structured ``predict_cov`` with the GM errors: F = blockdiag(F₀, φ I),
+            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, σ²(1 − φ²))."""
+            f = phi(dt, P.dtype)
+            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
+            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
+            Fb = f * FC[:, :B]
+            P1 = jnp.block([[P0, Fb], [Fb.T, f * f * P[ne:, ne:] + jnp.diag(sig.astype(P.dtype) ** 2 * (1.0 - f * f))]])
+            return P1, None if C is None else jnp.concatenate([FC[:, B:], f * C[ne:]])
+
     return model._replace(
+        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
         name=name or f"{model.name}+gm", dim=n + B, noise_dim=m + B,
         blocks=model.blocks + (("range_gm", ne, ne + B),),
         noise_blocks=model.noise_blocks + (("w_gm", m, m + B),),
