@@ -87,14 +87,16 @@ PRESETS = {
         kind="sim", noise=table1_mpu6000(), sigma_r=0.1, calibrate_sigma_r=False, sigma_r_floor=0.02,
         bias="none", range_bias0=0.3, range_bias_dev=0.1, gate=float("inf"), huber_k=float("inf"),
         recover_after=float("inf"), latency_grid=(), init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01)),
-    # crazyflie: no UWB latency search or delay state — UWB, IMU and ToF share the Crazyflie log clock
-    # (within ±20 ms on these flights) and a delay is not observable against heading on circular
-    # motion (docs/real_data.md); impacts beyond 2.5 g (touchdown shocks) clipped.
+    # crazyflie: no UWB latency search or delay state (the ranges keep the IMU's time to ±20 ms; the
+    # likelihood's "latency" is a model artefact, docs/real_data.md); a ToF height delay state with
+    # a 50 ± 30 ms prior (ranging time + flow-deck logging; observable in vertical motion);
+    # accelerometer samples beyond 2.5 g (touchdown shocks) clipped.
     "crazyflie": RunConfig(
         kind="crazyflie", noise=_noise(0.05, 1e-3, 5e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.03, bias="common", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
-        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03, accel_limit=2.5 * 9.81),
+        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03, accel_limit=2.5 * 9.81,
+        latency_h=(0.05, 0.03)),
     "px4": RunConfig(
         kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
