@@ -70,8 +70,8 @@ class MethodResult(NamedTuple):
 class RunInfo(NamedTuple):
     """What the run decided from the data: the calibration, the UWB latency [s] (and its NLL
     profile, when searched), the configuration used; ``delays``: the delay states estimated online
-    (``latency_r`` / ``latency_h`` → ``{"method", "s", "sd"}``, final estimate of the first filter
-    method that carries them), ``latency_s`` is then the range delay."""
+    (``latency_r`` / ``latency_h`` → ``{"method", "s", "sd"}``, final filter estimate of ``eskf``,
+    else of the first filter method run), ``latency_s`` is then the range delay."""
 
     config: RunConfig
     calibration: Calibration
@@ -224,8 +224,8 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         est, pos, bad, hrep, att = _health.run_filter(model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name,
                                                  smoothed=smoothed)
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
-        if not delays and est is not None and bad < 0:
-            delays = _delay_estimates(model, est, name)
+        if (not delays or name == "eskf") and est is not None and bad < 0:
+            delays = _delay_estimates(model, est, name) or delays
     if "latency_r" in delays:
         latency = delays["latency_r"]["s"]
     return out, RunInfo(cfg, cal, latency, profile, delays)
