@@ -138,6 +138,101 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
     )
 
 
+
+def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tuple, noise_name: str,
+                   measure=None, measure_jac=None, measure_height=None, measure_height_jac=None) -> Model:
+    """``model`` with B additive scalar states appended, each a first-order linear process
+    ``s_{k+1} = φ s_k + w_k`` (``phi(dt, dtype)`` → scalar or (B,); ``Var(w) = q(dt, dtype)`` (B,)),
+    initial mean ``mean`` and 1-σ ``sd`` (B,).  The sensor models default to the base's on ``x[:n]``
+    (zero H on the new states); the combinators pass their own.  F, G, reset and the structured
+    ``predict_cov`` hook are composed block-diagonally with the base's."""
+    n, ne, m = model.dim, model.n_err, model.noise_dim
+
+    def transition(x, u, dt, params):
+        return jnp.concatenate([model.transition(x[:n], u, dt, params), phi(dt, x.dtype) * x[n:]])
+
+    def transition_noise(x, u, w, dt, params):
+        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params),
+                                phi(dt, x.dtype) * x[n:] + w[m:]])
+
+    def jacobians(x, u, dt, params):
+        F0, G0 = model.jacobians(x[:n], u, dt, params)
+        Fb = jnp.broadcast_to(phi(dt, x.dtype), (B,)) * jnp.eye(B, dtype=x.dtype)
+        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(Fb)
+        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
+        return F, G
+
+    def process_cov(params: FilterParams, dt):
+        Q0 = model.process_cov(params, dt)
+        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q(dt, Q0.dtype)))
+
+    if measure is None:
+        def measure(x, anchor, lever, col=0):
+            return model.measure(x[:n], anchor, lever, col)
+
+        def measure_jac(x, anchor, lever, col=0):
+            return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
+
+    mh, mhj = measure_height, measure_height_jac
+    if model.measure_height is not None and mh is None:
+        def mh(x):
+            return model.measure_height(x[:n])
+
+        def mhj(x):
+            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
+
+    def inject(x, P):
+        xb, P0 = model.inject(x[:n], P[:ne, :ne])
+        J = model.inject_jac(x[:n])
+        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
+        return jnp.concatenate([xb, x[n:]]), P
+
+    def inject_jac(x):
+        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.inject_jac(x[:n]))
+
+    def init(params: FilterParams, p0, v0, q0):
+        x0, P0 = model.init(params, p0, v0, q0)
+        sd0 = jnp.asarray(sd, x0.dtype)
+        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(sd0**2))
+        return jnp.concatenate([x0, jnp.asarray(mean, x0.dtype)]), P
+
+    plus = minus = reset = None
+    if model.boxplus is not None:
+        def plus(x, dx):
+            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
+
+        def minus(x1, x0):
+            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
+    if model.reset_jac is not None:
+        def reset(x, dx):
+            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
+
+    pcov = None
+    if model.predict_cov is not None and model.structured():
+        def pcov(x, u, dt, params, P, C=None):
+            """The base's structured ``predict_cov`` with the new states: F = blockdiag(F₀, φ),
+            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, q), as in :func:`with_range_bias`."""
+            f = jnp.broadcast_to(phi(dt, P.dtype), (B,))
+            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
+            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
+            Fb = FC[:, :B] * f[None, :]
+            P1 = jnp.block([[P0, Fb], [Fb.T, f[:, None] * P[ne:, ne:] * f[None, :] + jnp.diag(q(dt, P.dtype))]])
+            return P1, None if C is None else jnp.concatenate([FC[:, B:], f[:, None] * C[ne:]])
+
+    return model._replace(
+        name=name, dim=n + B, noise_dim=m + B, blocks=model.blocks + blocks,
+        noise_blocks=model.noise_blocks + ((noise_name, m, m + B),),
+        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
+        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
+        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
+        attitude=lambda x: model.attitude(x[:n]),
+        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
+        measure_height=mh, measure_height_jac=mhj,
+        # the base's reset_block stays valid (J = I on the new states)
+        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
+    )
+
+
 def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple | None = None,
                  rw: float = 0.0, name: str | None = None) -> Model:
     """``model`` with constant sensor-delay states [s] appended: ``d_r`` (every range column) and/or
@@ -154,119 +249,47 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
     ``−ûᵀv`` on ``d_r`` (height: ``−d_h`` on δv_z, ``−v_z`` on ``d_h``).  The delays are random
     constants (``rw`` [s/√s] lets them wander); F is the identity on them.
     """
-    n, ne, m = model.dim, model.n_err, model.noise_dim
+    n, ne = model.dim, model.n_err
     use_r, use_h = ranges is not None, height is not None and model.measure_height is not None
     B = int(use_r) + int(use_h)
     if B == 0:
         return model
     ir, ih = 0, int(use_r)  # offsets of d_r, d_h among the appended states
+    priors = [p for p in (ranges if use_r else None, height if use_h else None) if p is not None]
 
-    def transition(x, u, dt, params):
-        return jnp.concatenate([model.transition(x[:n], u, dt, params), x[n:]])
-
-    def transition_noise(x, u, w, dt, params):
-        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params), x[n:] + w[m:]])
-
-    def jacobians(x, u, dt, params):
-        F0, G0 = model.jacobians(x[:n], u, dt, params)
-        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(jnp.eye(B, dtype=x.dtype))
-        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
-        return F, G
-
-    def process_cov(params: FilterParams, dt):
-        Q0 = model.process_cov(params, dt)
-        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(
-            jnp.eye(B, dtype=Q0.dtype) * (rw * rw * dt))
-
-    def _los(x, anchor):
+    def los(x, anchor):
         d = x[0:3] - anchor
         r2 = jnp.sum(d * d)
         r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
         return jnp.where(r2 > 0, d / r, 0.0), r
 
-    def measure(x, anchor, lever, col=0):
-        return model.measure(x[:n], anchor, lever, col)
-
-    def measure_jac(x, anchor, lever, col=0):
-        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
-
+    measure = measure_jac = mh = mhj = None
     if use_r:
         def measure(x, anchor, lever, col=0):
-            u_los, _ = _los(x, anchor)
+            u_los, _ = los(x, anchor)
             return model.measure(x[:n], anchor, lever, col) - x[n + ir] * (u_los @ x[3:6])
 
         def measure_jac(x, anchor, lever, col=0):
-            u_los, r = _los(x, anchor)
+            u_los, r = los(x, anchor)
             v, d = x[3:6], x[n + ir]
             dp = (v - u_los * (u_los @ v)) / r
             H = jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
             return H.at[0:3].add(-d * dp).at[3:6].add(-d * u_los).at[ne + ir].set(-(u_los @ v))
-
-    mh, mhj = model.measure_height, model.measure_height_jac
-    if mh is not None:
+    if use_h:
         def mh(x):
-            z = model.measure_height(x[:n])
-            return z - x[n + ih] * x[5] if use_h else z
+            return model.measure_height(x[:n]) - x[n + ih] * x[5]
 
         def mhj(x):
             H = jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
-            if use_h:
-                H = H.at[5].add(-x[n + ih]).at[ne + ih].set(-x[5])
-            return H
+            return H.at[5].add(-x[n + ih]).at[ne + ih].set(-x[5])
 
-    def inject(x, P):
-        xb, P0 = model.inject(x[:n], P[:ne, :ne])
-        J = model.inject_jac(x[:n])
-        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
-        return jnp.concatenate([xb, x[n:]]), P
-
-    def inject_jac(x):
-        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.inject_jac(x[:n]))
-
-    priors = [p for p in (ranges if use_r else None, height if use_h else None) if p is not None]
-
-    def init(params: FilterParams, p0, v0, q0):
-        x0, P0 = model.init(params, p0, v0, q0)
-        mean = jnp.asarray([float(p[0]) for p in priors], x0.dtype)
-        sd = jnp.asarray([float(p[1]) for p in priors], x0.dtype)
-        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(sd**2))
-        return jnp.concatenate([x0, mean]), P
-
-    plus = minus = reset = None
-    if model.boxplus is not None:
-        def plus(x, dx):
-            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
-
-        def minus(x1, x0):
-            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
-    if model.reset_jac is not None:
-        def reset(x, dx):
-            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
-
-    pcov = None
-    if model.predict_cov is not None and model.structured():
-        def pcov(x, u, dt, params, P, C=None):
-            """The base's structured ``predict_cov`` with the delays: F = blockdiag(F₀, I) and
-            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, Δt·rw² I), as in :func:`with_range_bias`."""
-            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
-            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
-            Fb = FC[:, :B]
-            P1 = jnp.block([[P0, Fb], [Fb.T, P[ne:, ne:] + jnp.eye(B, dtype=P.dtype) * (rw * rw * dt)]])
-            return P1, None if C is None else jnp.concatenate([FC[:, B:], C[ne:]])
-
-    blocks = model.blocks + ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
+    blocks = ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
         ((("latency_h", ne + ih, ne + ih + 1),) if use_h else ())
-    return model._replace(
-        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
-        name=name or f"{model.name}+latency", dim=n + B, noise_dim=m + B, blocks=blocks,
-        noise_blocks=model.noise_blocks + (("w_lat", m, m + B),),
-        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
-        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
-        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
-        attitude=lambda x: model.attitude(x[:n]),
-        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
-        measure_height=mh, measure_height_jac=mhj,
-    )
+    return _append_states(
+        model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=lambda dt, dtype: jnp.full(B, rw * rw * dt, dtype),
+        mean=[float(p[0]) for p in priors], sd=[float(p[1]) for p in priors],
+        name=name or f"{model.name}+latency", blocks=blocks, noise_name="w_lat",
+        measure=measure, measure_jac=measure_jac, measure_height=mh, measure_height_jac=mhj)
 
 
 def with_height_noise_growth(model: Model, length: float, name: str | None = None) -> Model:
@@ -292,6 +315,7 @@ def with_height_noise_growth(model: Model, length: float, name: str | None = Non
     return model._replace(name=name or f"{model.name}+hgrow", measure_height=mh, measure_height_jac=mhj)
 
 
+
 def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> Model:
     """``model`` with a first-order Gauss–Markov range error per range column appended:
     ``r_j = h_j(x) + e_j``, ``e_{k+1} = φ e_k + w_k``, ``φ = exp(−Δt/τ)``, ``Var(w_k) = σ_j²(1 − φ²)``
@@ -301,32 +325,11 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
     ``σ_j = 0`` keeps a state that stays at zero)."""
     import numpy as np
 
-    sig = jnp.asarray(np.asarray(sigma, float))
-    n, ne, m = model.dim, model.n_err, model.noise_dim
-    B = int(sig.shape[0])
+    sig = np.asarray(sigma, float)
+    n, ne, B = model.dim, model.n_err, int(sig.shape[0])
 
     def phi(dt, dtype):
         return jnp.exp(-jnp.asarray(dt, dtype) / tau)
-
-    def transition(x, u, dt, params):
-        return jnp.concatenate([model.transition(x[:n], u, dt, params), phi(dt, x.dtype) * x[n:]])
-
-    def transition_noise(x, u, w, dt, params):
-        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params),
-                                phi(dt, x.dtype) * x[n:] + w[m:]])
-
-    def jacobians(x, u, dt, params):
-        F0, G0 = model.jacobians(x[:n], u, dt, params)
-        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(
-            phi(dt, x.dtype) * jnp.eye(B, dtype=x.dtype))
-        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
-        return F, G
-
-    def process_cov(params: FilterParams, dt):
-        Q0 = model.process_cov(params, dt)
-        f = phi(dt, Q0.dtype)
-        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(
-            jnp.diag(sig.astype(Q0.dtype) ** 2 * (1.0 - f * f)))
 
     def measure(x, anchor, lever, col=0):
         return model.measure(x[:n], anchor, lever, col) + (jnp.arange(B) == col).astype(x.dtype) @ x[n:]
@@ -334,61 +337,7 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
     def measure_jac(x, anchor, lever, col=0):
         return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), (jnp.arange(B) == col).astype(x.dtype)])
 
-    mh = mhj = None
-    if model.measure_height is not None:
-        def mh(x):
-            return model.measure_height(x[:n])
-
-        def mhj(x):
-            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
-
-    def inject(x, P):
-        xb, P0 = model.inject(x[:n], P[:ne, :ne])
-        J = model.inject_jac(x[:n])
-        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
-        return jnp.concatenate([xb, x[n:]]), P
-
-    def inject_jac(x):
-        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.inject_jac(x[:n]))
-
-    def init(params: FilterParams, p0, v0, q0):
-        x0, P0 = model.init(params, p0, v0, q0)
-        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(
-            jnp.diag(sig.astype(x0.dtype) ** 2))
-        return jnp.concatenate([x0, jnp.zeros(B, x0.dtype)]), P
-
-    plus = minus = reset = None
-    if model.boxplus is not None:
-        def plus(x, dx):
-            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
-
-        def minus(x1, x0):
-            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
-    if model.reset_jac is not None:
-        def reset(x, dx):
-            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
-
-    pcov = None
-    if model.predict_cov is not None and model.structured():
-        def pcov(x, u, dt, params, P, C=None):
-            """The base's structured ``predict_cov`` with the GM errors: F = blockdiag(F₀, φ I),
-            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, σ²(1 − φ²))."""
-            f = phi(dt, P.dtype)
-            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
-            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
-            Fb = f * FC[:, :B]
-            P1 = jnp.block([[P0, Fb], [Fb.T, f * f * P[ne:, ne:] + jnp.diag(sig.astype(P.dtype) ** 2 * (1.0 - f * f))]])
-            return P1, None if C is None else jnp.concatenate([FC[:, B:], f * C[ne:]])
-
-    return model._replace(
-        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
-        name=name or f"{model.name}+gm", dim=n + B, noise_dim=m + B,
-        blocks=model.blocks + (("range_gm", ne, ne + B),),
-        noise_blocks=model.noise_blocks + (("w_gm", m, m + B),),
-        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
-        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
-        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
-        attitude=lambda x: model.attitude(x[:n]),
-        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
-        measure_height=mh, measure_height_jac=mhj,
-    )
+    return _append_states(
+        model, B, phi=phi, q=lambda dt, dtype: jnp.asarray(sig**2, dtype) * (1.0 - phi(dt, dtype) ** 2),
+        mean=np.zeros(B), sd=sig, name=name or f"{model.name}+gm", blocks=(("range_gm", ne, ne + B),),
+        noise_name="w_gm", measure=measure, measure_jac=measure_jac)
