@@ -255,24 +255,32 @@ def run(
     def step(carry, inp):
         x, P, since = carry
         uk, dtk, zk, mk, hk, hmk = inp
-        # Steps without ranges (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip the update chain: exact, as
-        # absent ranges have K = 0.  A real branch for one flight or a vmap over parameters only;
-        # where the flights (so the masks) are batched, vmap turns it into a select of both.
-        zero = jnp.zeros(mk.shape, x.dtype)
-        x, P, y, S, nis, ok = jax.lax.cond(
-            jnp.any(mk), lambda xP: update(model, params, *xP, zk.astype(x.dtype), mk, anchors, lever),
-            lambda xP: (*xP, zero, zero, zero, jnp.zeros(mk.shape, bool)), (x, P))
-        h_ok = jnp.zeros((), bool)
-        h_nis = jnp.zeros((), x.dtype)
-        if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
-            sh = jnp.asarray(params.sigma_h, x.dtype)
-            x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
-                                                    model.measure_height_jac(x), sh * sh)
-        xi, Pi = model.inject(x, P)
-        any_ok = jnp.any(ok) | h_ok
-        x = jnp.where(any_ok, xi, x)
-        P = jnp.where(any_ok, Pi, P)
-        P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
+        def measured(xPs):  # steps 1–2: range and height updates, injection, recovery
+            x, P, since = xPs
+            x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
+            h_ok = jnp.zeros((), bool)
+            h_nis = jnp.zeros((), x.dtype)
+            if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
+                sh = jnp.asarray(params.sigma_h, x.dtype)
+                x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
+                                                        model.measure_height_jac(x), sh * sh)
+            xi, Pi = model.inject(x, P)
+            any_ok = jnp.any(ok) | h_ok
+            x = jnp.where(any_ok, xi, x)
+            P = jnp.where(any_ok, Pi, P)
+            P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
+            return x, P, since, y, S, nis, ok, h_nis, h_ok
+
+        def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
+            x, P, since = xPs
+            z = jnp.zeros(mk.shape, x.dtype)
+            return x, P, since + dtk, z, z, z, jnp.zeros(mk.shape, bool), jnp.zeros((), x.dtype), jnp.zeros((), bool)
+
+        # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
+        # real branch for one flight or a vmap over parameters only; where the flights (so the
+        # masks) are batched, vmap turns it into a select of both branches.
+        anything = (jnp.any(mk) | hmk) if use_height else jnp.any(mk)
+        x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
         healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
         xp, Pp, F = predict(model, params, x, P, uk, dtk)
         out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
