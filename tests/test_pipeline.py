@@ -72,20 +72,52 @@ def aer_dirs(tmp_path_factory, shared_data):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", AER)
 def test_crazyflie_flight_meets_the_accuracy_target(name, aer_dirs):
-    """Issue target: best method ≤ 0.20 m mean 3-D error and two_level better than uwb_only, with
-    the one ``crazyflie`` configuration (nothing tuned per flight, nothing taken from truth)."""
+    """Issue 8 targets: ``eskf`` ≤ 0.10 m and ``eskf_smoothed`` ≤ 0.07 m mean 3-D error (no
+    alignment) on every flight, with the one ``crazyflie`` configuration (nothing tuned per flight,
+    nothing taken from truth); ``two_level`` better than ``uwb_only``; the flight stays locked on its
+    height sensor after touchdown (the landing shock is clipped, docs/real_data.md)."""
     from jaxnav.config import preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import run_methods, summarize
 
     flight = to_flight(read_dataset(aer_dirs[name]))
-    res, info = run_methods(flight, ("uwb_only", "two_level", "eskf"), preset("crazyflie"))
+    res, info = run_methods(flight, ("uwb_only", "two_level", "eskf", "eskf_smoothed"), preset("crazyflie"))
     s = summarize(flight, res)
     assert all(v["healthy"] for v in s.values())
-    best = min(v["mean_error_m"] for k, v in s.items() if k != "uwb_only")
-    assert best <= 0.20, s
+    assert s["eskf"]["mean_error_m"] <= 0.10, s
+    assert s["eskf_smoothed"]["mean_error_m"] <= 0.07, s
     assert s["two_level"]["mean_error_m"] < s["uwb_only"]["mean_error_m"], s
     assert -0.45 < info.calibration.bias0 < 0.0  # the antenna-delay offset the provenance reports
+    # the ToF height delay is estimated online and reported; where the flight moves vertically (and
+    # the delay is observable) it is a positive tens of ms (ranging time + logging)
+    d = info.delays["latency_h"]
+    assert d["method"] == "eskf" and d["sd"] < 0.03
+    if name.startswith("sine"):
+        assert 0.02 < d["s"] < 0.2, d
+    est = res["eskf"].estimates
+    hm = np.asarray(flight.height_mask)
+    last = hm & (np.asarray(flight.t) > float(flight.t[-1]) - 5.0)  # on the floor after landing
+    assert np.asarray(est.height_accepted)[last].mean() > 0.9
+
+
+def test_clip_impacts_bounds_the_specific_force_and_leaves_flight_samples_alone():
+    """A touchdown shock (one sample at 3.7 g) is scaled down to the limit along its own
+    direction; samples inside the thrust envelope are untouched."""
+    import jax.numpy as jnp
+
+    from jaxnav.pipeline import clip_impacts
+    from jaxnav.sim import SimConfig, simulate
+    import jax
+
+    flight, _ = simulate(jax.random.PRNGKey(0), SimConfig(duration=2.0))
+    acc = flight.accel.at[50].set(jnp.array([0.5, -0.7, 36.3]))
+    out = clip_impacts(flight._replace(accel=acc), 2.5 * 9.81)
+    a = np.asarray(out.accel)
+    assert np.linalg.norm(a[50]) == pytest.approx(2.5 * 9.81)
+    assert np.allclose(a[50] / np.linalg.norm(a[50]), np.asarray(acc[50]) / np.linalg.norm(np.asarray(acc[50])))
+    keep = np.arange(a.shape[0]) != 50
+    assert np.array_equal(a[keep], np.asarray(acc)[keep])
+    assert clip_impacts(flight, float("inf")) is flight
 
 
 def test_run_cli_on_a_real_flight(aer_dirs, tmp_path, capsys):
