@@ -342,14 +342,13 @@ def convert_miluv(
         # A reading at the sensor minimum only says "at most this high" (on the ground the laser
         # reads ~0.25 m above the true height): it is not a measurement of the height, so it is left
         # out rather than fed to the filter as one.  Heights above the minimum are kept as they are.
-        if n_floor >= 2:
-            keep_h = ~clipped
-        else:
-            keep_h = np.ones(h["range"].shape[0], bool)
+        # (a series that never leaves its minimum is a constant, not a clipped one: kept)
+        drop = n_floor >= 2 and bool(np.any(np.isfinite(h["range"]) & ~clipped))
+        keep_h = ~clipped if drop else np.ones(h["range"].shape[0], bool)
         height_t, height_m = h["timestamp"][keep_h], h["range"][keep_h] - bias
         report.append(f"{h_path.name}: height = range − bias ({bias:+.4f} m); {n_floor} reading(s) sit at the "
                       f"sensor minimum {floor:.3f} m (robot on the ground, the reading is clipped there)"
-                      + (" and were left out of height.csv" if n_floor >= 2 else ""))
+                      + (" and were left out of height.csv" if drop else ""))
 
     timeshift = {}
     ts_path = robot_dir.parent / "timeshift.yaml"
