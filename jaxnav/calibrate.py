@@ -2,6 +2,9 @@
 
 * initial position and common range offset from robust multilateration of the first second of
   fixes; zero initial velocity when the IMU shows a static start, else the slope of the fixes;
+  with sparse ranging (no epoch of 4 fresh ranges) and a static start, the position is instead
+  one robust fix from every range of the static period (:func:`static_duration`,
+  :func:`jaxnav.multilateration.static_fix`);
 * roll and pitch by gravity alignment (:func:`jaxnav.initial.gravity_alignment`);
 * a range-noise 1-σ per range column from the robust (MAD) spread of the multilateration
   residuals, de-biased for the degrees of freedom the fit absorbs;
@@ -21,7 +24,7 @@ from jaxnav.config import RunConfig
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.initial import gravity_alignment
-from jaxnav.multilateration import Fixes, multilaterate
+from jaxnav.multilateration import Fixes, multilaterate, static_fix
 
 
 class Calibration(NamedTuple):
@@ -41,6 +44,21 @@ class Calibration(NamedTuple):
 def is_static(accel: np.ndarray, gyro: np.ndarray, acc_std: float = 0.15, gyr_std: float = 0.03) -> bool:
     """Whether an IMU window is at rest: small spread of specific force [m/s²] and rate [rad/s]."""
     return bool(np.all(np.std(accel, 0) < acc_std) and np.all(np.std(gyro, 0) < gyr_std))
+
+
+def static_duration(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, window_s: float = 0.25) -> float:
+    """Length [s] of the static prefix of a recording: consecutive ``window_s`` windows that
+    :func:`is_static` accepts, from the first sample on (0 when the first window moves)."""
+    t = np.asarray(t)
+    if t.shape[0] < 4:
+        return 0.0
+    w = max(2, int(round(window_s / float(np.median(np.diff(t))))))
+    n = 0
+    for i in range(0, t.shape[0] - w + 1, w):
+        if not is_static(accel[i:i + w], gyro[i:i + w]):
+            break
+        n = i + w
+    return float(t[n - 1] - t[0]) if n else 0.0
 
 
 def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibration:
@@ -67,6 +85,13 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     acc, gyr = np.asarray(flight.accel)[:n_align], np.asarray(flight.gyro)[:n_align]
     static = is_static(acc, gyr)
     p0 = np.median(pos[sel], axis=0)
+    if static and max_age > 0.15:
+        # sparse ranging: the first "fix" mixes ranges seconds apart, possibly after take-off;
+        # a vehicle standing still sees one position in all of its ranges — solve for it
+        t_still = static_duration(t, np.asarray(flight.accel), np.asarray(flight.gyro))
+        p_still, n_used, _ = static_fix(flight, t[0] + t_still)
+        if np.all(np.isfinite(p_still)) and n_used >= 5:
+            p0 = p_still
     if static or sel.sum() < 3:
         v0 = np.zeros(3)
     else:
