@@ -102,6 +102,23 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     return out
 
 
+def _latency_line(info) -> str:
+    """How the UWB latency was obtained: profile search, delay state, or neither."""
+    if info.latency_profile:
+        return (f"- UWB latency {info.latency_s * 1e3:.0f} ms (profile innovation NLL per range: "
+                + ", ".join(f"{k * 1e3:.0f} ms → {v:.4f}" for k, v in info.latency_profile.items()) + ")")
+    if "latency_r" in getattr(info, "delays", {}):
+        return f"- UWB latency {info.latency_s * 1e3:.0f} ms (range-delay state, see below)"
+    return "- UWB latency: not estimated by this sensor kind's preset (ranges used at their stamps)"
+
+
+def _delay_lines(info) -> list[str]:
+    """The delay states estimated online (final filter estimate ± 1σ)."""
+    names = {"latency_r": "UWB range delay", "latency_h": "height-sensor delay"}
+    return [f"- {names.get(k, k)} state: {d['s'] * 1e3:+.0f} ± {d['sd'] * 1e3:.0f} ms "
+            f"(final estimate of `{d['method']}`)" for k, d in getattr(info, "delays", {}).items()]
+
+
 def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict, figures) -> Path:
     """``report.md``: the table of every method, what the run decided from the data, and the
     figures; it states that the metrics use no alignment (no time shift, no transform)."""
@@ -121,8 +138,7 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
              f"{info.calibration.static_start}",
              f"- common range offset {info.calibration.bias0:+.3f} m; per-column σ_r "
              f"{np.round(info.calibration.sigma_r, 3).tolist()} m",
-             f"- UWB latency {info.latency_s * 1e3:.0f} ms (profile innovation NLL: "
-             + ", ".join(f"{k * 1e3:.0f} ms → {v:.4f}" for k, v in info.latency_profile.items()) + ")", "",
+             _latency_line(info), *_delay_lines(info), "",
              "## Errors against truth [m]", "",
              "Metrics use **no alignment**: no time offset and no rigid transform are applied. "
              "The constant truth–estimate time offset that would minimise each method's error is "

@@ -100,7 +100,10 @@ def test_evo_ape_command_line_runs_on_a_real_flight_export(shared_data, tmp_path
     out = tmp_path / "out"
     assert main(["run", str(ds_dir), "--methods", "uwb_only,eskf", "--json", "--out", str(out)]) == 0
     obj = json.loads(capsys.readouterr().out)
-    assert "truth.tum" in (out / "report.md").read_text()
+    text = (out / "report.md").read_text()
+    assert "truth.tum" in text
+    # the crazyflie preset carries a ToF delay state: the report and the JSON give its estimate
+    assert "height-sensor delay state" in text and "latency_h" in obj["delays"]
     res = tmp_path / "ape.zip"
     exe = shutil.which("evo_ape", path=str(Path(sys.executable).parent))  # the console script pip installed
     assert exe, "evo_ape not installed next to this Python (pip install -e '.[test]')"

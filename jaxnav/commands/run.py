@@ -62,6 +62,7 @@ def run(args) -> int:
     obj = result_json(ds.name, flight, summary)
     obj["kind"] = kind
     obj["latency_s"] = info.latency_s
+    obj["delays"] = info.delays
     obj["range_offset_m"] = info.calibration.bias0
     if flight.truth_pos is not None:
         obj["truth_time_offset_s"] = time_offset(flight, results)
