@@ -6,8 +6,8 @@ Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
    anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``, evaluated
    in O(n²) as the rank-2 update of :func:`joseph`), re-linearising after each; a range whose
    normalised innovation squared exceeds the χ² gate is rejected (its NIS is still logged).
-   Missing anchors have K = 0, which leaves P unchanged bit for bit; a step with no range at all
-   skips the chain (``lax.cond``, exact; a select under a vmap over flights).
+   Missing anchors have K = 0, which leaves P unchanged bit for bit; a step with no reading at
+   all skips steps 1–2 (one ``lax.cond``, exact; a select of both under a vmap over flights).
    Optionally (``params.huber_k`` finite) a range whose normalised innovation ``|y|/√S`` exceeds
    k is down-weighted by the Huber weight: its R is inflated by ``(|y|/√S)/k`` (see :func:`update`).
 2. **inject** the model's error states if any range was accepted (Algorithm 1, steps 7–8).
@@ -94,7 +94,7 @@ def joseph(P, K, b, S):
     """Joseph-form covariance update (eq 62) in O(n²).
 
     For ``b = P Hᵀ`` (n,) and ``S = H b + R`` (the R actually used), and *any* gain K (n,):
-    ``(I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K bᵀ − b Kᵀ + S K Kᵀ`` (expand and use ``H P Hᵀ = H b``),
+    ``(I − K H) P (I − K H)ᵀ + K R Kᵀ = P − K bᵀ − b Kᵀ + S K Kᵀ`` (expand, ``H P Hᵀ = H b``),
     a symmetric rank-2 correction, so a zero gain (rejected or absent range) returns P exactly.
     """
     return _sym(P - jnp.outer(K, b) - jnp.outer(b, K) + S * jnp.outer(K, K))

@@ -18,11 +18,11 @@ Objectives:
 
 Memory: √T rematerialisation
 ----------------------------
-Reverse-mode through a T-step scan stores every step's residuals (≈ 180 KB per step for the
-26-state model: 1.09 GB for 6000 steps).  :func:`blocked_stats` instead cuts the flight into
+Reverse-mode through a T-step scan stores every step's residuals (≈ 76 KB per step for the
+26-state model: 915 MB for 12 000 steps).  :func:`blocked_stats` instead cuts the flight into
 ``B ≈ √T`` blocks of ``L ≈ √T`` steps and runs an outer ``lax.scan`` over the blocks whose body —
-one call of the unchanged engine :func:`jaxnav.filter.run` on the block, started from the carried
-``(x, P)`` — is wrapped in ``jax.checkpoint``.  The backward pass stores only the B block carries
+one call of the engine :func:`jaxnav.filter.run` on the block, started from the carried
+``(x, P, since)`` — is wrapped in ``jax.checkpoint``.  The backward pass stores only the B block carries
 and recomputes one block at a time, so memory grows like ``B·n² + L·(residuals per step)``
 ∝ √T, for ≈ one extra forward pass of compute.
 

@@ -141,7 +141,8 @@ def _raw_jacobians(x, u, dt, params, cfg):
     n = params.noise
     rows = [  # columns: p, v, q, δp, δv, δq, δa, δw
         # nominal (eqs 70–72): F_11, F_12, F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
-        [eye3, eye3 * dt, 0.5 * dt * J.dv_dq, z(3, 3), z(3, 3), z(3, 4), 0.5 * dt * J.dv_da if bn else z(3, 3), z(3, 3)],
+        [eye3, eye3 * dt, 0.5 * dt * J.dv_dq, z(3, 3), z(3, 3), z(3, 4),
+         0.5 * dt * J.dv_da if bn else z(3, 3), z(3, 3)],
         [z(3, 3), eye3, J.dv_dq, z(3, 3), z(3, 3), z(3, 4), J.dv_da if bn else z(3, 3), z(3, 3)],
         [z(4, 3), z(4, 3), J.dq_dq, z(4, 3), z(4, 3), z(4, 4), z(4, 3), J.dq_dw if bn else z(4, 3)],
         # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
