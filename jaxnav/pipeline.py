@@ -169,6 +169,35 @@ def initial_state(model: Model, base_dim: int, params: FilterParams, cal: Calibr
     return x0, P0
 
 
+def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
+    """Everything a run does to a flight before its filters, shared by :func:`run_methods` and
+    :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data: drop the heights
+    when the configuration does not use them, start-up calibration (:func:`jaxnav.calibrate.calibrate`,
+    on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the
+    profile-likelihood UWB latency and range shift (when the preset searches one), and the height
+    transform (:func:`prepare_heights`).
+
+    Returns ``(flight, calibration, params, latency [s], latency NLL profile)``.
+    """
+    dtype = flight.accel.dtype
+    if not cfg.use_height:
+        flight = flight._replace(height=None, height_mask=None)
+    cal = calibrate(flight, cfg)
+    flight = clip_impacts(flight, cfg.accel_limit)
+    params = build_params(cfg, cal, dtype)
+    latency, profile = 0.0, {}
+    if cfg.latency_grid:
+        if progress is not None:
+            progress("latency")
+        ref = build_model("two_level", cfg, int(flight.anchors.shape[0]))
+        x0, P0 = initial_state(ref, MODELS["two_level"].dim, params, cal, cfg, dtype)
+        latency, profile = estimate_latency(ref, params, flight, x0, P0, cfg.latency_grid)
+        dt = float(np.median(np.diff(np.asarray(flight.t))))
+        flight = shift_ranges(flight, int(round(latency / dt)))
+    flight = prepare_heights(flight, cfg)
+    return flight, cal, params, latency, profile
+
+
 def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
                 progress=None, health: str = "report") -> tuple[dict[str, MethodResult], RunInfo]:
     """Run each method on ``flight`` with one configuration (default: the simulator's preset).
@@ -187,21 +216,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         raise InputError(f"unknown method(s) {unknown}; choose from {list(ALL_METHODS)}", field="--methods")
     dtype = flight.accel.dtype
     M = int(flight.anchors.shape[0])
-    if not cfg.use_height:
-        flight = flight._replace(height=None, height_mask=None)
-    cal = calibrate(flight, cfg)
-    flight = clip_impacts(flight, cfg.accel_limit)
-    params = build_params(cfg, cal, dtype)
-    latency, profile = 0.0, {}
-    if cfg.latency_grid:
-        if progress is not None:
-            progress("latency")
-        ref = build_model("two_level", cfg, M)
-        x0, P0 = initial_state(ref, MODELS["two_level"].dim, params, cal, cfg, dtype)
-        latency, profile = estimate_latency(ref, params, flight, x0, P0, cfg.latency_grid)
-        dt = float(np.median(np.diff(np.asarray(flight.t))))
-        flight = shift_ranges(flight, int(round(latency / dt)))
-    flight = prepare_heights(flight, cfg)
+    flight, cal, params, latency, profile = prepare_flight(flight, cfg, progress)
     denoised = None
     delays: dict = {}
     out = {}

@@ -245,28 +245,19 @@ def method_model(method: str) -> tuple[str, bool]:
 
 def prepare(flight: Flight, method: str = "two_level", cfg: RunConfig | None = None, name: str = "flight",
             dtype=None) -> Prepared:
-    """Calibrate a flight exactly as :func:`jaxnav.pipeline.run_methods` does for ``method``:
-    start-up calibration, configuration parameters, UWB latency (if the preset searches one) and
-    IMU denoising (for the denoised methods)."""
-    from jaxnav.calibrate import calibrate, estimate_latency, shift_ranges
+    """Calibrate a flight exactly as :func:`jaxnav.pipeline.run_methods` does for ``method``
+    (:func:`jaxnav.pipeline.prepare_flight`: heights on/off, start-up calibration, shock clipping,
+    configuration parameters, UWB latency if the preset searches one, height transform), then
+    IMU denoising for the denoised methods."""
     from jaxnav.flight import with_dtype
-    from jaxnav.pipeline import build_model, build_params, denoise_flight, initial_state
+    from jaxnav.pipeline import denoise_flight, prepare_flight
 
     cfg = preset("sim") if cfg is None else cfg
     model_name, denoised = method_model(method)
     if dtype is not None:
         flight = with_dtype(flight, dtype)
     dtype = flight.accel.dtype
-    M = int(flight.anchors.shape[0])
-    cal = calibrate(flight, cfg)
-    params = build_params(cfg, cal, dtype)
-    latency = 0.0
-    if cfg.latency_grid:
-        ref = build_model("two_level", cfg, M)
-        x0, P0 = initial_state(ref, MODELS["two_level"].dim, params, cal, cfg, dtype)
-        latency, _ = estimate_latency(ref, params, flight, x0, P0, cfg.latency_grid)
-        dt = float(np.median(np.diff(np.asarray(flight.t))))
-        flight = shift_ranges(flight, int(round(latency / dt)))
+    flight, cal, params, latency, _ = prepare_flight(flight, cfg)
     if denoised:
         flight = denoise_flight(flight)
     start = Start(jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype),

@@ -156,3 +156,28 @@ def test_miluv_runs_end_to_end_without_nan(shared_data, tmp_path):
     s = summarize(flight, res)
     assert s["eskf"]["healthy"] and np.isfinite(s["eskf"]["mean_error_m"])
     assert np.all(np.isfinite(res["eskf"].position))
+
+
+def test_sweep_and_tune_see_the_flight_the_run_filters(aer_dirs):
+    """``sweep.prepare`` (behind ``jaxnav sweep`` and ``tune``) goes through the same
+    ``pipeline.prepare_flight`` as ``run_methods``: on the flight with a 3.7 g touchdown shock the
+    prepared IMU is clipped to the preset's thrust envelope, and calibration and params agree."""
+    import jax
+
+    from jaxnav.config import preset
+    from jaxnav.io.dataset import read_dataset, to_flight
+    from jaxnav.pipeline import prepare_flight
+    from jaxnav.sweep import prepare
+
+    cfg = preset("crazyflie")
+    flight = to_flight(read_dataset(aer_dirs["sine_xyz_fast_log30hz"]))
+    raw = np.linalg.norm(np.asarray(flight.accel), axis=1)
+    assert raw.max() > cfg.accel_limit  # the shock is there
+    fl, cal, params, _, _ = prepare_flight(flight, cfg)
+    prep = prepare(flight, "eskf", cfg)
+    acc = np.asarray(prep.flight.accel)
+    assert np.linalg.norm(acc, axis=1).max() <= cfg.accel_limit * (1 + 1e-12)
+    np.testing.assert_array_equal(acc, np.asarray(fl.accel))
+    np.testing.assert_array_equal(np.asarray(prep.start.p0), np.asarray(cal.p0))
+    for a, b in zip(jax.tree_util.tree_leaves(prep.params), jax.tree_util.tree_leaves(params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
