@@ -107,6 +107,7 @@ PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = {
     "sigma_b": (("noise", "sigma_b_acc"), ("noise", "sigma_b_gyr")),
     "tau_b": (("noise", "tau_b_acc"), ("noise", "tau_b_gyr")),
     "sigma_r": (("sigma_r",),),
+    "sigma_r_col": (("sigma_r",),),
     "init_pos": (("init", "pos"),),
     "init_vel": (("init", "vel"),),
     "init_att": (("init", "att"),),
@@ -119,6 +120,11 @@ PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = {
     "range_bias_rw": (("range_bias_rw",),),
     "sigma_h": (("sigma_h",),),
 }
+
+#: Parameters that :mod:`jaxnav.tune` scales by one multiplier per range column (a vector θ
+#: block of the leaf's length) instead of one for the whole leaf; in a sweep ``sigma_r_col=v``
+#: sets every column to v, like ``sigma_r``.
+PER_COLUMN = frozenset({"sigma_r_col"})
 
 #: Tiny step length [s] of padded steps (see :func:`pad_flight`).
 PAD_DT = 1e-9

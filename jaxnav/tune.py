@@ -49,7 +49,7 @@ from jaxnav import filter as kf
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.models.base import FilterParams, Model
-from jaxnav.sweep import (Batch, Prepared, _check_name, get_param, initial, make_batch, pad_flight,
+from jaxnav.sweep import (PER_COLUMN, Batch, Prepared, _check_name, get_param, initial, make_batch, pad_flight,
                           reduce_stats, scale_param, step_stats, time_leaves)
 
 OBJECTIVES = ("nll", "truth")
@@ -105,10 +105,37 @@ def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, bl
     return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in tot.items()}
 
 
+def theta_sizes(params: FilterParams, names: Sequence[str]) -> tuple[int, ...]:
+    """Length of each name's block of θ: 1, or the number of range columns for the per-column
+    names of :data:`jaxnav.sweep.PER_COLUMN` (``sigma_r_col``: one multiplier per anchor/tag column)."""
+    out = []
+    for n in names:
+        if n in PER_COLUMN:
+            v = jnp.asarray(get_param(params, n))
+            out.append(int(v.shape[-1]) if v.ndim else 1)
+        else:
+            out.append(1)
+    return tuple(out)
+
+
+def split_theta(names: Sequence[str], sizes: Sequence[int], theta) -> dict:
+    """θ cut into its per-name blocks: name → float (size 1) or list of floats."""
+    th = np.asarray(theta, float).reshape(-1)
+    out, i = {}, 0
+    for n, k in zip(names, sizes):
+        out[n] = float(th[i]) if k == 1 and n not in PER_COLUMN else th[i:i + k].tolist()
+        i += k
+    return out
+
+
 def apply_theta(params: FilterParams, names: Sequence[str], theta) -> FilterParams:
-    """``params`` with each named parameter multiplied by ``exp(θ_i)``."""
-    for i, n in enumerate(names):
-        params = scale_param(params, n, jnp.exp(theta[i]))
+    """``params`` with each named parameter multiplied by ``exp(θ_block)``: one θ entry per name,
+    or one per range column for the names of :data:`jaxnav.sweep.PER_COLUMN`."""
+    i = 0
+    for n, k in zip(names, theta_sizes(params, names)):
+        f = jnp.exp(theta[i]) if k == 1 and n not in PER_COLUMN else jnp.exp(theta[i:i + k])
+        params = scale_param(params, n, f)
+        i += k
     return params
 
 
@@ -161,7 +188,9 @@ def make_objective(batch: Batch, names: Sequence[str], objective_kind: str = "nl
 
 class TuneResult(NamedTuple):
     """names; start and final values (per name: the leaf as a list); θ (log-multipliers from the
-    start); objective history (steps+1 values, the last at the final θ); seconds."""
+    start, the names' blocks concatenated: one entry per name, one per range column for
+    ``sigma_r_col``; :func:`split_theta`); objective history (steps+1 values, the last at the final
+    θ); seconds."""
 
     names: tuple
     objective: str
@@ -197,7 +226,8 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
     if objective_kind == "truth" and not bool(np.any(np.asarray(batch.flights.truth_valid))):
         raise InputError("objective 'truth' needs a flight with truth; use --objective nll", field="--objective")
     _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
-    theta = jnp.zeros(len(names), batch.flights.accel.dtype)
+    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
+    theta = jnp.zeros(sum(theta_sizes(p0, names)), batch.flights.accel.dtype)
     sched = optax.cosine_decay_schedule(lr, max(int(steps), 1), alpha=0.05) if decay else lr
     opt = optax.adam(sched, b1=b1)
     state = opt.init(theta)
@@ -225,7 +255,6 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
     hist.append(float(v))
     if bar is not None:
         bar.close()
-    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
     return TuneResult(names, objective_kind, _values(p0, names), _values(apply_theta(p0, names, theta), names),
                       np.asarray(theta), hist, gn, time.perf_counter() - t0)
 

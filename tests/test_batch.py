@@ -155,6 +155,27 @@ def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong(sim30):
     assert res.history[-1] < res.history[0]
 
 
+def test_tuning_sigma_r_col_by_nll_learns_each_anchors_noise():
+    # 30 s simulated flight whose 4 anchors range with σ_r = 0.05, 0.1, 0.2, 0.3 m, filtered from
+    # one σ_r = 0.1 m for all: one multiplier per range column, tuned by the innovation likelihood
+    # (no truth), recovers each anchor's σ_r within 30 % (≈ 300 ranges each: ±4 % 1-σ) and
+    # lowers the position error
+    from jaxnav.sim import default_sim_params
+
+    sig = np.array([0.05, 0.1, 0.2, 0.3])
+    flight = simulate(jax.random.PRNGKey(3), SimConfig(duration=30.0),
+                      default_sim_params(sigma_r=jnp.asarray(sig)))[0]
+    prep = sw.prepare(flight, "two_level_raw")
+    batch = tn.prepare_batch([prep])
+    res = tn.tune(batch, ("sigma_r_col",), "nll", steps=20)
+    final = np.asarray(res.final["sigma_r_col"])
+    assert final.shape == (4,) and np.allclose(res.start["sigma_r_col"], 0.1)
+    assert np.all(np.abs(final / sig - 1) < 0.3), final
+    assert res.theta.shape == (4,)
+    before, after = tn.evaluate(batch)[0], tn.evaluate(batch, ("sigma_r_col",), res.theta)[0]
+    assert after["mean_error_m"] < before["mean_error_m"]
+
+
 def _one_json(capsys):
     out = capsys.readouterr().out.strip().splitlines()
     assert len(out) == 1

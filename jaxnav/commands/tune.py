@@ -17,7 +17,8 @@ def add_parser(sub):
                    help="Adam step on the log-multipliers, cosine-decayed to 5%% over the steps (default 0.3)")
     p.add_argument("--params", default=",".join(("sigma_w_acc", "sigma_w_gyr", "sigma_r")),
                    help="comma-separated parameters to tune (default sigma_w_acc,sigma_w_gyr,sigma_r; "
-                        "also sigma_b_acc, sigma_b_gyr, tau_b_acc, tau_b_gyr, ...)")
+                        "also sigma_b_acc, sigma_b_gyr, tau_b_acc, tau_b_gyr, sigma_r_col (one multiplier "
+                        "per range column: per-anchor noise learned from the innovations), ...)")
     p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help="start a parameter from VALUE instead of the preset (repeat)")
     p.add_argument("--eval", nargs="+", default=[], metavar="DIR_OR_demo",
@@ -34,6 +35,7 @@ def add_parser(sub):
 
 def run(args) -> int:
     import jax
+    import numpy as np
 
     jax.config.update("jax_enable_x64", True)
 
@@ -75,10 +77,12 @@ def run(args) -> int:
     batch = tn.prepare_batch(train, start)
     res = tn.tune(batch, names, args.objective, steps=args.steps, lr=args.lr, block=args.block,
                   progress=not args.json)
+    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
     obj = {
         "objective": args.objective, "method": args.method, "params": list(names), "steps": len(res.history) - 1,
         "lr": args.lr, "start": res.start, "final": res.final,
-        "multipliers": {n: float(x) for n, x in zip(names, jax.numpy.exp(res.theta))},
+        "multipliers": {n: (float(np.exp(v)) if np.isscalar(v) else np.exp(v).tolist())
+                        for n, v in tn.split_theta(names, tn.theta_sizes(p0, names), res.theta).items()},
         "objective_start": res.history[0], "objective_final": res.history[-1], "history": res.history,
         "seconds": res.seconds, "flights": list(batch.names),
     }
@@ -99,7 +103,7 @@ def run(args) -> int:
         for n in names:
             a, b = res.start[n], res.final[n]
             fmt = lambda v: ", ".join(f"{x:.4g}" for x in (v if isinstance(v, list) else [v]))  # noqa: E731
-            print(f"  {n:<14} {fmt(a)}  →  {fmt(b)}   (× {obj['multipliers'][n]:.3g})")
+            print(f"  {n:<14} {fmt(a)}  →  {fmt(b)}   (× {fmt(obj['multipliers'][n])})")
         for part in ("train", "eval"):
             for r in obj.get(part, []):
                 e0, e1 = r["before"]["mean_error_m"], r["after"]["mean_error_m"]
