@@ -7,6 +7,7 @@ systems show (−0.4 … 0 m on the Crazyflie flights), estimated online from th
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from jaxnav.models.base import FilterParams, Model
 
@@ -24,31 +25,8 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
     All biases follow ``b_{k+1} = b_k + w_k``, ``Var(w_k) = Δt·range_bias_rw²``.  F, G, H gain
     identity / zero blocks, and the noise vector gains one entry per bias state.
     """
-    n, ne, m = model.dim, model.n_err, model.noise_dim
     S = 1 if shared else 0
     B = 1 if common_only else n_cols + S
-
-    def split(x):
-        return x[:n], x[n:]
-
-    def transition(x, u, dt, params):
-        xb, b = split(x)
-        return jnp.concatenate([model.transition(xb, u, dt, params), b])
-
-    def transition_noise(x, u, w, dt, params):
-        xb, b = split(x)
-        return jnp.concatenate([model.transition_noise(xb, u, w[:m], dt, params), b + w[m:]])
-
-    def jacobians(x, u, dt, params):
-        F0, G0 = model.jacobians(x[:n], u, dt, params)
-        F = jnp.zeros((ne + B, ne + B), x.dtype).at[:ne, :ne].set(F0).at[ne:, ne:].set(jnp.eye(B, dtype=x.dtype))
-        G = jnp.zeros((ne + B, m + B), x.dtype).at[:ne, :m].set(G0).at[ne:, m:].set(jnp.eye(B, dtype=x.dtype))
-        return F, G
-
-    def process_cov(params: FilterParams, dt):
-        Q0 = model.process_cov(params, dt)
-        q = jnp.broadcast_to(jnp.asarray(params.range_bias_rw, Q0.dtype) ** 2 * dt, (B,))
-        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q))
 
     def sel(col, dtype):
         """Which bias states a range of column ``col`` sees: (B,) of 0/1."""
@@ -57,93 +35,41 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         s = (jnp.arange(B) == col + S).astype(dtype)
         return s.at[0].set(1.0) if shared else s
 
+    n = model.dim
+
     def measure(x, anchor, lever, col=0):
         return model.measure(x[:n], anchor, lever, col) + sel(col, x.dtype) @ x[n:]
 
     def measure_jac(x, anchor, lever, col=0):
-        H0 = model.measure_jac(x[:n], anchor, lever, col)
-        return jnp.concatenate([H0, sel(col, x.dtype)])
+        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), sel(col, x.dtype)])
 
-    mh = mhj = None
-    if model.measure_height is not None:
-        def mh(x):
-            return model.measure_height(x[:n])
+    def q(dt, dtype, params):
+        return jnp.broadcast_to(jnp.asarray(params.range_bias_rw, dtype) ** 2 * dt, (B,))
 
-        def mhj(x):
-            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
-
-    def inject(x, P):
-        xb, P0 = model.inject(x[:n], P[:ne, :ne])
-        J = model.inject_jac(x[:n])
-        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
-        return jnp.concatenate([xb, x[n:]]), P
-
-    def inject_jac(x):
-        J = model.inject_jac(x[:n])
-        return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J)
-
-    def init(params: FilterParams, p0, v0, q0):
-        x0, P0 = model.init(params, p0, v0, q0)
-        s = jnp.broadcast_to(jnp.asarray(params.range_bias0, x0.dtype), (B,))
+    def sd(params, dtype):
+        s = jnp.broadcast_to(jnp.asarray(params.range_bias0, dtype), (B,))
         if shared and not common_only:
-            dev = jnp.broadcast_to(jnp.asarray(params.range_bias_dev, x0.dtype), (n_cols,))
-            s = jnp.concatenate([s[:1], dev])
-        x = jnp.concatenate([x0, jnp.zeros(B, x0.dtype)])
-        P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(s**2))
-        return x, P
+            s = jnp.concatenate([s[:1], jnp.broadcast_to(jnp.asarray(params.range_bias_dev, dtype), (n_cols,))])
+        return s
 
-    plus = minus = reset = None
-    if model.boxplus is not None:
-        def plus(x, dx):
-            return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
-
-        def minus(x1, x0):
-            return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
-    if model.reset_jac is not None:
-        def reset(x, dx):
-            J0 = model.reset_jac(x[:n], dx[:ne])
-            return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(J0)
-
-    pcov = None
-    if model.predict_cov is not None and model.structured():
-        def pcov(x, u, dt, params, P, C=None):
-            """The base's structured ``predict_cov`` composed with the bias states: random walks,
-            so F = blockdiag(F₀, I) and G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, Δt·rw² I) (P symmetric)."""
-            Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
-            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
-            q = jnp.broadcast_to(jnp.asarray(params.range_bias_rw, P.dtype) ** 2 * dt, (B,))
-            Fb = FC[:, :B]
-            P1 = jnp.block([[P0, Fb], [Fb.T, P[ne:, ne:] + jnp.diag(q)]])
-            return P1, None if C is None else jnp.concatenate([FC[:, B:], C[ne:]])
-
+    ne = model.n_err
     if common_only:
-        blocks = model.blocks + (("range_bias_common", ne, ne + 1),)
+        blocks = (("range_bias_common", ne, ne + 1),)
     elif shared:
-        blocks = model.blocks + (("range_bias_shared", ne, ne + 1), ("range_bias", ne + 1, ne + B))
+        blocks = (("range_bias_shared", ne, ne + 1), ("range_bias", ne + 1, ne + B))
     else:
-        blocks = model.blocks + (("range_bias", ne, ne + B),)
+        blocks = (("range_bias", ne, ne + B),)
     tag = "common_" if common_only else ("shared_" if shared else "")
-    return model._replace(
-        name=name or f"{model.name}+{tag}bias", dim=n + B, noise_dim=m + B, blocks=blocks,
-        noise_blocks=model.noise_blocks + (("w_rb", m, m + B),),
-        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
-        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
-        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
-        attitude=lambda x: model.attitude(x[:n]),
-        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
-        measure_height=mh, measure_height_jac=mhj,
-        # structured hooks: predict_cov composed above; the base's reset_block stays valid (J = I on
-        # the biases); without a structured base, the engine's dense path
-        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
-    )
-
+    return _append_states(model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=q, mean=np.zeros(B), sd=sd,
+                          name=name or f"{model.name}+{tag}bias", blocks=blocks, noise_name="w_rb",
+                          measure=measure, measure_jac=measure_jac)
 
 
 def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tuple, noise_name: str,
                    measure=None, measure_jac=None, measure_height=None, measure_height_jac=None) -> Model:
     """``model`` with B additive scalar states appended, each a first-order linear process
-    ``s_{k+1} = φ s_k + w_k`` (``phi(dt, dtype)`` → scalar or (B,); ``Var(w) = q(dt, dtype)`` (B,)),
-    initial mean ``mean`` and 1-σ ``sd`` (B,).  The sensor models default to the base's on ``x[:n]``
+    ``s_{k+1} = φ s_k + w_k`` (``phi(dt, dtype)`` → scalar or (B,); ``Var(w) = q(dt, dtype, params)``
+    (B,)), initial mean ``mean`` and 1-σ ``sd`` (B,), or ``sd(params, dtype)``.  The sensor models default to the base's on ``x[:n]``
     (zero H on the new states); the combinators pass their own.  F, G, reset and the structured
     ``predict_cov`` hook are composed block-diagonally with the base's."""
     n, ne, m = model.dim, model.n_err, model.noise_dim
@@ -164,7 +90,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
 
     def process_cov(params: FilterParams, dt):
         Q0 = model.process_cov(params, dt)
-        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q(dt, Q0.dtype)))
+        return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q(dt, Q0.dtype, params)))
 
     if measure is None:
         def measure(x, anchor, lever, col=0):
@@ -192,7 +118,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
 
     def init(params: FilterParams, p0, v0, q0):
         x0, P0 = model.init(params, p0, v0, q0)
-        sd0 = jnp.asarray(sd, x0.dtype)
+        sd0 = sd(params, x0.dtype) if callable(sd) else jnp.asarray(sd, x0.dtype)
         P = jnp.zeros((ne + B, ne + B), x0.dtype).at[:ne, :ne].set(P0).at[ne:, ne:].set(jnp.diag(sd0**2))
         return jnp.concatenate([x0, jnp.asarray(mean, x0.dtype)]), P
 
@@ -211,12 +137,12 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
     if model.predict_cov is not None and model.structured():
         def pcov(x, u, dt, params, P, C=None):
             """The base's structured ``predict_cov`` with the new states: F = blockdiag(F₀, φ),
-            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, q), as in :func:`with_range_bias`."""
+            G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, q), (P symmetric)."""
             f = jnp.broadcast_to(phi(dt, P.dtype), (B,))
             Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
             P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
             Fb = FC[:, :B] * f[None, :]
-            P1 = jnp.block([[P0, Fb], [Fb.T, f[:, None] * P[ne:, ne:] * f[None, :] + jnp.diag(q(dt, P.dtype))]])
+            P1 = jnp.block([[P0, Fb], [Fb.T, f[:, None] * P[ne:, ne:] * f[None, :] + jnp.diag(q(dt, P.dtype, params))]])
             return P1, None if C is None else jnp.concatenate([FC[:, B:], f[:, None] * C[ne:]])
 
     return model._replace(
@@ -286,7 +212,7 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
     blocks = ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
         ((("latency_h", ne + ih, ne + ih + 1),) if use_h else ())
     return _append_states(
-        model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=lambda dt, dtype: jnp.full(B, rw * rw * dt, dtype),
+        model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=lambda dt, dtype, params: jnp.full(B, rw * rw * dt, dtype),
         mean=[float(p[0]) for p in priors], sd=[float(p[1]) for p in priors],
         name=name or f"{model.name}+latency", blocks=blocks, noise_name="w_lat",
         measure=measure, measure_jac=measure_jac, measure_height=mh, measure_height_jac=mhj)
@@ -323,7 +249,6 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
     time-correlated part of the UWB error (multipath that changes as the tag moves) that a white R
     would count as independent at every range.  ``sigma`` (M,) [m] is static (a column with
     ``σ_j = 0`` keeps a state that stays at zero)."""
-    import numpy as np
 
     sig = np.asarray(sigma, float)
     n, ne, B = model.dim, model.n_err, int(sig.shape[0])
@@ -338,6 +263,6 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
         return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), (jnp.arange(B) == col).astype(x.dtype)])
 
     return _append_states(
-        model, B, phi=phi, q=lambda dt, dtype: jnp.asarray(sig**2, dtype) * (1.0 - phi(dt, dtype) ** 2),
+        model, B, phi=phi, q=lambda dt, dtype, params: jnp.asarray(sig**2, dtype) * (1.0 - phi(dt, dtype) ** 2),
         mean=np.zeros(B), sd=sig, name=name or f"{model.name}+gm", blocks=(("range_gm", ne, ne + B),),
         noise_name="w_gm", measure=measure, measure_jac=measure_jac)
