@@ -3,6 +3,11 @@
 :func:`with_range_bias` appends one constant (or slowly wandering) range bias per range column,
 ``r_j = h_j(x) + b_j``: the per-anchor antenna-delay / anchor-reference offsets that real UWB
 systems show (−0.4 … 0 m on the Crazyflie flights), estimated online from the data.
+:func:`with_range_gm` appends a first-order Gauss–Markov range error per column,
+:func:`with_latency` constant range / height-sensor delay states, and
+:func:`with_height_noise_growth` a height noise that grows with the reading.  All but the last
+are one private builder, :func:`_append_states` (B linear scalar states composed
+block-diagonally with the base's F, G, Q, reset, injection and structured ``predict_cov``).
 """
 from __future__ import annotations
 
