@@ -20,6 +20,11 @@ Per IMU step ``k`` (times ``t_k``), with the carry holding the prior at ``t_k``:
    ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised; through the model's structured
    ``predict_cov`` where it has one (same matrix, fewer flops), else densely (:func:`predict`).
 
+Models with a ``reduced`` hook (the reset two-level models: after any prediction P is zero outside
+16 of its 26 rows and columns) carry only that (16, 16) block from the second step on; the first
+step runs on the full P0, the outputs are expanded back to 26 states (exact, see
+:class:`~jaxnav.models.base.ReducedCov`).
+
 Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
 and ``jax.grad`` through :func:`run` work unchanged.
 """
@@ -121,14 +126,18 @@ def reset_cov(model: Model, x, dx, P):
     return _sym(P)
 
 
-def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R):
+def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R, red=None):
     """One scalar EKF update (Joseph form, χ² gate, optional Huber reweighting, error-state reset).
 
     z, h : measured and predicted value; H : (n_err,) Jacobian; R : noise variance; present : bool.
     Returns ``(x, P, y, S, nis, accepted)`` with y, S, NIS zero where nothing is present.
     ``b = P Hᵀ``, ``S = H b + R`` (eq 61), ``K = b/S`` (eq 60), ``x ← x ⊞ K y`` (eq 59), P by
     :func:`joseph` (eq 62); with Huber, S and K use the inflated R.
+    ``red`` (a :class:`~jaxnav.models.base.ReducedCov`): P is the reduced block and H the full
+    row; H is taken and the gain expanded (the same update, since P is zero elsewhere).
     """
+    if red is not None:
+        H = red.take(H)
     PHt = P @ H
     HPH = H @ PHt
     S = HPH + R
@@ -139,7 +148,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R)
     Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
     Su = jnp.where(huber, HPH + Rh, S)  # the S of the R actually used
     K = jnp.where(ok, PHt / Su, 0.0)
-    dx = K * y
+    dx = K * y if red is None else red.expand(K * y)
     P = joseph(P, K, PHt, Su)
     if model.reset_jac is not None:  # error-state models: reset after injecting dx
         P = reset_cov(model, x, dx, P)
@@ -147,7 +156,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R)
     return (x, P, jnp.where(present, y, 0.0), jnp.where(present, S, 0.0), jnp.where(present, nis, 0.0), ok)
 
 
-def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
+def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, red=None):
     """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
 
     z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (M, 3) tag lever arm per column.
@@ -167,7 +176,7 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever):
         zj, mj, aj, lj, sj, j = inp
         h = model.measure(x, aj, lj, j)
         H = model.measure_jac(x, aj, lj, j)
-        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj)
+        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red)
         return (x, P), (y, S, nis, ok)
 
     cols = jnp.arange(mask.shape[0])
@@ -252,52 +261,72 @@ def run(
     hz = flight.height.astype(x0.dtype) if use_height else jnp.zeros(T, x0.dtype)
     hm = flight.height_mask if use_height else jnp.zeros(T, bool)
 
-    def step(carry, inp):
-        x, P, since = carry
-        uk, dtk, zk, mk, hk, hmk = inp
-        def measured(xPs):  # steps 1–2: range and height updates, injection, recovery
-            x, P, since = xPs
-            x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever)
-            h_ok = jnp.zeros((), bool)
-            h_nis = jnp.zeros((), x.dtype)
-            if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
-                sh = jnp.asarray(params.sigma_h, x.dtype)
-                x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
-                                                        model.measure_height_jac(x), sh * sh)
-            xi, Pi = model.inject(x, P)
-            any_ok = jnp.any(ok) | h_ok
-            x = jnp.where(any_ok, xi, x)
-            P = jnp.where(any_ok, Pi, P)
-            P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
-            return x, P, since, y, S, nis, ok, h_nis, h_ok
+    def make_step(red):  # red: the ReducedCov when P is carried as its reduced block, else None
+        def step(carry, inp):
+            x, P, since = carry
+            uk, dtk, zk, mk, hk, hmk = inp
+            def measured(xPs):  # steps 1–2: range and height updates, injection, recovery
+                x, P, since = xPs
+                x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever, red)
+                h_ok = jnp.zeros((), bool)
+                h_nis = jnp.zeros((), x.dtype)
+                if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
+                    sh = jnp.asarray(params.sigma_h, x.dtype)
+                    x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
+                                                            model.measure_height_jac(x), sh * sh, red)
+                xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
+                any_ok = jnp.any(ok) | h_ok
+                x = jnp.where(any_ok, xi, x)
+                P = jnp.where(any_ok, Pi, P)
+                P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
+                return x, P, since, y, S, nis, ok, h_nis, h_ok
 
-        def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
-            x, P, since = xPs
-            z = jnp.zeros(mk.shape, x.dtype)
-            return x, P, since + dtk, z, z, z, jnp.zeros(mk.shape, bool), jnp.zeros((), x.dtype), jnp.zeros((), bool)
+            def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
+                x, P, since = xPs
+                z = jnp.zeros(mk.shape, x.dtype)
+                return (x, P, since + dtk, z, z, z, jnp.zeros(mk.shape, bool), jnp.zeros((), x.dtype),
+                        jnp.zeros((), bool))
 
-        # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
-        # real branch for one flight or a vmap over parameters only; where the flights (so the
-        # masks) are batched, vmap turns it into a select of both branches.
-        anything = (jnp.any(mk) | hmk) if use_height else jnp.any(mk)
-        x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
-        healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
-        xp, Pp, F = predict(model, params, x, P, uk, dtk)
-        out = dict(x=x, P_diag=jnp.diagonal(P), position=model.position(x), innovation=y,
-                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
-                   height_accepted=h_ok)
-        if full_cov is True:
-            out["P"] = P
-        elif full_cov:
-            a, b = full_cov
-            out["P"] = P[a:b, a:b]
-        if store_predictions:
-            out.update(x_pred=xp, P_pred=Pp, F=F)
-        return (xp, Pp, since), out
+            # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
+            # real branch for one flight or a vmap over parameters only; where the flights (so the
+            # masks) are batched, vmap turns it into a select of both branches.
+            anything = (jnp.any(mk) | hmk) if use_height else jnp.any(mk)
+            x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
+            healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
+            if red is None:
+                xp, Pp, F = predict(model, params, x, P, uk, dtk)
+                full, P_diag = (lambda M: M), jnp.diagonal(P)  # noqa: E731
+            else:  # the reduced block: the prediction on it, the outputs expanded to n_err
+                xp = model.transition(x, uk, dtk, params)
+                Pp = _sym(red.predict_cov(x, uk, dtk, params, P))
+                F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
+                full, P_diag = red.expand_cov, red.expand(jnp.diagonal(P))
+            out = dict(x=x, P_diag=P_diag, position=model.position(x), innovation=y,
+                       innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
+                       height_accepted=h_ok)
+            if full_cov is True:
+                out["P"] = full(P)
+            elif full_cov:
+                a, b = full_cov
+                out["P"] = full(P)[a:b, a:b]
+            if store_predictions:
+                out.update(x_pred=xp, P_pred=full(Pp), F=F)
+            return (xp, Pp, since), out
+        return step
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
-    carry, out = jax.lax.scan(step, (x0, P0, since0), (u, dt, flight.ranges, flight.range_mask, hz, hm),
-                              unroll=unroll)
+    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm)
+    red = model.reduced if model.reduced_ok() else None
+    if red is None or T < 2:
+        carry, out = jax.lax.scan(make_step(None), (x0, P0, since0), xs, unroll=unroll)
+    else:
+        # the first step on the full P0 (any P0); its prediction leaves P in reduced form, and the
+        # other steps carry the reduced block only (exact: P is zero outside it)
+        (x1, P1, s1), out0 = make_step(None)((x0, P0, since0), jax.tree_util.tree_map(lambda a: a[0], xs))
+        (xT, cT, sT), out = jax.lax.scan(make_step(red), (x1, red.take_cov(P1), s1),
+                                         jax.tree_util.tree_map(lambda a: a[1:], xs), unroll=unroll)
+        out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), out0, out)
+        carry = (xT, red.expand_cov(cT), sT)
     return (Estimates(**out), carry) if return_carry else Estimates(**out)
 
 

@@ -216,3 +216,30 @@ def test_chained_runs_equal_one_run(sim):
     ref = tn.blocked_stats(model, p, fl, x0, P0, block=0)
     for k in ("err", "nll", "n_ranges"):
         np.testing.assert_allclose(tot[k], ref[k], rtol=1e-12, err_msg=k)
+
+
+@pytest.mark.parametrize("name", ["two_level", "two_level_paper"])
+def test_reduced_covariance_run_equals_full_run(sim, name):
+    """The two-level models carry only P's (16, 16) KEEP block after the first step; a P0 that is
+    non-zero everywhere (the first step runs on it in full), the outputs expanded to 26 states, the
+    predictions and the carry equal the full-covariance engine's."""
+    flight, prep = sim
+    model = MODELS[name]
+    assert model.reduced_ok()
+    full = model._replace(reduced=None)
+    assert not full.reduced_ok()
+    assert not with_range_bias(model, 4).reduced_ok()  # extra states: the full path
+    assert not model._replace(inject=lambda x, P: (x, P)).reduced_ok()  # a replaced hook: the full path
+    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
+    P0 = P0 + 1e-4 * _rand_cov(np.random.default_rng(6), model.n_err)
+    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3))
+    a, ca = kf.run(model, p, flight, x0, P0, full_cov=True, store_predictions=True, return_carry=True)
+    b, cb = kf.run(full, p, flight, x0, P0, full_cov=True, store_predictions=True, return_carry=True)
+    np.testing.assert_array_equal(a.accepted, b.accepted)
+    for f in ("x", "P_diag", "P", "innovation", "innovation_var", "nis", "x_pred", "P_pred", "F"):
+        assert _rel(getattr(a, f), getattr(b, f)) < 1e-12, f
+    for u, v in zip(ca, cb):
+        assert _rel(u, v) < 1e-12
+    np.testing.assert_array_equal(a.P[1:, 10:20], 0.0)  # the reduced form: zero outside KEEP
+    blk = kf.run(model, p, flight, x0, P0, full_cov=(0, 6))
+    assert _rel(blk.P, b.P[:, :6, :6]) < 1e-12

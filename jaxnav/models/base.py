@@ -117,6 +117,9 @@ class Model(NamedTuple):
     states outside the model (None without C) so that combinators can compose it;
     ``reset_block(x, dx) -> (s, J_b)`` says that ``reset_jac`` is the identity except the square
     block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
+    ``reduced``: a :class:`ReducedCov` for models whose covariance, after any prediction, lives on
+    a fixed subset of its rows and columns (zero elsewhere); the engine then carries only that
+    block (used only while :meth:`reduced_ok`).
     """
 
     name: str
@@ -144,6 +147,15 @@ class Model(NamedTuple):
     predict_cov: Callable = None
     reset_block: Callable = None
     structured_for: tuple = None
+    reduced: "ReducedCov" = None
+
+    def reduced_ok(self) -> bool:
+        """Whether the ``reduced`` hook was written for exactly this model: same dimensions and the
+        same ``predict_cov`` and ``inject`` (a combinator that adds states or replaces either one
+        falls back to the full covariance)."""
+        r = self.reduced
+        return (r is not None and self.structured() and self.reset_jac is None
+                and r.of == (self.dim, self.n_err, self.predict_cov, self.inject))
 
     def structured(self) -> bool:
         """Whether the optional structured hooks were written for this model's dimensions (a model
@@ -162,6 +174,29 @@ class Model(NamedTuple):
     def minus(self, x1, x0):
         """``x1 ⊟ x0`` (``x1 − x0`` for additive models)."""
         return x1 - x0 if self.boxminus is None else self.boxminus(x1, x0)
+
+
+class ReducedCov(NamedTuple):
+    """The covariance of a model on the r rows/columns that its prediction can make non-zero.
+
+    If ``P`` is zero outside those rows and columns ("reduced form"), so are the scalar updates'
+    ``P − K bᵀ − b Kᵀ + S K Kᵀ`` (``b = P Hᵀ`` vanishes there for *any* H), the injection and the
+    prediction; the engine then carries the (r, r) block ``core`` alone, exactly.
+
+    take(v (n,)) -> (r,);  expand(v (r,)) -> (n,) zero-padded;  take_cov(P) -> core (r, r);
+    expand_cov(core) -> (n, n);  predict_cov(x, u, dt, params, core) -> core1 (that block of
+    ``F P Fᵀ + G Q Gᵀ``, before symmetrisation);  inject(x, core) -> (x, core) (``T P Tᵀ``);
+    of : ``(dim, n_err, predict_cov, inject)`` of the model it was written for.
+    """
+
+    dim: int
+    take: Callable
+    expand: Callable
+    take_cov: Callable
+    expand_cov: Callable
+    predict_cov: Callable
+    inject: Callable
+    of: tuple
 
 
 def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):

@@ -54,7 +54,8 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac
+from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, quat_cov_from_att,
+                                range_and_jac)
 from jaxnav.noise_model import gm_phi
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
@@ -210,6 +211,24 @@ def _scatter_keep(core, n_cols=None):
     return jnp.concatenate([core[:10], z, core[10:]])
 
 
+def _take_keep(M):
+    """Rows KEEP of M (26, ...) → (16, ...)."""
+    return jnp.concatenate([M[:10], M[20:]])
+
+
+def _take_keep_cov(Pm):
+    """``P[KEEP][:, KEEP]`` (26, 26) → (16, 16)."""
+    return _take_keep(_take_keep(Pm).T).T
+
+
+def _reset_core(x, core):
+    """``(T P Tᵀ)[KEEP, KEEP]`` for P zero outside KEEP × KEEP (block ``core``): there T is
+    blockdiag(I₆, Nq, I₆), so only the 4 q rows and columns change."""
+    Nq = normalize_jacobian(x[Q] + x[DQ])
+    core = jnp.concatenate([core[:6], Nq @ core[6:10], core[10:]])
+    return jnp.concatenate([core[:, :6], core[:, 6:10] @ Nq.T, core[:, 10:]], axis=1)
+
+
 def _reset_cov(x, Pm):
     """``T P Tᵀ`` of the reset (Algorithm 1 step 8 with the reset) in O(n²): T's rows are sums of
     identity rows (and Nq on q), so ``T P Tᵀ = R(R(P)ᵀ)`` with R = :func:`_reset_rows`."""
@@ -289,6 +308,20 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             FC = None if C is None else _scatter_keep(Phi @ C, C.shape[1])
             return _scatter_keep(core), FC
 
+        def predict_core(x, u, dt, params: FilterParams, core):
+            """``predict_cov`` for P zero outside KEEP × KEEP (block ``core`` (16, 16)): only the
+            KEEP columns of T F enter; returns the (16, 16) block."""
+            F, G = _raw_jacobians(x, u, dt, params, cfg)
+            x1 = _raw_transition(x, u, dt, params, cfg)
+            Nq = normalize_jacobian(x1[Q] + x1[DQ])
+            Phi = _take_keep(_reset_rows(F, Nq).T).T  # (16, 16)
+            Gam = _reset_rows(G, Nq)
+            q = jnp.diagonal(process_cov(params, dt))
+            return Phi @ core @ Phi.T + (Gam * q) @ Gam.T
+
+        def inject_core(x, core):
+            return _reset(x), _reset_core(x, core)
+
         inject_jac = _reset_jac
     else:
         def inject(x, Pm):  # P̂_k is returned unchanged by Algorithm 1 (step 6 → 9)
@@ -306,6 +339,13 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         P0 = P0.at[DA, DA].set(jnp.diag(s.acc_bias**2)).at[DW, DW].set(jnp.diag(s.gyr_bias**2))
         return x0, P0
 
+    reduced = None
+    if cfg.reset:
+        # the reset zeroes the δp, δv, δq rows of T F and T G: from the first prediction on, P is
+        # zero outside KEEP × KEEP, and the engine carries the (16, 16) block alone
+        reduced = ReducedCov(dim=len(KEEP), take=_take_keep, expand=lambda v: _scatter_keep(v[:, None], 1)[:, 0],
+                             take_cov=_take_keep_cov, expand_cov=_scatter_keep, predict_cov=predict_core,
+                             inject=inject_core, of=(N, N, predict_cov, inject))
     return Model(
         name=name or ("two_level" if cfg == TwoLevelConfig.sound() else f"two_level[{cfg}]"),
         dim=N,
@@ -328,6 +368,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         measure_height_jac=measure_height_jac,
         predict_cov=predict_cov,
         structured_for=(N, N),
+        reduced=reduced,
     )
 
 
