@@ -38,7 +38,10 @@ class RunConfig(NamedTuple):
         ``"shared"`` (common offset + per-column deviations with prior ``range_bias_dev``).
     range_bias0, range_bias_dev : prior 1-σ [m] of the (shared) bias and of the deviations.
     gate : χ²(1) NIS gate (``inf``: none).  huber_k, recover_after : see FilterParams.
-    latency_grid : candidate UWB delays [s] searched by profile likelihood (empty: none).
+    latency_grid : candidate UWB delays [s] searched by profile likelihood (empty: none — the
+        default of every preset: on the Crazyflie flights the innovation NLL keeps falling past
+        the grid's lower end, and on MILUV's 65 ranges per robot it picked 0, 20 and 100 ms on the
+        three robots and made the height-aided runs worse; docs/real_data.md).
     init : initial 1-σ.  align_s : gravity-alignment window [s].
     use_height : use the height sensor when the flight has one (``height.csv``).
     sigma_h : its noise 1-σ [m] (the χ² gate also rejects floor/obstacle jumps).
@@ -100,12 +103,12 @@ PRESETS = {
     "px4": RunConfig(
         kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1),
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
         init=_init(0.3, 0.1, 0.03, 0.5, 0.1, 0.01)),
     "generic": RunConfig(
         kind="generic", noise=_noise(0.1, 1e-3, 0.01, 1e-4), sigma_r=0.2, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.2, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(0.0, 0.05, 0.1),
+        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
         init=_init(0.5, 0.2, 0.05, 0.5, 0.2, 0.02)),
 }
 
