@@ -34,7 +34,7 @@ Implementations (every one runs the same model and the same numbers):
   compiled function (and, for comparison, of the plain un-checkpointed gradient).
 
 Timings exclude compilation (each jitted function is run once first) and are the best of
-``--repeat`` runs.  Steps/s of a batch count every run's steps (B·T / seconds).
+``--repeat`` runs (the Python loops: one run).  Steps/s of a batch count every run's steps (B·T / seconds).
 
 Usage::
 
@@ -579,7 +579,7 @@ def main(argv=None):
             fn = lambda: sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), jnp.asarray(vals),  # noqa: E731
                                            b.params, b.flights, b.starts, inner=INNER_CHUNK)["mean_error_m"]
             warm(f"jaxnav_{dname}_B{B}", fn)
-            t, _ = best_time(fn, repeat if B < 1024 else 1)
+            t, _ = best_time(fn, repeat)  # B = 1024 too: one timing of it is at the mercy of the load
             batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t
             log(f"  jaxnav {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
         # dense vmap at B = 1024
@@ -595,7 +595,7 @@ def main(argv=None):
 
         dv = jax.jit(jax.vmap(dense_err))
         warm(f"dense_vmap_{dname}_B{B}", lambda: dv(vals))
-        t, _ = best_time(lambda: dv(vals), 1)
+        t, _ = best_time(lambda: dv(vals), repeat)
         batch_total[f"dense_vmap_{dname}"][str(B)] = B * batch_steps / t
         log(f"  dense vmap {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
     res["batch_total"] = batch_total
