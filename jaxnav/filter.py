@@ -260,12 +260,17 @@ def run(
     T = flight.t.shape[0]
     hz = flight.height.astype(x0.dtype) if use_height else jnp.zeros(T, x0.dtype)
     hm = flight.height_mask if use_height else jnp.zeros(T, bool)
+    use_zupt = flight.stationary is not None and model.measure_velocity is not None
+    st = flight.stationary if use_zupt else jnp.zeros(T, bool)
+    # the zero-velocity update is a known state, not a sensor: never gated or reweighted
+    zparams = params._replace(gate=jnp.asarray(jnp.inf, x0.dtype), huber_k=jnp.asarray(jnp.inf, x0.dtype))
 
     def make_step(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def step(carry, inp):
             x, P, since = carry
-            uk, dtk, zk, mk, hk, hmk = inp
-            def measured(xPs):  # steps 1–2: range and height updates, injection, recovery
+            uk, dtk, zk, mk, hk, hmk, sk = inp
+
+            def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
                 x, P, since = xPs
                 x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever, red)
                 h_ok = jnp.zeros((), bool)
@@ -274,8 +279,15 @@ def run(
                     sh = jnp.asarray(params.sigma_h, x.dtype)
                     x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
                                                             model.measure_height_jac(x), sh * sh, red)
+                if use_zupt:  # at rest: v = 0, one scalar update per axis (static switch)
+                    sz = jnp.asarray(params.sigma_zupt, x.dtype)
+                    Hv = model.measure_velocity_jac(x)
+                    for i in range(3):
+                        x, P, *_ = scalar_update(model, zparams, x, P, jnp.zeros((), x.dtype), sk,
+                                                 model.measure_velocity(x)[i], Hv[i], sz * sz, red)
+                        Hv = model.measure_velocity_jac(x)
                 xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
-                any_ok = jnp.any(ok) | h_ok
+                any_ok = jnp.any(ok) | h_ok | sk
                 x = jnp.where(any_ok, xi, x)
                 P = jnp.where(any_ok, Pi, P)
                 P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
@@ -290,7 +302,7 @@ def run(
             # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
             # real branch for one flight or a vmap over parameters only; where the flights (so the
             # masks) are batched, vmap turns it into a select of both branches.
-            anything = (jnp.any(mk) | hmk) if use_height else jnp.any(mk)
+            anything = jnp.any(mk) | hmk | sk
             x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
             healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
             if red is None:
@@ -315,7 +327,7 @@ def run(
         return step
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
-    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm)
+    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st)
     red = model.reduced if model.reduced_ok() else None
     if red is None or T < 2:
         carry, out = jax.lax.scan(make_step(None), (x0, P0, since0), xs, unroll=unroll)

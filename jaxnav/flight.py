@@ -19,6 +19,9 @@ Conventions
 * ``lever_arm``: tag position in the body frame [m], shape ``(3,)``, or ``(M, 3)`` when each range
   column has its own tag (a robot with several tags: one column per tag–anchor pair, so
   ``anchors`` then repeats an anchor once per tag).  Zero when unknown.
+* ``stationary``: optional ``(T,)`` bool, steps at which the vehicle is known to be at rest (from
+  the IMU, e.g. :func:`jaxnav.calibrate.static_duration`); the filters apply a zero-velocity update
+  there.  None: no such knowledge.
 """
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ class Flight(NamedTuple):
     lever_arm: Optional[Array] = None  # (3,) or (M, 3) m, body frame
     height: Optional[Array] = None  # (T,) m above the floor
     height_mask: Optional[Array] = None  # (T,) bool
+    stationary: Optional[Array] = None  # (T,) bool, vehicle at rest (zero-velocity update)
 
     @property
     def n_steps(self) -> int:

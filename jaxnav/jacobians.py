@@ -79,6 +79,11 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
         xh = x.at[2].set(jnp.abs(x[2]) + 0.5)  # above the floor
         Hh = model.measure_height_jac(xh)[None, :]
         Hh_ad = jax.grad(lambda d: model.measure_height(model.plus(xh, d)))(d0)[None, :]
+    if model.measure_velocity is None:
+        Hv = Hv_ad = jnp.zeros((3, model.n_err), x.dtype)
+    else:
+        Hv = model.measure_velocity_jac(x)
+        Hv_ad = jax.jacfwd(lambda d: model.measure_velocity(model.plus(x, d)))(d0)
     T = model.inject_jac(x)
     Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
     ix = model.inject(x, Z)[0]
@@ -90,7 +95,7 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
         x1 = model.plus(x, dx)
         Rj = model.reset_jac(x, dx)
         Rj_ad = jax.jacfwd(lambda d: model.minus(model.plus(x, dx + d), x1))(d0)
-    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad
+    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad
 
 
 def sample_points(key, model: Model, n_states: int):
@@ -127,11 +132,12 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
     rows = model.blocks
     batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad = batched(model, params, xs, us, dt, anchor, lever)
+        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad = batched(model, params, xs, us, dt, anchor, lever)
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
         _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))
         _merge(res["H"], _blockwise((("height", 0, 1),), rows, Hh, Hh_ad))
+        _merge(res["H"], _blockwise((("velocity", 0, 3),), rows, Hv, Hv_ad))
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
         if model.reset_jac is not None:
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))

@@ -35,6 +35,7 @@ name                FilterParams path(s)                                   unit
 ``range_bias_dev``  ``range_bias_dev``                                     m
 ``range_bias_rw``   ``range_bias_rw``                                      m/√s
 ``sigma_h``         ``sigma_h`` (height sensor, flights with heights)      m
+``sigma_zupt``      ``sigma_zupt`` (zero-velocity update at rest)          m/s
 ==================  =====================================================  ==================
 
 The initial covariance ``P0`` is rebuilt from the (swept) ``init`` inside the batch, so the
@@ -119,6 +120,7 @@ PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = {
     "range_bias_dev": (("range_bias_dev",),),
     "range_bias_rw": (("range_bias_rw",),),
     "sigma_h": (("sigma_h",),),
+    "sigma_zupt": (("sigma_zupt",),),
 }
 
 #: Parameters that :mod:`jaxnav.tune` scales by one multiplier per range column (a vector θ
@@ -303,9 +305,10 @@ def time_leaves(flight: Flight) -> tuple:
     return tuple(k for k in flight._fields if k not in STATIC_LEAVES and getattr(flight, k) is not None)
 
 
-def _filled(flight: Flight, height: bool = False) -> Flight:
+def _filled(flight: Flight, height: bool = False, stationary: bool = False) -> Flight:
     """The flight with its optional leaves present (no truth → zeros, invalid; no lever → 0;
-    with ``height``, no height → zeros with the mask False)."""
+    with ``height``, no height → zeros with the mask False; with ``stationary``, no stationary
+    mask → all False)."""
     T = flight.t.shape[0]
     dt = flight.accel.dtype
     tp = jnp.zeros((T, 3), dt) if flight.truth_pos is None else jnp.asarray(flight.truth_pos, dt)
@@ -321,14 +324,18 @@ def _filled(flight: Flight, height: bool = False) -> Flight:
             fl = fl._replace(height=jnp.zeros(T, dt), height_mask=jnp.zeros(T, bool))
         elif fl.height_mask is None:
             fl = fl._replace(height_mask=jnp.ones(T, bool))
+    if stationary and fl.stationary is None:
+        fl = fl._replace(stationary=jnp.zeros(T, bool))
     return fl
 
 
-def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: bool = False) -> Flight:
+def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: bool = False,
+               stationary: bool = False) -> Flight:
     """Pad a flight to ``n_steps`` IMU steps (and ``n_cols`` range columns) with steps that change
     nothing (see the module docstring).  Optional leaves are filled in (truth invalid, lever 0;
-    with ``height``, an absent height sensor becomes one that never reads).  Traceable."""
-    fl = _filled(flight, height)
+    with ``height``, an absent height sensor becomes one that never reads; with ``stationary``, an
+    absent stationary mask becomes all False; padded steps are never stationary).  Traceable."""
+    fl = _filled(flight, height, stationary)
     T, M = fl.t.shape[0], fl.anchors.shape[0]
     n_cols = M if n_cols is None else n_cols
     if n_steps < T or n_cols < M:
@@ -398,7 +405,8 @@ def make_batch(prepared: Sequence[Prepared]) -> Batch:
     M = max(p.flight.anchors.shape[0] for p in prepared)
     model = build_model(prepared[0].model_name, cfg, M)
     height = any(getattr(p.flight, "height", None) is not None for p in prepared)
-    flights = stack([pad_flight(p.flight, T, M, height) for p in prepared])
+    still = any(getattr(p.flight, "stationary", None) is not None for p in prepared)
+    flights = stack([pad_flight(p.flight, T, M, height, still) for p in prepared])
     params = stack([_pad_params(p.params, M, cfg.sigma_r) for p in prepared])
     starts = stack([p.start for p in prepared])
     return Batch(tuple(p.name for p in prepared), model, MODELS[prepared[0].model_name].dim, cfg.bias,

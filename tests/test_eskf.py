@@ -319,3 +319,45 @@ def test_recovery_reacquires_a_lost_filter():
     a = kf.run(M, params, fl, x1, P1)
     b = kf.run(M, params._replace(recover_after=1.0), fl, x1, P1)
     np.testing.assert_array_equal(a.x, b.x)
+
+
+def _static_flight(params, T=2000, dt=0.01, seed=1):
+    """A vehicle standing level at p = (1, 2, 0.5) m for T·dt s: IMU white noise at the params'
+    densities, ranges to 4 anchors at 1 Hz with σ_r = 0.1 m."""
+    rng = np.random.default_rng(seed)
+    nz = params.noise
+    p_true = np.array([1.0, 2.0, 0.5])
+    anchors = np.array([[0, 0, 2.0], [5, 0, 0.2], [0, 5, 2.5], [5, 5, 0.5]])
+    acc = np.array([0, 0, float(params.g0)]) + rng.normal(size=(T, 3)) * np.asarray(nz.sigma_w_acc) / np.sqrt(dt)
+    gyr = rng.normal(size=(T, 3)) * np.asarray(nz.sigma_w_gyr) / np.sqrt(dt)
+    mask = np.zeros((T, 4), bool)
+    mask[::100] = True
+    r = np.linalg.norm(p_true - anchors, axis=1) + 0.1 * rng.normal(size=(T, 4))
+    fl = Flight(t=jnp.arange(T) * dt, accel=jnp.asarray(acc), gyro=jnp.asarray(gyr),
+                ranges=jnp.asarray(r * mask), range_mask=jnp.asarray(mask), anchors=jnp.asarray(anchors, float))
+    return fl, p_true
+
+
+@pytest.mark.parametrize("name", ["eskf", "two_level", "basic"])
+def test_zero_velocity_update_holds_a_vehicle_at_rest(name):
+    """20 s at rest, ranges at 1 Hz.  Marked ``stationary``, every INS model holds its velocity
+    1-σ at the steady state of a random walk (per-step variance q = σ_w,a² dt) observed with
+    R = σ_zupt² every step, √P ≈ (q R)^¼ ≈ 2 mm/s, and the velocity estimate inside 4.5 σ; only
+    the ranges bound it without the mask (≥ 5× larger).  Knowing v = 0 also lets the ranges
+    average into one position: its 1-σ ends at under half of the unmarked run's."""
+    params = default_params(sigma_r=0.1, init=INIT)._replace(sigma_zupt=jnp.asarray(0.01))
+    dt = 0.01
+    fl, p_true = _static_flight(params, dt=dt)
+    T = fl.t.shape[0]
+    m = MODELS[name]
+    x0, P0 = m.init(params, jnp.asarray(p_true + [0.2, -0.1, 0.1]), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
+    still = kf.run(m, params, fl._replace(stationary=jnp.ones(T, bool)), x0, P0)
+    free = kf.run(m, params, fl, x0, P0)
+    sd_v = np.sqrt(np.asarray(still.P_diag)[:, 3:6])
+    q = float(np.max(np.asarray(params.noise.sigma_w_acc))) ** 2 * dt
+    assert sd_v[-1].max() <= 1.5 * (q * 0.01**2) ** 0.25
+    assert (np.abs(np.asarray(still.x)[100:, 3:6]) / sd_v[100:]).max() < 4.5
+    assert np.sqrt(np.asarray(free.P_diag)[-1, 3:6]).max() >= 5 * sd_v[-1].max()
+    sd_p = np.sqrt(np.asarray(still.P_diag)[-1, :3])
+    assert sd_p.max() < 0.5 * np.sqrt(np.asarray(free.P_diag)[-1, :3]).max()
+    assert np.all(np.abs(np.asarray(still.position)[-1] - p_true) < 4 * sd_p)

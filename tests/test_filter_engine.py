@@ -150,3 +150,76 @@ def test_float32_run_is_close_to_float64():
     e32 = np.linalg.norm(np.asarray(est32.position, float) - truth.pos, axis=1).mean()
     assert bool(est32.healthy.all())
     assert e32 < 2.0 * e64, (e32, e64)
+
+
+def _numpy_kf_zupt(A, B, Qw, x0, P0, Hs, zs, masks, r, still, sz):
+    """:func:`_numpy_kf` with the rows ``v = 0`` (H = [0 I], R = sz² I) added to the batch of every
+    stationary step."""
+    x, P = x0.copy(), P0.copy()
+    n = len(x)
+    out_x, out_P = [], []
+    for z, m, s in zip(zs, masks, still):
+        rows = [np.hstack([Hs[m], np.zeros((m.sum(), n - 3))])]
+        zz, rr = [z[m]], [r[m]]
+        if s:
+            rows.append(np.eye(n)[3:6])
+            zz.append(np.zeros(3))
+            rr.append(np.full(3, sz))
+        H, zz, rr = np.vstack(rows), np.concatenate(zz), np.concatenate(rr)
+        if len(zz):
+            S = H @ P @ H.T + np.diag(rr**2)
+            K = P @ H.T @ np.linalg.inv(S)
+            x = x + K @ (zz - H @ x)
+            P = (np.eye(n) - K @ H) @ P
+        out_x.append(x.copy())
+        out_P.append(P.copy())
+        x = A @ x
+        P = A @ P @ A.T + B @ Qw @ B.T
+    return np.array(out_x), np.array(out_P)
+
+
+def _with_velocity(model, n):
+    return model._replace(measure_velocity=lambda x: x[3:6],
+                          measure_velocity_jac=lambda x: jnp.eye(n, dtype=x.dtype)[3:6])
+
+
+def test_zero_velocity_update_matches_plain_kalman_filter():
+    """Steps marked ``stationary`` add the pseudo-measurement v = 0 (H = [0 I], R = σ_zupt² I),
+    after the ranges: on the linear problem the engine must still be the textbook KF with those
+    rows in its batch, and a flight without the mask is unchanged."""
+    n = 6
+    A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(n=n)
+    T = zs.shape[0]
+    still = np.zeros(T, bool)
+    still[:40] = True
+    still[200:230] = True
+    model = _with_velocity(_linear_model(jnp.asarray(A), jnp.asarray(B), n), n)
+    params = params._replace(sigma_zupt=jnp.asarray(0.02))
+    est = kf.run(model, params, flight._replace(stationary=jnp.asarray(still)), jnp.asarray(x0),
+                 jnp.asarray(P0), full_cov=True)
+    xr, Pr = _numpy_kf_zupt(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r, still, 0.02)
+    np.testing.assert_allclose(est.x, xr, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(est.P, Pr, rtol=0, atol=1e-11)
+    # at rest the velocity 1-σ is held near σ_zupt; without the mask the run is the plain KF
+    assert np.sqrt(np.asarray(est.P)[39, 3:6, 3:6].diagonal()).max() < 0.02
+    plain = kf.run(model, params, flight, jnp.asarray(x0), jnp.asarray(P0))
+    x_plain, _ = _numpy_kf(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r)
+    np.testing.assert_allclose(plain.x, x_plain, rtol=0, atol=1e-11)
+
+
+def test_zero_velocity_update_is_never_gated():
+    """A vehicle known at rest is not an outlier: with a gate that rejects every range the
+    zero-velocity update still pulls a wrong 1 m/s start to rest: with no process noise, P_vv = 1
+    and σ² = 0.01, after k updates v = 1 / (1 + 100 k) (information adds up)."""
+    n, T = 6, 5
+    A = np.eye(n)
+    model = _with_velocity(_linear_model(jnp.asarray(A), jnp.zeros((n, 3)), n), n)
+    params = default_params(sigma_r=0.1, gate=1e-9)._replace(sigma_zupt=jnp.asarray(0.1))
+    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
+                    ranges=jnp.full((T, 1), 5.0), range_mask=jnp.ones((T, 1), bool),
+                    anchors=jnp.array([[1.0, 0.0, 0.0]]), stationary=jnp.ones(T, bool))
+    x0 = jnp.zeros(n).at[3].set(1.0)
+    est = kf.run(model, params, flight, x0, jnp.eye(n))
+    assert not bool(np.asarray(est.accepted).any())  # every range rejected
+    k = np.arange(1, T + 1)
+    np.testing.assert_allclose(np.asarray(est.x[:, 3]), 1.0 / (1.0 + 100.0 * k), rtol=1e-10)

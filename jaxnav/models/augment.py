@@ -112,6 +112,14 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
         def mhj(x):
             return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
 
+    mv = mvj = None
+    if model.measure_velocity is not None:
+        def mv(x):
+            return model.measure_velocity(x[:n])
+
+        def mvj(x):
+            return jnp.concatenate([model.measure_velocity_jac(x[:n]), jnp.zeros((3, B), x.dtype)], axis=1)
+
     def inject(x, P):
         xb, P0 = model.inject(x[:n], P[:ne, :ne])
         J = model.inject_jac(x[:n])
@@ -158,7 +166,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
         inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
         attitude=lambda x: model.attitude(x[:n]),
         err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
-        measure_height=mh, measure_height_jac=mhj,
+        measure_height=mh, measure_height_jac=mhj, measure_velocity=mv, measure_velocity_jac=mvj,
         # the base's reset_block stays valid (J = I on the new states)
         predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
     )

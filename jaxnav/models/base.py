@@ -56,6 +56,8 @@ class FilterParams(NamedTuple):
         ``inf`` (default) disables.
     recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
     sigma_h : height-sensor noise 1-σ [m] (used only when the flight carries heights).
+    sigma_zupt : 1-σ [m/s] of each component of the zero-velocity update at steps the flight marks
+        ``stationary`` (used only when it marks some).
     """
 
     noise: ImuNoise
@@ -70,6 +72,7 @@ class FilterParams(NamedTuple):
     recover_after: Array = float("inf")
     recover_inflate: Array = 100.0
     sigma_h: Array = 0.05
+    sigma_zupt: Array = 0.01
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
@@ -101,6 +104,9 @@ class Model(NamedTuple):
 
     measure_height(x) -> height [m] and measure_height_jac(x) -> (n_err,): the optional height
     sensor (see :func:`height_and_jac`); None for models without it.
+    measure_velocity(x) -> (3,) velocity [m/s] (navigation frame) and measure_velocity_jac(x) ->
+    (3, n_err): the zero-velocity pseudo-measurement of a vehicle at rest (``Flight.stationary``);
+    None for models without it.
 
     Error-state models (covariance on a tangent space of dimension ``err_dim`` < ``dim``) also give
     ``boxplus(x, dx) -> x`` (the retraction used by the update, ``x ⊞ K y``), ``boxminus(x1, x0) -> dx``
@@ -144,6 +150,8 @@ class Model(NamedTuple):
     reset_jac: Callable = None
     measure_height: Callable = None
     measure_height_jac: Callable = None
+    measure_velocity: Callable = None
+    measure_velocity_jac: Callable = None
     predict_cov: Callable = None
     reset_block: Callable = None
     structured_for: tuple = None

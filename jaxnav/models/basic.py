@@ -71,6 +71,14 @@ def measure_height_jac(x):
     return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
 
 
+def measure_velocity(x):
+    return x[V]
+
+
+def measure_velocity_jac(x):
+    return jnp.zeros((3, x.shape[0]), x.dtype).at[:, V].set(jnp.eye(3, dtype=x.dtype))
+
+
 def inject(x, Pm):
     """Re-normalise q after an update; P is mapped through the normalisation Jacobian."""
     J = inject_jac(x)
@@ -109,4 +117,6 @@ MODEL = Model(
     attitude=lambda x: x[Q],
     measure_height=measure_height,
     measure_height_jac=measure_height_jac,
+    measure_velocity=measure_velocity,
+    measure_velocity_jac=measure_velocity_jac,
 )

@@ -183,6 +183,16 @@ def measure_height_jac(x: Array) -> Array:
     return jnp.zeros(NE, x.dtype).at[EP].set(dp).at[ET].set(dq @ rot.xi_matrix(x[Q]))
 
 
+def measure_velocity(x: Array) -> Array:
+    """Velocity [m/s] (3,), navigation frame: the zero-velocity update's prediction."""
+    return x[V]
+
+
+def measure_velocity_jac(x: Array) -> Array:
+    """(3, 15): the δv rows."""
+    return jnp.zeros((3, NE), x.dtype).at[:, EV].set(jnp.eye(3, dtype=x.dtype))
+
+
 def inject(x: Array, Pm: Array):
     """After the updates of a step: re-normalise q (the error is already injected and reset by
     the engine's ``x ⊞ K y`` / ``P ← J P Jᵀ``), P unchanged."""
@@ -230,6 +240,8 @@ def make_model(name: str = "eskf") -> Model:
         attitude=lambda x: x[Q],
         measure_height=measure_height,
         measure_height_jac=measure_height_jac,
+        measure_velocity=measure_velocity,
+        measure_velocity_jac=measure_velocity_jac,
         err_dim=NE,
         boxplus=boxplus,
         boxminus=boxminus,

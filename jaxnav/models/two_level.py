@@ -291,6 +291,12 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         _, dp, dq = height_and_jac(x[P], x[Q])
         return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
 
+    def measure_velocity(x):  # the nominal v, like the ranges and the height
+        return x[V]
+
+    def measure_velocity_jac(x):
+        return jnp.zeros((3, N), x.dtype).at[:, V].set(jnp.eye(3, dtype=x.dtype))
+
     predict_cov = None
     if cfg.reset:
         def inject(x, Pm):  # T P Tᵀ with T = _reset_jac(x), structured
@@ -366,6 +372,8 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         attitude=lambda x: x[Q],
         measure_height=measure_height,
         measure_height_jac=measure_height_jac,
+        measure_velocity=measure_velocity,
+        measure_velocity_jac=measure_velocity_jac,
         predict_cov=predict_cov,
         structured_for=(N, N),
         reduced=reduced,
