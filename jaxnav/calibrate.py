@@ -29,7 +29,11 @@ from jaxnav.multilateration import Fixes, multilaterate, static_fix
 
 class Calibration(NamedTuple):
     """p0 (3,) [m], v0 (3,) [m/s], q0 (4,); sigma_r (M,) [m]; bias0 the common range offset [m];
-    static_start (bool); n_fixes used; fixes (the multilateration run)."""
+    static_start (bool); n_fixes used; fixes (the multilateration run); static_s: length [s] of
+    the IMU-static prefix taken as rest (:func:`static_duration`, :func:`at_rest_prefix`; 0 when
+    the start is not at rest); gyro_bias0,
+    gyro_bias_sem (3,) [rad/s]: the mean gyro reading over that prefix (less its last window) and
+    the standard error of that mean (zeros when the prefix is shorter than 1 s)."""
 
     p0: np.ndarray
     v0: np.ndarray
@@ -39,6 +43,21 @@ class Calibration(NamedTuple):
     static_start: bool
     n_fixes: int
     fixes: Fixes
+    static_s: float = 0.0
+    gyro_bias0: np.ndarray = np.zeros(3)
+    gyro_bias_sem: np.ndarray = np.zeros(3)
+
+
+def static_gyro_bias(t: np.ndarray, gyro: np.ndarray, static_s: float, margin_s: float = 0.25):
+    """Mean gyro reading [rad/s] over the static prefix ``t < t₀ + static_s − margin_s`` (at rest the
+    gyro reads its bias; the Earth rate, ≤ 7.3e-5 rad/s, is below every MEMS bias) and the standard
+    error of that mean, each (3,); zeros when that prefix is shorter than 1 s."""
+    t = np.asarray(t)
+    sel = t < t[0] + static_s - margin_s
+    if static_s - margin_s < 1.0 or sel.sum() < 10:
+        return np.zeros(3), np.zeros(3)
+    g = np.asarray(gyro, float)[sel]
+    return g.mean(0), g.std(0) / np.sqrt(sel.sum())
 
 
 def is_static(accel: np.ndarray, gyro: np.ndarray, acc_std: float = 0.15, gyr_std: float = 0.03) -> bool:
@@ -85,10 +104,10 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     acc, gyr = np.asarray(flight.accel)[:n_align], np.asarray(flight.gyro)[:n_align]
     static = is_static(acc, gyr)
     p0 = np.median(pos[sel], axis=0)
+    t_still = static_duration(t, np.asarray(flight.accel), np.asarray(flight.gyro)) if static else 0.0
     if static and max_age > 0.15:
         # sparse ranging: the first "fix" mixes ranges seconds apart, possibly after take-off;
         # a vehicle standing still sees one position in all of its ranges — solve for it
-        t_still = static_duration(t, np.asarray(flight.accel), np.asarray(flight.gyro))
         p_still, n_used, _ = static_fix(flight, t[0] + t_still)
         if np.all(np.isfinite(p_still)) and n_used >= 5:
             p0 = p_still
@@ -119,8 +138,28 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
             res = r[s, j] - np.linalg.norm(pos[s] - anchors[j], axis=1) - bias[s]
             mad = 1.4826 * np.median(np.abs(res - np.median(res)))
             sigma[j] = max(mad * inflate, cfg.sigma_r_floor)
+    rest = at_rest_prefix(t, np.asarray(flight.gyro), t_still)
     return Calibration(np.asarray(p0, float), np.asarray(v0, float), np.asarray(q0, float), sigma, bias0,
-                       static, int(sel.sum()), fx)
+                       static, int(sel.sum()), fx, rest, *static_gyro_bias(t, np.asarray(flight.gyro), rest))
+
+
+def at_rest_prefix(t: np.ndarray, gyro: np.ndarray, t_still: float, onset_s: float = 1.0,
+                   max_rate: float = 0.03) -> float:
+    """``t_still`` (a :func:`static_duration`) if that prefix can be taken as *at rest*, else 0.
+
+    A low spread of the IMU readings also holds in smooth flight (a simulated circle at constant
+    speed and turn rate looks "static" for its whole length): inertial sensors cannot tell rest from
+    uniform motion.  The prefix counts as rest only when the motion onset is seen (the static part
+    ends at least ``onset_s`` [s] before the recording does: a take-off) and the mean rate stays
+    below ``max_rate`` [rad/s] on every axis (a turning vehicle is not at rest; MEMS gyro biases
+    are well below it)."""
+    t = np.asarray(t)
+    if t_still <= 0 or t_still > (t[-1] - t[0]) - onset_s:
+        return 0.0
+    sel = t <= t[0] + t_still
+    if np.any(np.abs(np.asarray(gyro)[sel].mean(0)) >= max_rate):
+        return 0.0
+    return float(t_still)
 
 
 def shift_ranges(flight: Flight, steps: int) -> Flight:

@@ -12,7 +12,8 @@ converters write it) or ``--kind``:
 
 The IMU noise values for real sensors are effective in-flight densities (vibration dominates the
 white noise of a flying multirotor; a static Allan test under-states it several-fold), chosen once
-per sensor kind from the physics, not fitted to any flight's truth.
+per sensor kind from the physics or, for ``px4``, from the innovation likelihood of real flights
+(no truth), never fitted to any flight's truth.
 """
 from __future__ import annotations
 
@@ -54,6 +55,16 @@ class RunConfig(NamedTuple):
         keeps the rest; :func:`jaxnav.models.augment.with_range_gm`).
     latency_r, latency_h : ``(prior mean, prior 1-σ)`` [s] of a constant delay state of the ranges
         and of the height sensor (:func:`jaxnav.models.augment.with_latency`), or None (no state).
+    zupt : zero-velocity updates (1-σ ``sigma_zupt`` [m/s] per axis) while the IMU shows the vehicle
+        at rest before it moves (:func:`jaxnav.calibrate.static_duration`, less its last window);
+        keeps the velocity, tilt and their correlations with the position from growing on the
+        ground, where only ranges (sparse on MILUV: 0.8 Hz) would otherwise bound them.
+    static_gyro_bias_sd : with a static start of at least 1 s, the mean gyro reading over it is
+        removed from the gyro as its bias (:func:`jaxnav.calibrate.static_gyro_bias`) and the gyro
+        bias state starts at zero with this 1-σ [rad/s] (root-sum-squared with the mean's standard
+        error) instead of ``init.gyr_bias``; None: no static gyro calibration.  At rest nothing
+        else observes the z-axis bias, and a 0.01 rad/s prior lets the filter explain sparse-range
+        position errors by a yaw drift (MILUV, docs/real_data.md).
     """
 
     kind: str
@@ -78,6 +89,9 @@ class RunConfig(NamedTuple):
     accel_limit: float = float("inf")
     range_gm_tau: float = 0.0
     range_gm_frac: float = 0.5
+    zupt: bool = True
+    sigma_zupt: float = 0.01
+    static_gyro_bias_sd: float | None = 1e-3
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
@@ -100,8 +114,12 @@ PRESETS = {
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
         init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03, accel_limit=2.5 * 9.81,
         latency_h=(0.05, 0.03)),
+    # px4: the accelerometer's in-flight white density 0.14 m/s²/√Hz and bias drive 0.01 m/s³/√Hz
+    # (τ_b = 100 s) are the least innovation NLL (truth-free) of a 6 × 4 grid over σ_w,a
+    # 0.03–0.2 and σ_b,a 3e-4–1e-2 on the three MILUV robots (docs/real_data.md); the previous
+    # values (0.05, 1e-3) were 0.22 nats per range worse and left 0.1 m/s² of in-flight error unexplained.
     "px4": RunConfig(
-        kind="px4", noise=_noise(0.05, 1e-3, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
+        kind="px4", noise=_noise(0.14, 1e-2, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
         init=_init(0.3, 0.1, 0.03, 0.5, 0.1, 0.01)),

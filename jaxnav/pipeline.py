@@ -124,6 +124,16 @@ def prepare_heights(flight: Flight, cfg: RunConfig) -> Flight:
     return flight._replace(height=height_transform(flight.height, cfg.sigma_h_length).astype(flight.height.dtype))
 
 
+def mark_stationary(flight: Flight, static_s: float, margin_s: float = 0.25) -> Flight:
+    """The flight with ``stationary`` set on the steps of its static prefix of ``static_s`` [s]
+    (:attr:`jaxnav.calibrate.Calibration.static_s`) less ``margin_s`` (the detector's window: motion
+    may begin inside the last window it accepted); unchanged (None) when that leaves nothing."""
+    t = np.asarray(flight.t)
+    if not static_s > margin_s:
+        return flight._replace(stationary=None)
+    return flight._replace(stationary=jnp.asarray(t < t[0] + static_s - margin_s))
+
+
 def clip_impacts(flight: Flight, limit: float) -> Flight:
     """The flight with every accelerometer sample whose magnitude exceeds ``limit`` [m/s²] scaled
     down to it.  A multirotor's specific force stays within its thrust envelope (a Crazyflie's
@@ -152,7 +162,7 @@ def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
     p = default_params(sigma_r=cfg.sigma_r, noise=cfg.noise, gate=cfg.gate, init=cfg.init)
     p = p._replace(sigma_r=jnp.asarray(cal.sigma_r), range_bias0=cfg.range_bias0,
                    range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after,
-                   sigma_h=cfg.sigma_h)
+                   sigma_h=cfg.sigma_h, sigma_zupt=cfg.sigma_zupt)
     import jax
 
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), p)
@@ -174,8 +184,9 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
     :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data: drop the heights
     when the configuration does not use them, start-up calibration (:func:`jaxnav.calibrate.calibrate`,
     on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the
-    profile-likelihood UWB latency and range shift (when the preset searches one), and the height
-    transform (:func:`prepare_heights`).
+    static gyro bias removed (``cfg.static_gyro_bias_sd``), the profile-likelihood UWB latency and
+    range shift (when the preset searches one), the height transform (:func:`prepare_heights`)
+    and the zero-velocity steps (:func:`mark_stationary`, ``cfg.zupt``).
 
     Returns ``(flight, calibration, params, latency [s], latency NLL profile)``.
     """
@@ -185,6 +196,10 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
     cal = calibrate(flight, cfg)
     flight = clip_impacts(flight, cfg.accel_limit)
     params = build_params(cfg, cal, dtype)
+    if cfg.static_gyro_bias_sd is not None and np.any(cal.gyro_bias_sem > 0):
+        flight = flight._replace(gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype))
+        sd = np.sqrt(cal.gyro_bias_sem**2 + cfg.static_gyro_bias_sd**2)
+        params = params._replace(init=params.init._replace(gyr_bias=jnp.asarray(sd, dtype)))
     latency, profile = 0.0, {}
     if cfg.latency_grid:
         if progress is not None:
@@ -195,6 +210,7 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
         dt = float(np.median(np.diff(np.asarray(flight.t))))
         flight = shift_ranges(flight, int(round(latency / dt)))
     flight = prepare_heights(flight, cfg)
+    flight = mark_stationary(flight, cal.static_s if cfg.zupt else 0.0)
     return flight, cal, params, latency, profile
 
 

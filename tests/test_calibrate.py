@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxnav.calibrate import calibrate, shift_ranges, static_duration
+from jaxnav.calibrate import calibrate, shift_ranges, static_duration, static_gyro_bias
 from jaxnav.sim import SimConfig, simulate
 
 
@@ -34,6 +34,33 @@ def test_static_duration_ends_when_the_imu_starts_moving():
     d = static_duration(t, acc, gyr)
     assert 2.5 <= d <= 3.0  # whole 0.25 s windows up to the first moving one
     assert static_duration(t, acc[::-1], gyr) == 0.0
+
+
+def test_static_gyro_bias_and_the_stationary_steps():
+    """At rest the gyro reads its bias: the mean over the static prefix (less the detector's last
+    window) recovers it within 4 standard errors, and the prefix is what ``mark_stationary``
+    marks; a start shorter than 1 s gives no estimate and no stationary steps."""
+    from jaxnav.pipeline import mark_stationary
+
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 8, 0.004)
+    bias = np.array([2e-3, -1e-3, 3e-3])
+    gyr = bias + rng.normal(0, 0.003, (t.size, 3))
+    acc = rng.normal([0, 0, 9.81], 0.02, (t.size, 3))
+    moving = t >= 4.0
+    acc[moving] += rng.normal(0, 1.0, (moving.sum(), 3))
+    gyr[moving] += rng.normal(0, 0.5, (moving.sum(), 3))
+    d = static_duration(t, acc, gyr)
+    b, sem = static_gyro_bias(t, gyr, d)
+    n = int((t < t[0] + d - 0.25).sum())
+    np.testing.assert_allclose(sem, 0.003 / np.sqrt(n), rtol=0.1)
+    assert np.all(np.abs(b - bias) < 4 * sem)
+    flight, _ = simulate(jax.random.PRNGKey(0), SimConfig(duration=8.0, imu_rate=250.0))
+    fl = mark_stationary(flight, d)
+    st = np.asarray(fl.stationary)
+    tt = np.asarray(fl.t)
+    assert st.any() and np.array_equal(st, tt < tt[0] + d - 0.25)
+    assert np.all(static_gyro_bias(t, gyr, 1.1)[1] == 0) and mark_stationary(flight, 0.2).stationary is None
 
 
 @pytest.mark.parametrize("robot", ["ifo001", "ifo002", "ifo003"])

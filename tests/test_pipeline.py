@@ -143,7 +143,8 @@ def test_run_cli_reports_a_missing_dataset(tmp_path, capsys):
 @pytest.mark.slow
 def test_miluv_runs_end_to_end_without_nan(shared_data, tmp_path):
     """MILUV's sparse ranging (≈ 0.8 Hz per robot) is hard; the run must still finish finite and
-    report every method (accuracy is documented in docs/real_data.md, not asserted here)."""
+    report every method (accuracy is documented in docs/real_data.md, not asserted here: it moves
+    by metres between neighbouring noise settings)."""
     from jaxnav.config import kind_of, preset
     from jaxnav.io.convert_miluv import convert_miluv
     from jaxnav.io.dataset import to_flight
@@ -152,10 +153,18 @@ def test_miluv_runs_end_to_end_without_nan(shared_data, tmp_path):
     src = shared_data / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
     ds = convert_miluv(src, tmp_path / "m1", robot="ifo001")
     flight = to_flight(ds)
-    res, _ = run_methods(flight, ("uwb_only", "eskf"), preset(kind_of(ds.meta)))
+    res, info = run_methods(flight, ("uwb_only", "eskf"), preset(kind_of(ds.meta)))
     s = summarize(flight, res)
     assert s["eskf"]["healthy"] and np.isfinite(s["eskf"]["mean_error_m"])
     assert np.all(np.isfinite(res["eskf"].position))
+    # the robot stands still for ~7 s: zero-velocity updates hold v at σ_zupt (0.01 m/s) there, where
+    # the 0.8 Hz ranges alone let its 1-σ grow past 1 m/s before take-off (docs/real_data.md)
+    t = np.asarray(flight.t)
+    k = int(np.searchsorted(t, t[0] + info.calibration.static_s - 0.25)) - 1
+    assert info.calibration.static_s > 5.0
+    est = res["eskf"].estimates
+    assert np.sqrt(np.asarray(est.P_diag)[k, 3:6]).max() < 0.02
+    assert np.abs(np.asarray(est.x)[k, 3:6]).max() < 0.05
 
 
 def test_sweep_and_tune_see_the_flight_the_run_filters(aer_dirs):
