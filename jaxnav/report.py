@@ -102,6 +102,19 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     return out
 
 
+def _rest_line(info) -> str:
+    """What the run took from the rest period before take-off (zero-velocity updates, gyro bias)."""
+    cal, cfg = info.calibration, info.config
+    if cal.static_s <= 0:
+        return "- at rest at the start: not detected (no zero-velocity updates, no static gyro bias)"
+    zupt = (f"zero-velocity updates (σ {cfg.sigma_zupt:g} m/s) on its first {max(cal.static_s - 0.25, 0):.2f} s"
+            if cfg.zupt and cal.static_s > 0.25 else "no zero-velocity updates")
+    gyro = (f"gyro bias removed {np.round(np.asarray(cal.gyro_bias0) * 1e3, 3).tolist()} mrad/s"
+            if cfg.static_gyro_bias_sd is not None and np.any(np.asarray(cal.gyro_bias_sem) > 0)
+            else "gyro bias not removed")
+    return f"- at rest at the start for {cal.static_s:.2f} s: {zupt}; {gyro}"
+
+
 def _latency_line(info) -> str:
     """How the UWB latency was obtained: profile search, delay state, or neither."""
     if info.latency_profile:
@@ -138,7 +151,7 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
              f"{info.calibration.static_start}",
              f"- common range offset {info.calibration.bias0:+.3f} m; per-column σ_r "
              f"{np.round(info.calibration.sigma_r, 3).tolist()} m",
-             _latency_line(info), *_delay_lines(info), "",
+             _rest_line(info), _latency_line(info), *_delay_lines(info), "",
              "## Errors against truth [m]", "",
              "Metrics use **no alignment**: no time offset and no rigid transform are applied. "
              "The constant truth–estimate time offset that would minimise each method's error is "

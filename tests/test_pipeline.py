@@ -130,6 +130,9 @@ def test_run_cli_on_a_real_flight(aer_dirs, tmp_path, capsys):
     text = (out / "report.md").read_text()
     assert "no alignment" in text and "eskf_smoothed" in text
     assert json.loads((out / "results.json").read_text())["n_imu"] == obj["n_imu"]
+    # the Crazyflie stands still ~1.9 s before take-off: the run says what it took from that
+    assert 1.0 < obj["at_rest_s"] < 3.0 and len(obj["static_gyro_bias_rad_s"]) == 3
+    assert "zero-velocity updates" in text and "gyro bias removed" in text
     for f in ("fig7_trajectories.png", "fig9_errors.png"):
         assert (out / f).is_file()
 

@@ -64,6 +64,8 @@ def run(args) -> int:
     obj["latency_s"] = info.latency_s
     obj["delays"] = info.delays
     obj["range_offset_m"] = info.calibration.bias0
+    obj["at_rest_s"] = info.calibration.static_s
+    obj["static_gyro_bias_rad_s"] = [float(v) for v in info.calibration.gyro_bias0]
     if flight.truth_pos is not None:
         obj["truth_time_offset_s"] = time_offset(flight, results)
     if args.out:
