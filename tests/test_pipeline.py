@@ -161,7 +161,7 @@ def test_miluv_runs_end_to_end_without_nan(shared_data, tmp_path):
     assert s["eskf"]["healthy"] and np.isfinite(s["eskf"]["mean_error_m"])
     assert np.all(np.isfinite(res["eskf"].position))
     # the robot stands still for ~7 s: zero-velocity updates hold v at σ_zupt (0.01 m/s) there, where
-    # the 0.8 Hz ranges alone let its 1-σ grow past 1 m/s before take-off (docs/real_data.md)
+    # the 0.8 Hz ranges alone let its 1-σ grow to 0.3–0.4 m/s before take-off (docs/real_data.md)
     t = np.asarray(flight.t)
     k = int(np.searchsorted(t, t[0] + info.calibration.static_s - 0.25)) - 1
     assert info.calibration.static_s > 5.0
