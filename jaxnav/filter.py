@@ -287,7 +287,7 @@ def run(
                                                  model.measure_velocity(x)[i], Hv[i], sz * sz, red)
                         Hv = model.measure_velocity_jac(x)
                 xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
-                any_ok = jnp.any(ok) | h_ok | sk
+                any_ok = (jnp.any(ok) | h_ok | sk) if use_zupt else (jnp.any(ok) | h_ok)
                 x = jnp.where(any_ok, xi, x)
                 P = jnp.where(any_ok, Pi, P)
                 P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
@@ -302,7 +302,11 @@ def run(
             # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
             # real branch for one flight or a vmap over parameters only; where the flights (so the
             # masks) are batched, vmap turns it into a select of both branches.
-            anything = jnp.any(mk) | hmk | sk
+            anything = jnp.any(mk)
+            if use_height:  # static switches: a flight without heights or rest steps keeps the old program
+                anything = anything | hmk
+            if use_zupt:
+                anything = anything | sk
             x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
             healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
             if red is None:
