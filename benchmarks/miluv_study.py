@@ -1,0 +1,142 @@
+"""The MILUV study of docs/real_data.md: the px4 noise grid with and without height, and the NLOS runs.
+
+Usage: ``python benchmarks/miluv_study.py [grid|nlos|all] [--json]``
+
+``grid``: one vmapped ``jaxnav.sweep`` (eskf, the ``px4`` preset) over σ_w,a × σ_b,a on the three
+robots, once with height and once without; prints, per grid point, each robot's mean 3-D error and
+the innovation NLL per range, and how often height lowers the error.  The NLL (no truth) is how
+the preset's noise was chosen.
+
+``nlos``: eskf / eskf_smoothed with the preset (gated), without the gate and the re-acquisition,
+with Huber k = 2, and two oracle references built from mocap (evaluation only; the oracle never
+feeds a gated run): ``clean`` — ranges whose error against the mocap tag–anchor distance exceeds
+0.3 m replaced by that distance plus an error drawn from the other ranges' errors; ``dropped`` —
+those ranges removed.
+
+Reads ``../shared/data`` (or ``$JAXNAV_DATA``) like ``benchmarks/accuracy.py``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy import data_root  # noqa: E402
+
+from jaxnav import rotation as rot  # noqa: E402
+from jaxnav import sweep as sw  # noqa: E402
+from jaxnav.config import preset  # noqa: E402
+from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
+from jaxnav.io.dataset import to_flight  # noqa: E402
+from jaxnav.pipeline import run_methods, summarize  # noqa: E402
+
+ROBOTS = ("ifo001", "ifo002", "ifo003")
+GRID = {"sigma_w_acc": [0.03, 0.05, 0.07, 0.1, 0.14, 0.2], "sigma_b_acc": [3e-4, 1e-3, 3e-3, 1e-2]}
+
+
+def datasets(tmp: Path) -> dict:
+    exp = data_root() / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
+    return {r: convert_miluv(exp, tmp / r, robot=r) for r in ROBOTS}
+
+
+def grid(dss: dict) -> dict:
+    values = sw.grid_points(GRID)
+    out = {}
+    for h in (False, True):
+        cfg = preset("px4")._replace(use_height=h)
+        prep = [sw.prepare(to_flight(ds), "eskf", cfg, name=r) for r, ds in dss.items()]
+        res = sw.sweep(sw.make_batch(prep), tuple(GRID), values)
+        out["height" if h else "no_height"] = {k: np.asarray(res.metrics[k]).tolist() for k in ("mean_error_m", "nll")}
+    e0, e1 = np.asarray(out["no_height"]["mean_error_m"]), np.asarray(out["height"]["mean_error_m"])
+    n1 = np.asarray(out["height"]["nll"])
+    best = int(np.argmin(n1.mean(1)))
+    out.update(points=values.tolist(), names=list(GRID), robots=list(dss),
+               height_better_fraction=(e1 < e0).mean(0).tolist(), all_better_fraction=float(np.all(e1 < e0, 1).mean()),
+               median_ratio=np.median(e1 / e0, 0).tolist(), nll_best_point=values[best].tolist())
+    return out
+
+
+def tag_errors(ds) -> np.ndarray:
+    """Range error against the mocap tag–anchor distance (evaluation only)."""
+    p = np.stack([np.interp(ds.range_t, ds.truth_t, ds.truth_pos[:, j]) for j in range(3)], -1)
+    i = np.searchsorted(ds.truth_t, ds.range_t).clip(0, len(ds.truth_t) - 1)
+    arms = np.asarray([ds.meta["tags"][str(t)] for t in ds.range_tag], float)
+    tag = p + np.asarray(jax.vmap(rot.rotate)(ds.truth_quat[i], arms))
+    idx = {a: k for k, a in enumerate(ds.anchor_ids)}
+    A = ds.anchors[[idx[str(a)] for a in ds.range_anchor]]
+    gt = np.linalg.norm(tag - A, axis=1)
+    return ds.range_m - gt, gt
+
+
+def nlos(dss: dict) -> dict:
+    out = {}
+    for r, ds in dss.items():
+        err, gt = tag_errors(ds)
+        bad = np.abs(err) > 0.3
+        clean = ds.range_m.copy()
+        clean[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
+        cfg = preset("px4")
+        keep = ~bad
+        runs = {"gated": (cfg, ds), "no_gate": (cfg._replace(gate=float("inf"), recover_after=float("inf")), ds),
+                "huber2": (cfg._replace(huber_k=2.0), ds), "clean": (cfg, ds._replace(range_m=clean)),
+                "dropped": (cfg, ds._replace(range_t=ds.range_t[keep], range_anchor=ds.range_anchor[keep],
+                                             range_m=ds.range_m[keep], range_tag=ds.range_tag[keep]))}
+        ref = to_flight(ds)
+        row = {"n_ranges": int(err.size), "n_nlos": int(bad.sum()), "max_error_m": float(err.max())}
+        for name, (c, d) in runs.items():
+            res, _ = run_methods(to_flight(d), ("eskf", "eskf_smoothed"), c)
+            s = summarize(ref, res)
+            row[name] = [s["eskf"]["mean_error_m"], s["eskf_smoothed"]["mean_error_m"]]
+        out[r] = row
+        print(r, {k: (np.round(v, 3).tolist() if isinstance(v, list) else v) for k, v in row.items()}, file=sys.stderr)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "all"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    obj = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        dss = datasets(Path(tmp))
+        if args.what in ("grid", "all"):
+            obj["grid"] = grid(dss)
+        if args.what in ("nlos", "all"):
+            obj["nlos"] = nlos(dss)
+    if args.json:
+        print(json.dumps(obj))
+        return 0
+    if "grid" in obj:
+        g = obj["grid"]
+        e0, e1 = np.asarray(g["no_height"]["mean_error_m"]), np.asarray(g["height"]["mean_error_m"])
+        n1 = np.asarray(g["height"]["nll"]).mean(1)
+        print("| σ_w,a | σ_b,a | eskf error, no height | eskf error, height | NLL/range (height) |")
+        print("|---|---|---|---|---|")
+        for k, v in enumerate(g["points"]):
+            print(f"| {v[0]:g} | {v[1]:g} | {np.round(e0[k], 2).tolist()} | {np.round(e1[k], 2).tolist()} | {n1[k]:.3f} |")
+        print(f"height better: {g['height_better_fraction']} of the points per robot, all three at "
+              f"{g['all_better_fraction']:.2f}; median ratio {np.round(g['median_ratio'], 2).tolist()}; "
+              f"NLL-best point {g['nll_best_point']}")
+    if "nlos" in obj:
+        print("| robot | NLOS | gated | no gate | Huber 2 | clean (oracle) | dropped (oracle) | gated / clean |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r, row in obj["nlos"].items():
+            f = lambda k: "{:.3f} / {:.3f}".format(*row[k])  # noqa: E731
+            ratio = row["gated"][0] / row["clean"][0]
+            print(f"| {r} | {row['n_nlos']}/{row['n_ranges']} | {f('gated')} | {f('no_gate')} | {f('huber2')} | "
+                  f"{f('clean')} | {f('dropped')} | {ratio:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
