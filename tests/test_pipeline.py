@@ -133,6 +133,12 @@ def test_run_cli_on_a_real_flight(aer_dirs, tmp_path, capsys):
     # the Crazyflie stands still ~1.9 s before take-off: the run says what it took from that
     assert 1.0 < obj["at_rest_s"] < 3.0 and len(obj["static_gyro_bias_rad_s"]) == 3
     assert "zero-velocity updates" in text and "gyro bias removed" in text
+    # --no-rest turns both off (an ablation) and the report says so
+    out2 = tmp_path / "out2"
+    assert main(["run", str(aer_dirs["sine_xyz"]), "--methods", "eskf", "--no-rest", "--out", str(out2)]) == 0
+    capsys.readouterr()
+    text2 = (out2 / "report.md").read_text()
+    assert "no zero-velocity updates" in text2 and "gyro bias not removed" in text2
     for f in ("fig7_trajectories.png", "fig9_errors.png"):
         assert (out / f).is_file()
 

@@ -17,6 +17,8 @@ def add_parser(sub):
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
     p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
+    p.add_argument("--no-rest", action="store_true",
+                   help="no zero-velocity updates and no static gyro bias from the rest before take-off (ablation)")
     p.set_defaults(func=run)
 
 
@@ -41,6 +43,8 @@ def run(args) -> int:
         cfg = cfg._replace(noise=load_noise_json(args.noise))  # σ_w, σ_b, τ_b → eqs 76–79
     if args.no_height:
         cfg = cfg._replace(use_height=False)
+    if args.no_rest:
+        cfg = cfg._replace(zupt=False, static_gyro_bias_sd=None)
     methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     bar = None
     if not args.json:
