@@ -47,8 +47,24 @@ class Calibration(NamedTuple):
     gyro_bias0: np.ndarray = np.zeros(3)
     gyro_bias_sem: np.ndarray = np.zeros(3)
 
+    @property
+    def rest_s(self) -> float:
+        """Length [s] of the rest used (zero-velocity updates, gyro bias): ``static_s`` less the
+        detector's last window :data:`REST_MARGIN_S` (0 without a rest)."""
+        return max(self.static_s - REST_MARGIN_S, 0.0)
 
-def static_gyro_bias(t: np.ndarray, gyro: np.ndarray, static_s: float, margin_s: float = 0.25):
+    @property
+    def gyro_bias_found(self) -> bool:
+        """Whether the rest was long enough (≥ 1 s) for :attr:`gyro_bias0` to be an estimate."""
+        return bool(np.any(np.asarray(self.gyro_bias_sem) > 0))
+
+
+#: [s] the static-window length of :func:`static_duration`: motion may begin inside the last window
+#: it accepted, so the rest used for zero-velocity updates and the gyro bias ends this much earlier
+REST_MARGIN_S = 0.25
+
+
+def static_gyro_bias(t: np.ndarray, gyro: np.ndarray, static_s: float, margin_s: float = REST_MARGIN_S):
     """Mean gyro reading [rad/s] over the static prefix ``t < t₀ + static_s − margin_s`` (at rest the
     gyro reads its bias; the Earth rate, ≤ 7.3e-5 rad/s, is below every MEMS bias) and the standard
     error of that mean, each (3,); zeros when that prefix is shorter than 1 s."""
@@ -65,7 +81,7 @@ def is_static(accel: np.ndarray, gyro: np.ndarray, acc_std: float = 0.15, gyr_st
     return bool(np.all(np.std(accel, 0) < acc_std) and np.all(np.std(gyro, 0) < gyr_std))
 
 
-def static_duration(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, window_s: float = 0.25) -> float:
+def static_duration(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, window_s: float = REST_MARGIN_S) -> float:
     """Length [s] of the static prefix of a recording: consecutive ``window_s`` windows that
     :func:`is_static` accepts, from the first sample on (0 when the first window moves)."""
     t = np.asarray(t)

@@ -281,11 +281,10 @@ def run(
                                                             model.measure_height_jac(x), sh * sh, red)
                 if use_zupt:  # at rest: v = 0, one scalar update per axis (static switch)
                     sz = jnp.asarray(params.sigma_zupt, x.dtype)
-                    Hv = model.measure_velocity_jac(x)
-                    for i in range(3):
+                    for i in range(3):  # sequential: each axis at the state the previous one left
                         x, P, *_ = scalar_update(model, zparams, x, P, jnp.zeros((), x.dtype), sk,
-                                                 model.measure_velocity(x)[i], Hv[i], sz * sz, red)
-                        Hv = model.measure_velocity_jac(x)
+                                                 model.measure_velocity(x)[i], model.measure_velocity_jac(x)[i],
+                                                 sz * sz, red)
                 xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
                 any_ok = (jnp.any(ok) | h_ok | sk) if use_zupt else (jnp.any(ok) | h_ok)
                 x = jnp.where(any_ok, xi, x)

@@ -26,7 +26,7 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav import health as _health
-from jaxnav.calibrate import Calibration, calibrate, estimate_latency, shift_ranges
+from jaxnav.calibrate import REST_MARGIN_S, Calibration, calibrate, estimate_latency, shift_ranges
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
@@ -124,7 +124,7 @@ def prepare_heights(flight: Flight, cfg: RunConfig) -> Flight:
     return flight._replace(height=height_transform(flight.height, cfg.sigma_h_length).astype(flight.height.dtype))
 
 
-def mark_stationary(flight: Flight, static_s: float, margin_s: float = 0.25) -> Flight:
+def mark_stationary(flight: Flight, static_s: float, margin_s: float = REST_MARGIN_S) -> Flight:
     """The flight with ``stationary`` set on the steps of its static prefix of ``static_s`` [s]
     (:attr:`jaxnav.calibrate.Calibration.static_s`) less ``margin_s`` (the detector's window: motion
     may begin inside the last window it accepted); unchanged (None) when that leaves nothing."""
@@ -196,7 +196,7 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
     cal = calibrate(flight, cfg)
     flight = clip_impacts(flight, cfg.accel_limit)
     params = build_params(cfg, cal, dtype)
-    if cfg.static_gyro_bias_sd is not None and np.any(cal.gyro_bias_sem > 0):
+    if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found:
         flight = flight._replace(gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype))
         sd = np.sqrt(cal.gyro_bias_sem**2 + cfg.static_gyro_bias_sd**2)
         params = params._replace(init=params.init._replace(gyr_bias=jnp.asarray(sd, dtype)))

@@ -107,11 +107,10 @@ def _rest_line(info) -> str:
     cal, cfg = info.calibration, info.config
     if cal.static_s <= 0:
         return "- at rest at the start: not detected (no zero-velocity updates, no static gyro bias)"
-    zupt = (f"zero-velocity updates (σ {cfg.sigma_zupt:g} m/s) on its first {max(cal.static_s - 0.25, 0):.2f} s"
-            if cfg.zupt and cal.static_s > 0.25 else "no zero-velocity updates")
+    zupt = (f"zero-velocity updates (σ {cfg.sigma_zupt:g} m/s) on its first {cal.rest_s:.2f} s"
+            if cfg.zupt and cal.rest_s > 0 else "no zero-velocity updates")
     gyro = (f"gyro bias removed {np.round(np.asarray(cal.gyro_bias0) * 1e3, 3).tolist()} mrad/s"
-            if cfg.static_gyro_bias_sd is not None and np.any(np.asarray(cal.gyro_bias_sem) > 0)
-            else "gyro bias not removed")
+            if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found else "gyro bias not removed")
     return f"- at rest at the start for {cal.static_s:.2f} s: {zupt}; {gyro}"
 
 
