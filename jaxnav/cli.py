@@ -13,10 +13,30 @@ import sys
 from jaxnav.errors import JaxnavError
 
 COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert", "sweep", "tune")
+#: XLA CPU threads per sub-command when ``--threads`` is not given (see :mod:`jaxnav.runtime`):
+#: one for the filter runs and batches (3x faster single runs, faster batches on the benchmark
+#: machine), XLA's default (0, one per core) for ``tune``, whose reverse pass gains from the pool
+DEFAULT_THREADS = {"tune": 0}
+
+
+def default_threads(command: str) -> int:
+    """``--threads`` when not given: :data:`DEFAULT_THREADS`, but 0 (XLA's pool) whenever the
+    environment asks for several CPU devices (``--xla_force_host_platform_device_count`` in
+    ``XLA_FLAGS`` or ``JAX_NUM_CPU_DEVICES``), whose shards would otherwise share one thread."""
+    import os
+    import re
+
+    m = re.search(r"xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", ""))
+    n_dev = max(int(m.group(1)) if m else 1, int(os.environ.get("JAX_NUM_CPU_DEVICES", "1") or 1))
+    return 0 if n_dev > 1 else DEFAULT_THREADS.get(command, 1)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxnav", description="INS + UWB fusion positioning in JAX")
+    parser.add_argument("--threads", type=int, default=None, metavar="N",
+                        help="threads of XLA's CPU runtime (PJRT_NPROC; 0: one per core).  Default: 1, except "
+                             "0 for tune and with several CPU devices; an explicit PJRT_NPROC in the "
+                             "environment wins")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"jaxnav.commands.{name}").add_parser(sub)
@@ -26,6 +46,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from jaxnav.runtime import set_cpu_threads
+
+    threads = args.threads if args.threads is not None else default_threads(args.command)
+    if threads < 0:
+        parser.error(f"--threads must be >= 0 (got {threads})")
+    set_cpu_threads(threads, warn=args.threads is not None)  # before any sub-command starts JAX
     try:
         return int(args.func(args) or 0)
     except JaxnavError as exc:
