@@ -38,7 +38,12 @@ Timings exclude compilation (each jitted function is run once first) and are the
 
 Usage::
 
-    python benchmarks/throughput.py [--json] [--quick] [--repeat 3]
+    python benchmarks/throughput.py [--json] [--quick] [--repeat 3] [--threads 1]
+
+``--threads N`` sizes XLA's CPU thread pool for the whole process (``PJRT_NPROC``, see
+:mod:`jaxnav.runtime`), so every JAX implementation (jaxnav, dynamax, the dense EKF) runs with the
+same pool; 1 (the default, what the ``jaxnav`` command line uses) or 0 for XLA's default of one
+thread per core.  An explicit ``PJRT_NPROC`` in the environment wins.
 
 ``--quick`` (a smoke run): a 5 s flight for the single runs, 10-step runs for the batches, batch
 sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
@@ -53,7 +58,14 @@ import platform
 import sys
 import time
 
-import jax
+if __name__ == "__main__":  # the pool size is read once, when JAX starts its backend: before the imports
+    _pre = argparse.ArgumentParser(add_help=False)
+    _pre.add_argument("--threads", type=int, default=1)
+    _n = _pre.parse_known_args()[0].threads
+    if _n > 0:
+        os.environ.setdefault("PJRT_NPROC", str(_n))
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -472,7 +484,8 @@ def machine_info():
     except OSError:
         load = None
     return {"cpu": cpu, "cores": os.cpu_count(), "load_avg_1_5_15min": load, "platform": platform.platform(), "python": platform.python_version(),
-            "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(), "versions": vers}
+            "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(), "versions": vers,
+            "xla_cpu_threads": os.environ.get("PJRT_NPROC", "default (one per core)")}
 
 
 def main(argv=None):
@@ -480,6 +493,8 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
     ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="XLA CPU threads for every JAX implementation (PJRT_NPROC; 0: one per core; default 1)")
     ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 10)")
     ap.add_argument("--batch-steps", type=int, default=None,
                     help="steps per run in the batched timings (default 1000, quick 100)")
