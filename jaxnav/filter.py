@@ -138,7 +138,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R,
     """
     if red is not None:
         H = red.take(H)
-    PHt = P @ H
+    PHt = jnp.sum(P * H[None, :], axis=1)  # P Hᵀ as a multiply-reduce: fuses, where a matrix-vector dot would not
     HPH = H @ PHt
     S = HPH + R
     y = jnp.where(present, z - h, 0.0)  # a NaN in an absent cell must not reach x through K·y

@@ -58,7 +58,7 @@ def ins_jacobians(q: Array, a: Array, w: Array, dt) -> InsJacobians:
         dv_dq=rot.d_rotate_dq(q, a) * dt,
         dv_da=rot.rotation_matrix(q) * dt,
         dq_dq=rot.quat_right(rot.quat_exp(w * dt)),
-        dq_dw=rot.quat_left(q) @ rot.d_quat_exp(w * dt) * dt,
+        dq_dw=rot.matmul_small(rot.quat_left(q), rot.d_quat_exp(w * dt)) * dt,
     )
 
 

@@ -82,9 +82,20 @@ def rotation_matrix(q: Array) -> Array:
     )
 
 
+def matvec(A: Array, v: Array) -> Array:
+    """``A @ v`` for small matrices (..., m, k) and vectors (..., k) as a multiply-reduce, which XLA
+    fuses with its neighbours (a dot is a kernel of its own, and its fixed cost dominates here)."""
+    return jnp.sum(A * v[..., None, :], axis=-1)
+
+
+def matmul_small(A: Array, B: Array) -> Array:
+    """``A @ B`` for small (m, k) and (k, n) (k ≤ 4 or so) as a multiply-reduce (see :func:`matvec`)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+
+
 def rotate(q: Array, v: Array) -> Array:
     """``C(q) v`` (..., 3)."""
-    return jnp.einsum("...ij,...j->...i", rotation_matrix(q), v)
+    return matvec(rotation_matrix(q), v)
 
 
 def d_rotate_dq(q: Array, a: Array) -> Array:

@@ -243,3 +243,21 @@ def test_reduced_covariance_run_equals_full_run(sim, name):
     np.testing.assert_array_equal(a.P[1:, 10:20], 0.0)  # the reduced form: zero outside KEEP
     blk = kf.run(model, p, flight, x0, P0, full_cov=(0, 6))
     assert _rel(blk.P, b.P[:, :6, :6]) < 1e-12
+
+
+@pytest.mark.parametrize("name", ["two_level", "two_level_paper"])
+def test_reduced_prediction_equals_dense_block(name):
+    """The reduced prediction (Φ's p, v, q rows and diagonal bias rows, Γ Q Γᵀ from its blocks)
+    equals the dense ``F P Fᵀ + G Q Gᵀ`` of :func:`jaxnav.filter.predict_cov_dense` on the
+    expanded P, for a state whose error states are all non-zero (every block of F and G live)."""
+    model = MODELS[name]
+    rng = np.random.default_rng(7)
+    x, params = _state(model, rng)
+    x = x.at[10:26].set(jnp.asarray(1e-2 * rng.normal(size=16)))
+    u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 0.5 * rng.normal(size=3)]))
+    core = _rand_cov(rng, 16)
+    red = model.reduced
+    for dt in (0.004, 0.01, 0.05):
+        ref, _ = kf.predict_cov_dense(model, params, x, red.expand_cov(core), u, dt)
+        got = red.predict_cov(x, u, dt, params, core)
+        assert _rel(red.expand_cov(got), ref) < 1e-13, dt

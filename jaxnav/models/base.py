@@ -217,7 +217,7 @@ def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):
     r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
     u = jnp.where(r2 > 0, d / r, jnp.zeros_like(d))
     r = jnp.where(r2 > 0, r, 0.0)
-    return r, u, u @ rot.d_rotate_dq(q, lever)
+    return r, u, jnp.sum(u[:, None] * rot.d_rotate_dq(q, lever), axis=0)
 
 
 def quat_cov_from_att(q: Array, att_std: Array) -> Array:

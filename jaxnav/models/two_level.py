@@ -109,9 +109,9 @@ def _raw_transition(x, u, dt, params, cfg, w=None):
     q = x[Q]
     p1, v1, q1 = ins_step(x[P], x[V], q, a_n, w_n, dt, gravity_vector(params.g0, x.dtype))
     dq, da, dw = x[DQ], x[DA], x[DW]
-    dv1 = x[DV] + (rot.d_rotate_dq(q, a_m) @ dq) * dt + rot.rotate(q, da) * dt  # eq 74
+    dv1 = x[DV] + rot.matvec(rot.d_rotate_dq(q, a_m), dq) * dt + rot.rotate(q, da) * dt  # eq 74
     dp1 = x[DP] + 0.5 * (x[DV] + dv1) * dt  # eq 73
-    dq1 = dq + (rot.omega_matrix(w_m) @ dq + rot.xi_matrix(q) @ dw) * dt  # eq 75 (corrected)
+    dq1 = dq + (rot.matvec(rot.omega_matrix(w_m), dq) + rot.matvec(rot.xi_matrix(q), dw)) * dt  # eq 75 (corrected)
     n = params.noise
     da1 = gm_phi(n.tau_b_acc, dt) * da  # eq 76
     dw1 = gm_phi(n.tau_b_gyr, dt) * dw  # eq 77
@@ -123,58 +123,127 @@ def _raw_transition(x, u, dt, params, cfg, w=None):
     return jnp.concatenate([p1, v1, q1, dp1, dv1, dq1, da1, dw1])
 
 
-def _raw_jacobians(x, u, dt, params, cfg):
-    """F (26, 26) and G (26, m) of eqs 70–77 (before the reset), assembled from their blocks by
-    concatenation (one fused op rather than a chain of scatters)."""
+def _jac_blocks(x, u, dt, params, cfg) -> dict:
+    """The non-trivial blocks of F and G of eqs 70–77 (before the reset), shared by the dense
+    assembly (:func:`_raw_jacobians`) and the reduced one (:func:`_reduced_phi_gamma`).
+
+    Keys (shapes): ``dp_dq``, ``dv_dq`` (3, 4) nominal p, v on q; ``dp_da``, ``dv_da`` (3, 3) nominal
+    on δa (``bias_in_nominal`` only, else None); ``dq_dq`` (4, 4), ``dq_dw`` (4, 3) nominal q (the
+    latter ``bias_in_nominal`` only); ``ev_q`` (3, 4), ``ev_dq`` (3, 4), ``ev_da`` (3, 3) δv (eq 74);
+    ``eq_q``, ``eq_dq`` (4, 4), ``eq_dw`` (4, 3) δq (eq 75 corrected); ``phi_a``, ``phi_w`` scalars
+    (eqs 76–77); for G (``noise="split"``): ``g_pa``, ``g_va`` (3, 3) nominal p, v on the accel
+    noise, ``g_qw`` (4, 3) nominal q on the gyro noise, ``g_ea`` (3, 3) δv on the accel noise, ``g_eq``
+    (4, 3) δq on the gyro noise.  δp rows are ``½ Δt`` times the δv rows (eq 73).
+    """
     dtype = x.dtype
     a_m, w_m = u[:3], u[3:]
     a_n, w_n = _inputs(x, u, cfg)
     q, dq, da, dw = x[Q], x[DQ], x[DA], x[DW]
     J = ins_jacobians(q, a_n, w_n, dt)
-    eye3 = jnp.eye(3, dtype=dtype)
-    C = rot.rotation_matrix(q)
-    z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
     bn = cfg.bias_in_nominal  # F_27, F_38 (+ F_17)
-    # δv (eq 74): F_55, F_56, F_57 and the second-order coupling to q
-    dv_q = (rot.d_rotate_dq(dq, a_m) + rot.d_rotate_dq(q, da)) * dt
-    dv_dq = rot.d_rotate_dq(q, a_m) * dt
-    dv_da = C * dt
     n = params.noise
-    rows = [  # columns: p, v, q, δp, δv, δq, δa, δw
-        # nominal (eqs 70–72): F_11, F_12, F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
-        [eye3, eye3 * dt, 0.5 * dt * J.dv_dq, z(3, 3), z(3, 3), z(3, 4),
-         0.5 * dt * J.dv_da if bn else z(3, 3), z(3, 3)],
-        [z(3, 3), eye3, J.dv_dq, z(3, 3), z(3, 3), z(3, 4), J.dv_da if bn else z(3, 3), z(3, 3)],
-        [z(4, 3), z(4, 3), J.dq_dq, z(4, 3), z(4, 3), z(4, 4), z(4, 3), J.dq_dw if bn else z(4, 3)],
-        # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
-        [z(3, 3), z(3, 3), 0.5 * dt * dv_q, eye3, eye3 * dt, 0.5 * dt * dv_dq, 0.5 * dt * dv_da, z(3, 3)],
-        [z(3, 3), z(3, 3), dv_q, z(3, 3), eye3, dv_dq, dv_da, z(3, 3)],
+    b = dict(
+        # nominal (eqs 70–72): F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
+        dp_dq=0.5 * dt * J.dv_dq, dv_dq=J.dv_dq, dq_dq=J.dq_dq,
+        dp_da=0.5 * dt * J.dv_da if bn else None, dv_da=J.dv_da if bn else None, dq_dw=J.dq_dw if bn else None,
+        # δv (eq 74): F_55, F_56, F_57 and the second-order coupling to q
+        ev_q=(rot.d_rotate_dq(dq, a_m) + rot.d_rotate_dq(q, da)) * dt,
+        ev_dq=rot.d_rotate_dq(q, a_m) * dt,
+        ev_da=rot.rotation_matrix(q) * dt,
         # δq (eq 75 corrected): F_66 = I + Ω(w_m)Δt, F_68 = Q(q)Δt, and ∂(Q(q)δw)/∂q = Ω(δw)
-        [z(4, 3), z(4, 3), rot.omega_matrix(dw) * dt, z(4, 3), z(4, 3),
-         jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt, z(4, 3), rot.xi_matrix(q) * dt],
+        eq_q=rot.omega_matrix(dw) * dt,
+        eq_dq=jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt,
+        eq_dw=rot.xi_matrix(q) * dt,
         # mechanism error model (eqs 76–77): F_77, F_88 (Appendix A's "F_78" is F_88)
-        [z(3, 20), jnp.diag(gm_phi(n.tau_b_acc, dt) * jnp.ones(3, dtype)), z(3, 3)],
-        [z(3, 23), jnp.diag(gm_phi(n.tau_b_gyr, dt) * jnp.ones(3, dtype))],
+        phi_a=gm_phi(n.tau_b_acc, dt) * jnp.ones((), dtype), phi_w=gm_phi(n.tau_b_gyr, dt) * jnp.ones((), dtype),
+    )
+    if cfg.noise != "paper":
+        eye3 = jnp.eye(3, dtype=dtype)
+        # ∂f/∂a_m: nominal (eq 71) and δv (eq 74: (∂C/∂q · a_m) δq is linear in a_m)
+        M = jnp.sum(rot.d_rotate_dq(jnp.broadcast_to(q, (3, 4)), eye3) * dq, axis=-1).T * dt  # M_ij = Σ_k D_jik δq_k
+        # ∂f/∂w_m: nominal (eq 72) and δq (eq 75: Ω(w_m) δq = Q(δq) w_m)
+        b.update(g_pa=0.5 * dt * J.dv_da, g_va=J.dv_da, g_qw=J.dq_dw, g_ea=M, g_eq=rot.xi_matrix(dq) * dt)
+    return b
+
+
+def _raw_jacobians(x, u, dt, params, cfg):
+    """F (26, 26) and G (26, m) of eqs 70–77 (before the reset), assembled from their blocks by
+    concatenation (one fused op rather than a chain of scatters)."""
+    dtype = x.dtype
+    b = _jac_blocks(x, u, dt, params, cfg)
+    eye3 = jnp.eye(3, dtype=dtype)
+    z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
+    o = lambda blk, r, c: z(r, c) if blk is None else blk  # noqa: E731
+    rows = [  # columns: p, v, q, δp, δv, δq, δa, δw
+        [eye3, eye3 * dt, b["dp_dq"], z(3, 3), z(3, 3), z(3, 4), o(b["dp_da"], 3, 3), z(3, 3)],
+        [z(3, 3), eye3, b["dv_dq"], z(3, 3), z(3, 3), z(3, 4), o(b["dv_da"], 3, 3), z(3, 3)],
+        [z(4, 3), z(4, 3), b["dq_dq"], z(4, 3), z(4, 3), z(4, 4), z(4, 3), o(b["dq_dw"], 4, 3)],
+        # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
+        [z(3, 3), z(3, 3), 0.5 * dt * b["ev_q"], eye3, eye3 * dt, 0.5 * dt * b["ev_dq"], 0.5 * dt * b["ev_da"],
+         z(3, 3)],
+        [z(3, 3), z(3, 3), b["ev_q"], z(3, 3), eye3, b["ev_dq"], b["ev_da"], z(3, 3)],
+        [z(4, 3), z(4, 3), b["eq_q"], z(4, 3), z(4, 3), b["eq_dq"], z(4, 3), b["eq_dw"]],
+        [z(3, 20), b["phi_a"] * eye3, z(3, 3)],
+        [z(3, 23), b["phi_w"] * eye3],
     ]
     F = jnp.concatenate([jnp.concatenate(r, axis=1) for r in rows])
 
     if cfg.noise == "paper":  # eq 82: G = [0 … I Δt 0; 0 … 0 I Δt]ᵀ
         G = jnp.concatenate([z(20, 6), jnp.concatenate([eye3 * dt, z(3, 3)], axis=1),
                              jnp.concatenate([z(3, 3), eye3 * dt], axis=1)])
-    else:
-        # ∂f/∂a_m: nominal (eq 71) and δv (eq 74: (∂C/∂q · a_m) δq is linear in a_m)
-        M = jnp.einsum("jik,k->ij", rot.d_rotate_dq(jnp.broadcast_to(q, (3, 4)), eye3), dq) * dt
-        # ∂f/∂w_m: nominal (eq 72) and δq (eq 75: Ω(w_m) δq = Q(δq) w_m); bias increments (eqs 19, 76–77)
+    else:  # columns: accel noise, gyro noise, bias increments (eqs 19, 76–77)
         G = jnp.concatenate([
-            jnp.concatenate([0.5 * dt * J.dv_da, z(3, 9)], axis=1),
-            jnp.concatenate([J.dv_da, z(3, 9)], axis=1),
-            jnp.concatenate([z(4, 3), J.dq_dw, z(4, 6)], axis=1),
-            jnp.concatenate([0.5 * dt * M, z(3, 9)], axis=1),
-            jnp.concatenate([M, z(3, 9)], axis=1),
-            jnp.concatenate([z(4, 3), rot.xi_matrix(dq) * dt, z(4, 6)], axis=1),
+            jnp.concatenate([b["g_pa"], z(3, 9)], axis=1),
+            jnp.concatenate([b["g_va"], z(3, 9)], axis=1),
+            jnp.concatenate([z(4, 3), b["g_qw"], z(4, 6)], axis=1),
+            jnp.concatenate([0.5 * dt * b["g_ea"], z(3, 9)], axis=1),
+            jnp.concatenate([b["g_ea"], z(3, 9)], axis=1),
+            jnp.concatenate([z(4, 3), b["g_eq"], z(4, 6)], axis=1),
             jnp.concatenate([z(3, 6), eye3, z(3, 3)], axis=1),
             jnp.concatenate([z(3, 9), eye3], axis=1)])
     return F, G
+
+
+def _reduced_phi_gamma(x, u, dt, params, cfg, Nq, q):
+    """The reset transition and its noise on the KEEP rows and columns, straight from the blocks
+    (no 26 × 26 F).
+
+    ``Φ = (T F)[KEEP, KEEP]`` has the form ``[[Φ_t], [0, diag(φ)]]``: its 10 rows p, v, q
+    (``Φ_t`` (10, 16)) carry the couplings, its 6 bias rows are the Gauss–Markov factors ``φ`` (6,)
+    (eqs 76–77).  ``Γ = (T G)[KEEP]`` (16, m) is block-diagonal: the p, v rows see only the
+    accelerometer noise, the q rows only the gyro noise, the bias rows only their own increments
+    (``noise="split"``; with the paper's lumped noise, eq 82, only the bias rows see any), so
+    ``Γ diag(q) Γᵀ`` (q (m,), the diagonal of Q) is assembled from those blocks.  Returns
+    ``(Φ_t, φ, Γ Q Γᵀ (16, 16))``, the same numbers as :func:`_take_keep` of :func:`_reset_rows`
+    of :func:`_raw_jacobians`.
+    """
+    dtype = x.dtype
+    b = _jac_blocks(x, u, dt, params, cfg)
+    eye3 = jnp.eye(3, dtype=dtype)
+    z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
+    o = lambda blk, r, c: z(r, c) if blk is None else blk  # noqa: E731
+    mm = rot.matmul_small
+    # reset rows: p + δp, v + δv, Nq (q + δq) (see _reset_rows); columns p, v, q, δa, δw
+    dpa = 0.5 * dt * b["ev_da"] + o(b["dp_da"], 3, 3)
+    top = jnp.concatenate([
+        jnp.concatenate([eye3, eye3 * dt, b["dp_dq"] + 0.5 * dt * b["ev_q"], dpa, z(3, 3)], axis=1),
+        jnp.concatenate([z(3, 3), eye3, b["dv_dq"] + b["ev_q"], b["ev_da"] + o(b["dv_da"], 3, 3), z(3, 3)],
+                        axis=1),
+        jnp.concatenate([z(4, 6), mm(Nq, b["dq_dq"] + b["eq_q"]), z(4, 3), mm(Nq, b["eq_dw"] + o(b["dq_dw"], 4, 3))],
+                        axis=1)])
+    phi = jnp.concatenate([jnp.broadcast_to(b["phi_a"], (3,)), jnp.broadcast_to(b["phi_w"], (3,))])
+    if cfg.noise == "paper":  # eq 82: Γ = [0; I Δt] on the bias rows only
+        GQG = jnp.concatenate([jnp.zeros((10, 16), dtype),
+                               jnp.concatenate([z(6, 10), jnp.diag(dt * dt * q)], axis=1)])
+    else:  # Γ rows: p, v on the accel noise; q on the gyro noise; the biases on their increments
+        g_pv = jnp.concatenate([b["g_pa"] + 0.5 * dt * b["g_ea"], b["g_va"] + b["g_ea"]])  # (6, 3)
+        g_q = mm(Nq, b["g_qw"] + b["g_eq"])  # (4, 3)
+        pv = mm(g_pv * q[0:3], g_pv.T)
+        qq = mm(g_q * q[3:6], g_q.T)
+        GQG = jnp.concatenate([jnp.concatenate([pv, z(6, 10)], axis=1),
+                               jnp.concatenate([z(4, 6), qq, z(4, 6)], axis=1),
+                               jnp.concatenate([z(6, 10), jnp.diag(q[6:12])], axis=1)])
+    return top, phi, GQG
 
 
 def _reset(x):
@@ -225,8 +294,8 @@ def _reset_core(x, core):
     """``(T P Tᵀ)[KEEP, KEEP]`` for P zero outside KEEP × KEEP (block ``core``): there T is
     blockdiag(I₆, Nq, I₆), so only the 4 q rows and columns change."""
     Nq = normalize_jacobian(x[Q] + x[DQ])
-    core = jnp.concatenate([core[:6], Nq @ core[6:10], core[10:]])
-    return jnp.concatenate([core[:, :6], core[:, 6:10] @ Nq.T, core[:, 10:]], axis=1)
+    core = jnp.concatenate([core[:6], rot.matmul_small(Nq, core[6:10]), core[10:]])
+    return jnp.concatenate([core[:, :6], rot.matmul_small(core[:, 6:10], Nq.T), core[:, 10:]], axis=1)
 
 
 def _reset_cov(x, Pm):
@@ -282,7 +351,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
 
     def measure_jac(x, anchor, lever, col=0):  # eq 86 (+ the lever-arm term on q)
         _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
-        return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
+        return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq, jnp.zeros(N - 10, x.dtype)])
 
     def measure_height(x):  # on the nominal p, q, like the ranges (eq 86)
         return height_and_jac(x[P], x[Q])[0]
@@ -315,15 +384,17 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             return _scatter_keep(core), FC
 
         def predict_core(x, u, dt, params: FilterParams, core):
-            """``predict_cov`` for P zero outside KEEP × KEEP (block ``core`` (16, 16)): only the
-            KEEP columns of T F enter; returns the (16, 16) block."""
-            F, G = _raw_jacobians(x, u, dt, params, cfg)
+            """``predict_cov`` for P zero outside KEEP × KEEP (block ``core`` (16, 16)); returns the
+            (16, 16) block.  Φ from :func:`_reduced_phi_gamma`: its 6 bias rows are diagonal, so
+            only the 10 × 16 rows p, v, q go through matrix products."""
             x1 = _raw_transition(x, u, dt, params, cfg)
-            Nq = normalize_jacobian(x1[Q] + x1[DQ])
-            Phi = _take_keep(_reset_rows(F, Nq).T).T  # (16, 16)
-            Gam = _reset_rows(G, Nq)
             q = jnp.diagonal(process_cov(params, dt))
-            return Phi @ core @ Phi.T + (Gam * q) @ Gam.T
+            top, phi, GQG = _reduced_phi_gamma(x, u, dt, params, cfg, normalize_jacobian(x1[Q] + x1[DQ]), q)
+            A = top @ core  # (10, 16)
+            tb = A[:, 10:] * phi  # Φ_t P Φ_bᵀ with Φ_b = [0, diag(φ)]
+            out = jnp.concatenate([jnp.concatenate([A @ top.T, tb], axis=1),
+                                   jnp.concatenate([tb.T, core[10:, 10:] * jnp.outer(phi, phi)], axis=1)])
+            return out + GQG
 
         def inject_core(x, core):
             return _reset(x), _reset_core(x, core)
