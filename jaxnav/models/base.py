@@ -207,6 +207,18 @@ class ReducedCov(NamedTuple):
     of: tuple
 
 
+def predict_split(top: Array, phi: Array, P: Array, GQG: Array) -> Array:
+    """``Φ P Φᵀ + Γ Q Γᵀ`` for ``Φ = [[Φ_t], [0, diag(φ)]]`` (eq 59): the first r rows ``Φ_t``
+    (r, n) couple the states, the last n − r rows (the Gauss–Markov biases, eqs 76–77) only scale
+    their own state by ``φ`` (n − r,).  Two (r, n) products instead of two (n, n) ones; ``GQG``
+    (n, n) is the noise term, given."""
+    r = top.shape[0]
+    A = top @ P
+    tb = A[:, r:] * phi  # Φ_t P Φ_bᵀ with Φ_b = [0, diag(φ)]
+    return jnp.concatenate([jnp.concatenate([A @ top.T, tb], axis=1),
+                            jnp.concatenate([tb.T, P[r:, r:] * jnp.outer(phi, phi)], axis=1)]) + GQG
+
+
 def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):
     """Range from the tag at ``p + C(q) ℓ`` to an anchor and its gradients (eqs 84, 87, 88).
 

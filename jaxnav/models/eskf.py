@@ -58,7 +58,7 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_step
-from jaxnav.models.base import FilterParams, Model, height_and_jac, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, predict_split, range_and_jac
 from jaxnav.noise_model import gm_phi
 
 # nominal-state slices (16,)
@@ -129,28 +129,58 @@ def transition(x: Array, u: Array, dt, params: FilterParams) -> Array:
     return transition_noise(x, u, jnp.zeros(12, x.dtype), dt, params)
 
 
-def jacobians(x: Array, u: Array, dt, params: FilterParams):
-    """Exact error-state ``F`` (15, 15) and ``G`` (15, 12) of one step (see the module docstring)."""
-    dtype = x.dtype
+def _blocks(x: Array, u: Array, dt, params: FilterParams):
+    """The non-trivial blocks of F and G (see the module docstring): ``dv_dth``, ``dv_dba``,
+    ``dth_dth`` = R(ω Δt)ᵀ, ``dth_dbg`` (3, 3) and the Gauss–Markov factors ``phi_a``, ``phi_g`` (3,)."""
     a = u[:3] - x[BA]
     Om = (u[3:] - x[BG]) * dt
     C = rot.rotation_matrix(x[Q])
+    phi_a, phi_g = _phis(params, dt, x.dtype)
+    return dict(dv_dth=-dt * rot.matmul_small(C, rot.skew(a)), dv_dba=-dt * C,
+                dth_dth=rot.rotation_matrix(rot.quat_exp(Om)).T, dth_dbg=-dt * right_jacobian(Om),
+                phi_a=phi_a, phi_g=phi_g)
+
+
+def jacobians(x: Array, u: Array, dt, params: FilterParams):
+    """Exact error-state ``F`` (15, 15) and ``G`` (15, 12) of one step (see the module docstring)."""
+    dtype = x.dtype
+    b = _blocks(x, u, dt, params)
     eye = jnp.eye(3, dtype=dtype)
-    dv_dth = -dt * C @ rot.skew(a)
-    dv_dba = -dt * C
-    Jr = right_jacobian(Om)
-    dth_dbg = -dt * Jr
-    phi_a, phi_g = _phis(params, dt, dtype)
     F = jnp.zeros((NE, NE), dtype)
     F = F.at[EP, EP].set(eye).at[EP, EV].set(eye * dt)
-    F = F.at[EP, ET].set(0.5 * dt * dv_dth).at[EP, EBA].set(0.5 * dt * dv_dba)
-    F = F.at[EV, EV].set(eye).at[EV, ET].set(dv_dth).at[EV, EBA].set(dv_dba)
-    F = F.at[ET, ET].set(rot.rotation_matrix(rot.quat_exp(Om)).T).at[ET, EBG].set(dth_dbg)
-    F = F.at[EBA, EBA].set(jnp.diag(phi_a)).at[EBG, EBG].set(jnp.diag(phi_g))
+    F = F.at[EP, ET].set(0.5 * dt * b["dv_dth"]).at[EP, EBA].set(0.5 * dt * b["dv_dba"])
+    F = F.at[EV, EV].set(eye).at[EV, ET].set(b["dv_dth"]).at[EV, EBA].set(b["dv_dba"])
+    F = F.at[ET, ET].set(b["dth_dth"]).at[ET, EBG].set(b["dth_dbg"])
+    F = F.at[EBA, EBA].set(jnp.diag(b["phi_a"])).at[EBG, EBG].set(jnp.diag(b["phi_g"]))
     G = jnp.zeros((NE, 12), dtype)
-    G = G.at[EP, 0:3].set(0.5 * dt * dv_dba).at[EV, 0:3].set(dv_dba)
-    G = G.at[ET, 3:6].set(dth_dbg).at[EBA, 6:9].set(eye).at[EBG, 9:12].set(eye)
+    G = G.at[EP, 0:3].set(0.5 * dt * b["dv_dba"]).at[EV, 0:3].set(b["dv_dba"])
+    G = G.at[ET, 3:6].set(b["dth_dbg"]).at[EBA, 6:9].set(eye).at[EBG, 9:12].set(eye)
     return F, G
+
+
+def predict_cov(x: Array, u: Array, dt, params: FilterParams, P: Array, C: Array | None = None):
+    """``F P Fᵀ + G Q Gᵀ`` from the blocks of :func:`jacobians`: F's 9 rows δp, δv, δθ couple the
+    states, its 6 bias rows only scale them (:func:`~jaxnav.models.base.predict_split`), and
+    ``G Q Gᵀ`` is block-diagonal (δp, δv on the accelerometer noise, δθ on the gyro noise, the
+    biases on their increments).  With a cross-covariance C (15, k) also returns ``F C``."""
+    dtype = x.dtype
+    b = _blocks(x, u, dt, params)
+    eye = jnp.eye(3, dtype=dtype)
+    z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
+    top = jnp.concatenate([
+        jnp.concatenate([eye, eye * dt, 0.5 * dt * b["dv_dth"], 0.5 * dt * b["dv_dba"], z(3, 3)], axis=1),
+        jnp.concatenate([z(3, 3), eye, b["dv_dth"], b["dv_dba"], z(3, 3)], axis=1),
+        jnp.concatenate([z(3, 6), b["dth_dth"], z(3, 3), b["dth_dbg"]], axis=1)])
+    phi = jnp.concatenate([b["phi_a"], b["phi_g"]])
+    q = jnp.diagonal(process_cov(params, dt))
+    g_pv = jnp.concatenate([0.5 * dt * b["dv_dba"], b["dv_dba"]])  # (6, 3) on the accel noise
+    pv = rot.matmul_small(g_pv * q[0:3], g_pv.T)
+    th = rot.matmul_small(b["dth_dbg"] * q[3:6], b["dth_dbg"].T)
+    GQG = jnp.concatenate([jnp.concatenate([pv, z(6, 9)], axis=1),
+                           jnp.concatenate([z(3, 6), th, z(3, 6)], axis=1),
+                           jnp.concatenate([z(6, 9), jnp.diag(q[6:12])], axis=1)])
+    FC = None if C is None else jnp.concatenate([top @ C, phi[:, None] * C[9:]])
+    return predict_split(top, phi, P, GQG), FC
 
 
 def process_cov(params: FilterParams, dt) -> Array:
@@ -247,6 +277,7 @@ def make_model(name: str = "eskf") -> Model:
         boxminus=boxminus,
         reset_jac=reset_jac,
         reset_block=reset_block,
+        predict_cov=predict_cov,
         structured_for=(N, NE),
     )
 

@@ -54,8 +54,8 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, quat_cov_from_att,
-                                range_and_jac)
+from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, predict_split,
+                                quat_cov_from_att, range_and_jac)
 from jaxnav.noise_model import gm_phi
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
@@ -390,11 +390,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             x1 = _raw_transition(x, u, dt, params, cfg)
             q = jnp.diagonal(process_cov(params, dt))
             top, phi, GQG = _reduced_phi_gamma(x, u, dt, params, cfg, normalize_jacobian(x1[Q] + x1[DQ]), q)
-            A = top @ core  # (10, 16)
-            tb = A[:, 10:] * phi  # Φ_t P Φ_bᵀ with Φ_b = [0, diag(φ)]
-            out = jnp.concatenate([jnp.concatenate([A @ top.T, tb], axis=1),
-                                   jnp.concatenate([tb.T, core[10:, 10:] * jnp.outer(phi, phi)], axis=1)])
-            return out + GQG
+            return predict_split(top, phi, core, GQG)
 
         def inject_core(x, core):
             return _reset(x), _reset_core(x, core)
