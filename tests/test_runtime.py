@@ -25,10 +25,11 @@ print(json.dumps({"env": os.environ.get("PJRT_NPROC"), "pos": est.position.tolis
 """
 
 
-def _python(code, env_extra=None, drop=()):
-    env = {k: v for k, v in os.environ.items() if k not in drop and k != "PJRT_NPROC"}
+def _python(code, env_extra=None, argv=()):
+    """Run ``code`` in a fresh interpreter without any thread or device setting of ours."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     env.update(env_extra or {})
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    out = subprocess.run([sys.executable, "-c", code, *argv], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout
 
@@ -77,12 +78,7 @@ for name in cli.COMMANDS:  # every sub-command only reports the pool it was give
 cli.main(sys.argv[1:])
 """
     def env_seen(*argv, extra=None):
-        env = {k: v for k, v in os.environ.items() if k not in ("PJRT_NPROC", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
-        env.update(extra or {})
-        out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=120,
-                             env=env)
-        assert out.returncode == 0, out.stderr[-2000:]
-        return out.stdout.split()[-1]
+        return _python(code, extra, argv).split()[-1]
 
     assert env_seen("check-jacobians") == "1"
     assert env_seen("--threads", "3", "check-jacobians") == "3"
