@@ -35,10 +35,11 @@ from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from jaxnav.flight import Flight, step_lengths
-from jaxnav.models.base import FilterParams, Model
+from jaxnav.models.base import FilterParams, Model, predict_split
 
 
 class Estimates(NamedTuple):
@@ -193,6 +194,24 @@ def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
     return _sym(F @ P @ F.T + G @ Qd @ G.T), F
 
 
+def prediction_factors(model: Model, params: FilterParams, red=None):
+    """``(x, u, dt) -> (top, phi, GQG)``, the prediction's factors at a step, independent of P:
+    ``P1 = predict_split(top, phi, P, GQG)`` (eq 59; see :func:`~jaxnav.models.base.predict_split`).
+
+    From ``red.factors`` when P is carried as the reduced block ``red``, else from the model's
+    ``predict_factors`` (while :meth:`~jaxnav.models.base.Model.factors_ok`), else dense:
+    ``(F, (), G Q Gᵀ)``, the product of :func:`predict_cov_dense` with r = n."""
+    if red is not None:
+        return lambda x, u, dt: red.factors(x, u, dt, params)
+    if model.factors_ok():
+        return lambda x, u, dt: model.predict_factors(x, u, dt, params)
+
+    def dense(x, u, dt):
+        F, G = model.jacobians(x, u, dt, params)
+        return F, jnp.zeros((0,), x.dtype), G @ model.process_cov(params, dt) @ G.T
+    return dense
+
+
 def predict(model: Model, params: FilterParams, x, P, u, dt):
     """EKF prediction (eqs 58–59): ``x ← f(x, u)``, ``P ← F P Fᵀ + G Q Gᵀ``.  Returns (x, P, F).
 
@@ -208,7 +227,7 @@ def predict(model: Model, params: FilterParams, x, P, u, dt):
     return x1, _sym(P1), F
 
 
-@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll"))
+@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "block"))
 def run(
     model: Model,
     params: FilterParams,
@@ -221,6 +240,7 @@ def run(
     t_next: Array | None = None,
     return_carry: bool = False,
     unroll: int = 1,
+    block: tuple | None = None,
 ):
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
 
@@ -243,6 +263,15 @@ def run(
         a flight with ``x0, P0, since0 = carry`` and ``t_next`` = the next piece's first time gives
         the single run's results (to rounding).
     unroll : ``lax.scan`` unroll factor over the IMU steps (static; results identical).
+    block : ``(L, first)`` (static) or None: from step ``first`` on, scan over blocks of L steps
+        instead of single steps.  A block whose readings (ranges, height, rest) are all at its
+        first step — every block, when UWB epochs are L IMU steps apart and ``first`` is one of
+        them — runs the update, then the L nominal steps, the L steps' prediction factors at once
+        (a ``vmap``, off the serial covariance chain) and the L covariance products as fused
+        multiply-reduces; any other block runs its steps one by one (``lax.cond``).  The same
+        estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU is
+        faster; under a ``vmap`` over flights the ``cond`` becomes a select of both paths, so
+        sweeps keep ``None``.  :func:`auto_block` picks it from a flight's masks.
 
     Returns :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
     """
@@ -265,9 +294,17 @@ def run(
     # the zero-velocity update is a known state, not a sensor: never gated or reweighted
     zparams = params._replace(gate=jnp.asarray(jnp.inf, x0.dtype), huber_k=jnp.asarray(jnp.inf, x0.dtype))
 
-    def make_step(red):  # red: the ReducedCov when P is carried as its reduced block, else None
-        def step(carry, inp):
-            x, P, since = carry
+    def anything_at(mk, hmk, sk):  # whether a step has any reading (the static switches as below)
+        a = jnp.any(mk, axis=-1)
+        if use_height:  # static switches: a flight without heights or rest steps keeps the old program
+            a = a | hmk
+        if use_zupt:
+            a = a | sk
+        return a
+
+    def make_correct(red):  # red: the ReducedCov when P is carried as its reduced block, else None
+        def correct(x, P, since, inp):
+            """Steps 1–2 at one IMU step: ``(x, P, since, y, S, nis, ok, h_nis, h_ok)``."""
             uk, dtk, zk, mk, hk, hmk, sk = inp
 
             def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
@@ -301,48 +338,141 @@ def run(
             # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
             # real branch for one flight or a vmap over parameters only; where the flights (so the
             # masks) are batched, vmap turns it into a select of both branches.
-            anything = jnp.any(mk)
-            if use_height:  # static switches: a flight without heights or rest steps keeps the old program
-                anything = anything | hmk
-            if use_zupt:
-                anything = anything | sk
-            x, P, since, y, S, nis, ok, h_nis, h_ok = jax.lax.cond(anything, measured, quiet, (x, P, since))
-            healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
+            return jax.lax.cond(anything_at(mk, hmk, sk), measured, quiet, (x, P, since))
+        return correct
+
+    def outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F):
+        full, P_diag = ((lambda M: M), jnp.diagonal(P)) if red is None else (red.expand_cov, red.expand(jnp.diagonal(P)))
+        healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
+        out = dict(x=x, P_diag=P_diag, position=model.position(x), innovation=y,
+                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
+                   height_accepted=h_ok)
+        if full_cov is True:
+            out["P"] = full(P)
+        elif full_cov:
+            a, b = full_cov
+            out["P"] = full(P)[a:b, a:b]
+        if store_predictions:
+            out.update(x_pred=xp, P_pred=full(Pp), F=F)
+        return out
+
+    def make_step(red):
+        correct = make_correct(red)
+
+        def step(carry, inp):
+            x, P, since = carry
+            uk, dtk = inp[0], inp[1]
+            x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, inp)
             if red is None:
                 xp, Pp, F = predict(model, params, x, P, uk, dtk)
-                full, P_diag = (lambda M: M), jnp.diagonal(P)  # noqa: E731
             else:  # the reduced block: the prediction on it, the outputs expanded to n_err
                 xp = model.transition(x, uk, dtk, params)
                 Pp = _sym(red.predict_cov(x, uk, dtk, params, P))
                 F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
-                full, P_diag = red.expand_cov, red.expand(jnp.diagonal(P))
-            out = dict(x=x, P_diag=P_diag, position=model.position(x), innovation=y,
-                       innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
-                       height_accepted=h_ok)
-            if full_cov is True:
-                out["P"] = full(P)
-            elif full_cov:
-                a, b = full_cov
-                out["P"] = full(P)[a:b, a:b]
-            if store_predictions:
-                out.update(x_pred=xp, P_pred=full(Pp), F=F)
-            return (xp, Pp, since), out
+            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F)
         return step
+
+    def make_block(red):
+        """One block of L steps whose readings are all at its first step (else the steps one by
+        one): the update at step 0, the nominal chain x_0 … x_L, the prediction factors of all L
+        steps at once (``vmap``, off the serial chain), then the covariance chain on them."""
+        correct, step = make_correct(red), make_step(red)
+        factors = prediction_factors(model, params, red)
+
+        def fast(carry, inp):
+            x, P, since = carry
+            ub, dtb = inp[0], inp[1]
+            x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, jax.tree_util.tree_map(lambda a: a[0], inp))
+            since = since + jnp.sum(dtb[1:])  # the quiet steps' clock
+            xL, xb = jax.lax.scan(lambda xk, i: (model.transition(xk, i[0], i[1], params), xk), x, (ub, dtb))
+            fac = jax.vmap(factors)(xb, ub, dtb)
+            PL, Pb = jax.lax.scan(lambda Pk, f: (_sym(predict_split(f[0], f[1], Pk, f[2], fused=True)), Pk), P, fac)
+            L = dtb.shape[0]
+
+            def first_row(v):  # step 0's reading, zeros at the quiet steps
+                return jnp.concatenate([v[None], jnp.zeros((L - 1,) + v.shape, v.dtype)])
+
+            xp = jnp.concatenate([xb[1:], xL[None]])
+            Pp = jnp.concatenate([Pb[1:], PL[None]])
+            F = jax.vmap(lambda a, b, c: model.jacobians(a, b, c, params)[0])(xb, ub, dtb) if store_predictions else None
+            out = jax.vmap(lambda *a: outputs(red, *a), in_axes=(0,) * 10 + (None if F is None else 0,))(
+                xb, Pb, first_row(y), first_row(S), first_row(nis), first_row(ok), first_row(h_nis), first_row(h_ok),
+                xp, Pp, F)
+            return (xL, PL, since), out
+
+        def slow(carry, inp):
+            return jax.lax.scan(step, carry, inp, unroll=unroll)
+
+        def blk(carry, inp):
+            quiet_after = ~jnp.any(anything_at(inp[3], inp[5], inp[6])[1:])
+            return jax.lax.cond(quiet_after, fast, slow, carry, inp)
+        return blk
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
     xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st)
     red = model.reduced if model.reduced_ok() else None
-    if red is None or T < 2:
-        carry, out = jax.lax.scan(make_step(None), (x0, P0, since0), xs, unroll=unroll)
-    else:
+    tm = jax.tree_util.tree_map
+    pieces = []  # per-step outputs of consecutive pieces of the flight, concatenated at the end
+    carry, k = (x0, P0, since0), 0
+    if red is not None and T >= 2:
         # the first step on the full P0 (any P0); its prediction leaves P in reduced form, and the
         # other steps carry the reduced block only (exact: P is zero outside it)
-        (x1, P1, s1), out0 = make_step(None)((x0, P0, since0), jax.tree_util.tree_map(lambda a: a[0], xs))
-        (xT, cT, sT), out = jax.lax.scan(make_step(red), (x1, red.take_cov(P1), s1),
-                                         jax.tree_util.tree_map(lambda a: a[1:], xs), unroll=unroll)
-        out = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), out0, out)
-        carry = (xT, red.expand_cov(cT), sT)
+        (x1, P1, s1), out0 = make_step(None)((x0, P0, since0), tm(lambda a: a[0], xs))
+        pieces.append(tm(lambda a: a[None], out0))
+        carry, k = (x1, red.take_cov(P1), s1), 1
+    elif red is not None:
+        red = None  # a one-step flight: the full P throughout
+    if block is not None and (red is None or red.factors is not None) and int(block[0]) > 1:
+        L, first = int(block[0]), int(block[1])
+        first = first if first >= k else first + L * (-(-(k - first) // L))  # keep the alignment
+        nb = max(0, (T - first) // L)
+        if nb > 0:
+            if first > k:  # the steps before the first block, one by one
+                carry, out = jax.lax.scan(make_step(red), carry, tm(lambda a: a[k:first], xs), unroll=unroll)
+                pieces.append(out)
+            bx = tm(lambda a: a[first:first + nb * L].reshape((nb, L) + a.shape[1:]), xs)
+            carry, out = jax.lax.scan(make_block(red), carry, bx)
+            pieces.append(tm(lambda a: a.reshape((nb * L,) + a.shape[2:]), out))
+            k = first + nb * L
+    if k < T:  # the (remaining) steps one by one
+        carry, out = jax.lax.scan(make_step(red), carry, tm(lambda a: a[k:], xs), unroll=unroll)
+        pieces.append(out)
+    out = pieces[0] if len(pieces) == 1 else tm(lambda *a: jnp.concatenate(a), *pieces)
+    if red is not None:
+        carry = (carry[0], red.expand_cov(carry[1]), carry[2])
     return (Estimates(**out), carry) if return_carry else Estimates(**out)
+
+
+def auto_block(flight: Flight, min_len: int = 4, min_fast: float = 0.75) -> tuple | None:
+    """The ``block`` argument of :func:`run` for a flight, chosen on the host from its masks.
+
+    L is the most common number of IMU steps between range epochs, ``first`` the first epoch;
+    returns ``(L, first)`` when ``L ≥ min_len`` and at least ``min_fast`` of the blocks from
+    ``first`` on have all their readings (ranges, height, rest) at their first step, else None
+    (also for a flight whose masks are traced, e.g. inside ``jit`` or ``vmap``).  Any choice gives
+    the same estimates to rounding; this one only decides how fast the run is.  The blocked path
+    compiles a second program (a few seconds), which pays for itself over repeated runs of the
+    same flight (benchmarks, parameter sweeps on one flight), not in one short run.
+    """
+    masks = [flight.range_mask, flight.height_mask, flight.stationary]
+    if any(isinstance(m, jax.core.Tracer) for m in masks):
+        return None
+    T = int(np.shape(flight.t)[0])
+    ranges = np.asarray(flight.range_mask, bool).reshape(T, -1).any(axis=1)
+    idx = np.flatnonzero(ranges)
+    if idx.size < 2:
+        return None
+    L, first = int(np.argmax(np.bincount(np.diff(idx)))), int(idx[0])
+    if L < min_len or (T - first) // L < 1:
+        return None
+    m = ranges.copy()
+    for extra in masks[1:]:
+        if extra is not None:
+            m |= np.asarray(extra, bool).reshape(T)
+    nb = (T - first) // L
+    rel = np.flatnonzero(m[first:first + nb * L])
+    slow = np.unique(rel[rel % L != 0] // L).size
+    return (L, first) if 1.0 - slow / nb >= min_fast else None
 
 
 def first_unhealthy(est: Estimates) -> int:

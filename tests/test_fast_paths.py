@@ -7,7 +7,10 @@
   range-bias-augmented ones; a model copied with extra states falls back to the dense path;
 * a whole run on the fast path against the same run forced onto the dense path;
 * runs chained through ``return_carry`` / ``since0`` / ``t_next`` (what :mod:`jaxnav.tune`'s
-  checkpointed blocks do) against one run.
+  checkpointed blocks do) against one run;
+* the prediction factors against ``predict_cov``, and the blocked run (``block=(L, first)``:
+  factors of a whole UWB epoch at once) against the step-by-step run, with fast and slow
+  blocks, height, rest steps, recovery, every output and the gradient.
 """
 import jax
 import jax.numpy as jnp
@@ -19,7 +22,7 @@ from jaxnav import sweep as sw
 from jaxnav import tune as tn
 from jaxnav.models import MODELS
 from jaxnav.models.augment import with_range_bias
-from jaxnav.models.base import default_params
+from jaxnav.models.base import default_params, predict_split
 from jaxnav.models.two_level import _reset_jac
 from jaxnav.sim import SimConfig, simulate
 
@@ -261,3 +264,107 @@ def test_reduced_prediction_equals_dense_block(name):
         ref, _ = kf.predict_cov_dense(model, params, x, red.expand_cov(core), u, dt)
         got = red.predict_cov(x, u, dt, params, core)
         assert _rel(red.expand_cov(got), ref) < 1e-13, dt
+
+
+@pytest.mark.parametrize("name", sorted(MODELS_ALL))
+def test_prediction_factors_give_the_prediction(name):
+    """``predict_split`` of :func:`jaxnav.filter.prediction_factors` (the model's own, or dense
+    ``(F, (), G Q Gᵀ)``) equals the dense prediction, with the products as dots or fused; the
+    reduced block's factors equal its ``predict_cov``."""
+    model = MODELS_ALL[name]
+    rng = np.random.default_rng(8)
+    x, params = _state(model, rng)
+    u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 0.5 * rng.normal(size=3)]))
+    P = _rand_cov(rng, model.n_err)
+    ref, _ = kf.predict_cov_dense(model, params, x, P, u, 0.01)
+    top, phi, GQG = kf.prediction_factors(model, params)(x, u, 0.01)
+    for fused in (False, True):
+        assert _rel(predict_split(top, phi, P, GQG, fused=fused), ref) < 1e-12, fused
+    if model.reduced_ok():
+        red = model.reduced
+        core = _rand_cov(rng, red.dim)
+        t, ph, g = kf.prediction_factors(model, params, red)(x, u, 0.01)
+        assert _rel(predict_split(t, ph, core, g, fused=True), red.predict_cov(x, u, 0.01, params, core)) < 1e-13
+
+
+def _readings_flight(flight):
+    """The simulator's flight (ranges every 10 steps from step 0) with readings that make some
+    blocks slow: extra ranges off the epochs in [3 s, 4 s), heights at the epochs from 2 s and off
+    them in [5 s, 5.5 s), and rest steps in the first 0.3 s."""
+    t = np.asarray(flight.t)
+    T = t.shape[0]
+    k = np.arange(T)
+    mask = np.asarray(flight.range_mask).copy()
+    extra = (t >= 3.0) & (t < 4.0) & (k % 10 == 4)
+    mask[extra, 1] = True
+    ranges = np.asarray(flight.ranges).copy()
+    ix = np.flatnonzero(extra)
+    ranges[ix, 1] = ranges[ix - 4, 1]  # a plausible value (the epoch's, 40 ms earlier)
+    hm = ((t >= 2.0) & (k % 10 == 0)) | ((t >= 5.0) & (t < 5.5) & (k % 10 == 5))
+    h = np.where(hm, 1.0 + 0.02 * np.sin(t), 0.0)
+    return flight._replace(ranges=jnp.asarray(ranges), range_mask=jnp.asarray(mask), height=jnp.asarray(h),
+                           height_mask=jnp.asarray(hm), stationary=jnp.asarray(t < 0.3))
+
+
+@pytest.mark.parametrize("name,blocks", [("two_level", ((10, 0), (10, 3), (7, 1))), ("eskf", ((10, 0),)),
+                                         ("eskf+shared_bias", ((10, 0),)), ("basic", ((10, 0),))])
+def test_blocked_run_equals_step_run(sim, name, blocks):
+    """``run(block=…)`` gives the step-by-step run's estimates, covariances, predictions, F and
+    carry (to rounding): aligned blocks (mostly fast), misaligned ones (every block slow, the
+    steps one by one), another length with a tail; the height, rest and recovery paths live."""
+    flight, prep = sim
+    flight = _readings_flight(flight)
+    model = MODELS_ALL[name]
+    base = MODELS[name.split("+")[0]]
+    x0, P0 = sw.initial(base, base.dim, "none", prep.params, prep.start)
+    if model.dim > x0.shape[0]:
+        x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
+    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3), sigma_h=jnp.asarray(0.05))
+    kw = dict(full_cov=True, store_predictions=True, return_carry=True)
+    ref, cref = kf.run(model, p, flight, x0, P0, **kw)
+    assert bool(jnp.any(ref.height_accepted)) and int(jnp.sum(ref.accepted)) > 0
+    for block in blocks:
+        est, c = kf.run(model, p, flight, x0, P0, block=block, **kw)
+        np.testing.assert_array_equal(est.accepted, ref.accepted)
+        np.testing.assert_array_equal(est.height_accepted, ref.height_accepted)
+        for f in ("x", "P_diag", "P", "innovation", "innovation_var", "nis", "height_nis", "x_pred", "P_pred", "F"):
+            assert _rel(getattr(est, f), getattr(ref, f)) < 1e-11, (block, f)
+        for a, b in zip(c, cref):
+            assert _rel(a, b) < 1e-11, block
+
+
+def test_blocked_run_gradient_equals_step_run_gradient(sim):
+    """``jax.grad`` through the blocked run (its ``lax.cond``, the vmapped factors, the two chains)
+    equals the gradient through the step-by-step run."""
+    flight, prep = sim
+    model = MODELS["two_level"]
+    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
+    short = flight._replace(**{k: getattr(flight, k)[:300] for k in sw.time_leaves(flight)})
+
+    def loss(theta, block):
+        p = prep.params._replace(sigma_r=prep.params.sigma_r * jnp.exp(theta[0]),
+                                 noise=prep.params.noise._replace(sigma_w_acc=prep.params.noise.sigma_w_acc
+                                                                  * jnp.exp(theta[1])))
+        return jnp.mean(jnp.sum(kf.run(model, p, short, x0, P0, block=block).position ** 2, axis=1))
+
+    th = jnp.asarray([0.1, -0.2])
+    g_step = jax.grad(loss)(th, None)
+    g_blk = jax.grad(loss)(th, (10, 0))
+    assert np.all(np.abs(np.asarray(g_step)) > 0)
+    assert _rel(g_blk, g_step) < 1e-9
+
+
+def test_auto_block(sim):
+    """The block length is the epoch spacing and the first block the first epoch; irregular or
+    traced masks give None."""
+    flight, _ = sim
+    assert kf.auto_block(flight) == (10, 0)
+    shifted = flight._replace(range_mask=jnp.roll(flight.range_mask, 3, axis=0))
+    assert kf.auto_block(shifted) == (10, 3)
+    assert kf.auto_block(_readings_flight(flight)) == (10, 0)  # a few slow blocks: still worth it
+    rng = np.random.default_rng(9)
+    irregular = flight._replace(range_mask=jnp.asarray(rng.random(flight.range_mask.shape) < 0.2))
+    assert kf.auto_block(irregular) is None  # readings at most steps: nothing to gain
+    seen = []
+    jax.jit(lambda m: seen.append(kf.auto_block(flight._replace(range_mask=m))) or m)(flight.range_mask)
+    assert seen == [None]

@@ -123,6 +123,10 @@ class Model(NamedTuple):
     states outside the model (None without C) so that combinators can compose it;
     ``reset_block(x, dx) -> (s, J_b)`` says that ``reset_jac`` is the identity except the square
     block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
+    ``predict_factors(x, u, dt, params) -> (top, phi, GQG)`` with ``predict_cov(..., P)[0] ==
+    predict_split(top, phi, P, GQG)``: the prediction's factors, independent of P, which the
+    blocked engine path computes for a whole block of steps at once (used only while
+    :meth:`factors_ok`; ``factors_for = (dim, n_err, predict_cov)``).
     ``reduced``: a :class:`ReducedCov` for models whose covariance, after any prediction, lives on
     a fixed subset of its rows and columns (zero elsewhere); the engine then carries only that
     block (used only while :meth:`reduced_ok`).
@@ -156,6 +160,14 @@ class Model(NamedTuple):
     reset_block: Callable = None
     structured_for: tuple = None
     reduced: "ReducedCov" = None
+    predict_factors: Callable = None
+    factors_for: tuple = None
+
+    def factors_ok(self) -> bool:
+        """Whether ``predict_factors`` was written for exactly this model (same dimensions and the
+        same ``predict_cov``; a combinator that replaces either falls back to dense factors)."""
+        return (self.predict_factors is not None and self.structured()
+                and self.factors_for == (self.dim, self.n_err, self.predict_cov))
 
     def reduced_ok(self) -> bool:
         """Whether the ``reduced`` hook was written for exactly this model: same dimensions and the
@@ -195,6 +207,9 @@ class ReducedCov(NamedTuple):
     expand_cov(core) -> (n, n);  predict_cov(x, u, dt, params, core) -> core1 (that block of
     ``F P Fᵀ + G Q Gᵀ``, before symmetrisation);  inject(x, core) -> (x, core) (``T P Tᵀ``);
     of : ``(dim, n_err, predict_cov, inject)`` of the model it was written for.
+    factors(x, u, dt, params) -> (top, phi, GQG) : optional, the prediction's factors, with
+    ``predict_cov(x, u, dt, params, core) == predict_split(top, phi, core, GQG)`` (for the blocked
+    engine path, which computes them for many steps at once).
     """
 
     dim: int
@@ -205,17 +220,28 @@ class ReducedCov(NamedTuple):
     predict_cov: Callable
     inject: Callable
     of: tuple
+    factors: Callable = None
 
 
-def predict_split(top: Array, phi: Array, P: Array, GQG: Array) -> Array:
+def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = False) -> Array:
     """``Φ P Φᵀ + Γ Q Γᵀ`` for ``Φ = [[Φ_t], [0, diag(φ)]]`` (eq 59): the first r rows ``Φ_t``
     (r, n) couple the states, the last n − r rows (the Gauss–Markov biases, eqs 76–77) only scale
     their own state by ``φ`` (n − r,).  Two (r, n) products instead of two (n, n) ones; ``GQG``
-    (n, n) is the noise term, given."""
+    (n, n) is the noise term, given.  A dense ``F P Fᵀ + G Q Gᵀ`` is the case r = n (φ empty).
+
+    ``fused`` writes the two products as multiply-reduces, which XLA fuses with their neighbours:
+    faster for one run on a CPU (a dot's fixed cost outweighs its flops at n ≤ 26), slower under
+    ``vmap`` (a batched dot beats the broadcast); the blocked engine path uses it, see
+    :func:`jaxnav.filter.run`."""
     r = top.shape[0]
-    A = top @ P
+    if fused:
+        A = jnp.sum(top[:, :, None] * P[None, :, :], axis=1)
+        AT = jnp.sum(A[:, None, :] * top[None, :, :], axis=2)
+    else:
+        A = top @ P
+        AT = A @ top.T
     tb = A[:, r:] * phi  # Φ_t P Φ_bᵀ with Φ_b = [0, diag(φ)]
-    return jnp.concatenate([jnp.concatenate([A @ top.T, tb], axis=1),
+    return jnp.concatenate([jnp.concatenate([AT, tb], axis=1),
                             jnp.concatenate([tb.T, P[r:, r:] * jnp.outer(phi, phi)], axis=1)]) + GQG
 
 

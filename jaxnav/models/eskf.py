@@ -158,11 +158,11 @@ def jacobians(x: Array, u: Array, dt, params: FilterParams):
     return F, G
 
 
-def predict_cov(x: Array, u: Array, dt, params: FilterParams, P: Array, C: Array | None = None):
-    """``F P Fᵀ + G Q Gᵀ`` from the blocks of :func:`jacobians`: F's 9 rows δp, δv, δθ couple the
-    states, its 6 bias rows only scale them (:func:`~jaxnav.models.base.predict_split`), and
-    ``G Q Gᵀ`` is block-diagonal (δp, δv on the accelerometer noise, δθ on the gyro noise, the
-    biases on their increments).  With a cross-covariance C (15, k) also returns ``F C``."""
+def predict_factors(x: Array, u: Array, dt, params: FilterParams):
+    """``(top (9, 15), φ (6,), G Q Gᵀ (15, 15))`` of one step from the blocks of :func:`jacobians`:
+    F's 9 rows δp, δv, δθ couple the states, its 6 bias rows only scale them, and ``G Q Gᵀ`` is
+    block-diagonal (δp, δv on the accelerometer noise, δθ on the gyro noise, the biases on their
+    increments).  ``F P Fᵀ + G Q Gᵀ = predict_split(top, φ, P, G Q Gᵀ)``."""
     dtype = x.dtype
     b = _blocks(x, u, dt, params)
     eye = jnp.eye(3, dtype=dtype)
@@ -179,6 +179,14 @@ def predict_cov(x: Array, u: Array, dt, params: FilterParams, P: Array, C: Array
     GQG = jnp.concatenate([jnp.concatenate([pv, z(6, 9)], axis=1),
                            jnp.concatenate([z(3, 6), th, z(3, 6)], axis=1),
                            jnp.concatenate([z(6, 9), jnp.diag(q[6:12])], axis=1)])
+    return top, phi, GQG
+
+
+def predict_cov(x: Array, u: Array, dt, params: FilterParams, P: Array, C: Array | None = None):
+    """``F P Fᵀ + G Q Gᵀ`` from the factors of :func:`predict_factors`
+    (:func:`~jaxnav.models.base.predict_split`).  With a cross-covariance C (15, k) also returns
+    ``F C``."""
+    top, phi, GQG = predict_factors(x, u, dt, params)
     FC = None if C is None else jnp.concatenate([top @ C, phi[:, None] * C[9:]])
     return predict_split(top, phi, P, GQG), FC
 
@@ -279,6 +287,8 @@ def make_model(name: str = "eskf") -> Model:
         reset_block=reset_block,
         predict_cov=predict_cov,
         structured_for=(N, NE),
+        predict_factors=predict_factors,
+        factors_for=(N, NE, predict_cov),
     )
 
 

@@ -383,13 +383,18 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             FC = None if C is None else _scatter_keep(Phi @ C, C.shape[1])
             return _scatter_keep(core), FC
 
+        def core_factors(x, u, dt, params: FilterParams):
+            """``(Φ_t (10, 16), φ (6,), Γ Q Γᵀ (16, 16))`` of :func:`_reduced_phi_gamma` at this step:
+            the prediction of the block is ``predict_split`` of them (no dependence on P)."""
+            x1 = _raw_transition(x, u, dt, params, cfg)
+            q = jnp.diagonal(process_cov(params, dt))
+            return _reduced_phi_gamma(x, u, dt, params, cfg, normalize_jacobian(x1[Q] + x1[DQ]), q)
+
         def predict_core(x, u, dt, params: FilterParams, core):
             """``predict_cov`` for P zero outside KEEP × KEEP (block ``core`` (16, 16)); returns the
             (16, 16) block.  Φ from :func:`_reduced_phi_gamma`: its 6 bias rows are diagonal, so
             only the 10 × 16 rows p, v, q go through matrix products."""
-            x1 = _raw_transition(x, u, dt, params, cfg)
-            q = jnp.diagonal(process_cov(params, dt))
-            top, phi, GQG = _reduced_phi_gamma(x, u, dt, params, cfg, normalize_jacobian(x1[Q] + x1[DQ]), q)
+            top, phi, GQG = core_factors(x, u, dt, params)
             return predict_split(top, phi, core, GQG)
 
         def inject_core(x, core):
@@ -418,7 +423,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         # zero outside KEEP × KEEP, and the engine carries the (16, 16) block alone
         reduced = ReducedCov(dim=len(KEEP), take=_take_keep, expand=lambda v: _scatter_keep(v[:, None], 1)[:, 0],
                              take_cov=_take_keep_cov, expand_cov=_scatter_keep, predict_cov=predict_core,
-                             inject=inject_core, of=(N, N, predict_cov, inject))
+                             inject=inject_core, of=(N, N, predict_cov, inject), factors=core_factors)
     return Model(
         name=name or ("two_level" if cfg == TwoLevelConfig.sound() else f"two_level[{cfg}]"),
         dim=N,
