@@ -25,12 +25,16 @@ Implementations (every one runs the same model and the same numbers):
 * ``dense_jax``  — the textbook JAX EKF: one jitted ``lax.scan`` of a dense step with ``jax.jacfwd``
   Jacobians of the model's transition, noise input, range function and injection, a batch
   (4×4 ``S``, ``solve``) masked update in Joseph form;
-* ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32), and batched through
+* ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) with ``block=auto_block(flight)``
+  (blocks of one UWB epoch: the prediction factors of the epoch's 10 steps at once, off the
+  serial chain), ``jaxnav_f64_stepwise`` the same run step by step (``block=None``, what the
+  gradient and the batches run), and batched through
   :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around 0.1 m; B > 128 as a
   ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
-  blocks), against the forward run; ``grad_temp_mb`` is XLA's temporary buffer size of that
+  blocks), against the stepwise forward run (``grad_over_forward``, the same engine path) and the
+  blocked one (``grad_over_blocked_forward``); ``grad_temp_mb`` is XLA's temporary buffer size of that
   compiled function (and, for comparison, of the plain un-checkpointed gradient).
 
 Timings exclude compilation (each jitted function is run once first) and are the best of
@@ -536,14 +540,20 @@ def main(argv=None):
         single["filterpy"] = None
 
     log("jaxnav f64 / f32 ...")
-    run64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
+    block = kf.auto_block(flight)  # (10, 0): one UWB epoch per block
+    res["problem"]["block"] = block
+    run64 = lambda: kf.run(model, params, flight, x0, P0, block=block).position  # noqa: E731
     warm("jaxnav_f64", run64)
     t, pos["jaxnav_f64"] = best_time(run64, repeat)
     single["jaxnav_f64"] = T / t
+    step64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
+    warm("jaxnav_f64_stepwise", step64)
+    t, pos["jaxnav_f64_stepwise"] = best_time(step64, repeat)
+    single["jaxnav_f64_stepwise"] = T / t
     f32 = with_dtype(flight, jnp.float32)
     p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
     x32, P32 = x0.astype(jnp.float32), P0.astype(jnp.float32)
-    run32 = lambda: kf.run(model, p32, f32, x32, P32).position  # noqa: E731
+    run32 = lambda: kf.run(model, p32, f32, x32, P32, block=block).position  # noqa: E731
     warm("jaxnav_f32", run32)
     t, pos["jaxnav_f32"] = best_time(run32, repeat)
     single["jaxnav_f32"] = T / t
@@ -627,8 +637,11 @@ def main(argv=None):
     COMPILE_S["value_and_grad"] = time.perf_counter() - t0
     mem = vg_c.memory_analysis()
     t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat)
-    t_f = T / single["jaxnav_f64"]
+    # the gradient runs the step-by-step engine (tune's checkpointed pieces are traced: no block),
+    # so its forward is the stepwise run; against the blocked forward it is the second ratio
+    t_f = T / single["jaxnav_f64_stepwise"]
     res["grad_over_forward"] = t_g / t_f
+    res["grad_over_blocked_forward"] = t_g * single["jaxnav_f64"] / T
     res["grad_seconds"] = t_g
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
@@ -652,7 +665,8 @@ def main(argv=None):
     print("batched (total steps/s):")
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
-    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f}   grad temp: {res['grad_temp_mb']:.1f} MB"
+    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f} (stepwise), "
+          f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
           + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else ""))
     print(f"total {res['seconds_total']:.1f} s on {res['machine']['cpu']} ({res['machine']['cores']} cores)")
     return 0
