@@ -25,6 +25,11 @@ Models with a ``reduced`` hook (the reset two-level models: after any prediction
 step runs on the full P0, the outputs are expanded back to 26 states (exact, see
 :class:`~jaxnav.models.base.ReducedCov`).
 
+With ``block=(L, first)`` (see :func:`run`, :func:`auto_block`) the scan runs over blocks of L
+steps from step ``first`` on: a block whose readings are all at its first step does step 1–2 there,
+then the L nominal steps, the L steps' prediction factors at once (``vmap``, independent of P) and
+the covariance chain on them; any other block runs its steps one by one.  Same estimates.
+
 Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
 and ``jax.grad`` through :func:`run` work unchanged.
 """
