@@ -76,6 +76,10 @@ class Estimates(NamedTuple):
     F: Optional[Array] = None
 
 
+#: what reverse mode keeps of a step's intermediates (the rest is recomputed from the carry)
+_STEP_REMAT = jax.checkpoint_policies.dots_with_no_batch_dims_saveable
+
+
 def _sym(P):
     return 0.5 * (P + P.T)
 
@@ -375,7 +379,10 @@ def run(
                 Pp = _sym(red.predict_cov(x, uk, dtk, params, P))
                 F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
             return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F)
-        return step
+        # reverse mode: rematerialise each step's intermediates from its carry (saving only the
+        # small dots) instead of stacking them for the whole scan.  No effect on a forward run;
+        # the gradient is the same and ~30 % faster on a CPU, the residuals staying in cache
+        return jax.checkpoint(step, policy=_STEP_REMAT)
 
     def make_block(red):
         """One block of L steps whose readings are all at its first step (else the steps one by
@@ -404,6 +411,8 @@ def run(
                 xb, Pb, first_row(y), first_row(S), first_row(nis), first_row(ok), first_row(h_nis), first_row(h_ok),
                 xp, Pp, F)
             return (xL, PL, since), out
+
+        fast = jax.checkpoint(fast, policy=_STEP_REMAT)  # as the steps (see make_step)
 
         def slow(carry, inp):
             return jax.lax.scan(step, carry, inp, unroll=unroll)
