@@ -35,7 +35,8 @@ Implementations (every one runs the same model and the same numbers):
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
   blocks), against the stepwise forward run (``grad_over_forward``, the same engine path) and the
   blocked one (``grad_over_blocked_forward``); ``grad_temp_mb`` is XLA's temporary buffer size of that
-  compiled function (and, for comparison, of the plain un-checkpointed gradient).
+  compiled function (and, for comparison, of the plain un-checkpointed gradient);
+  ``grad_temp_mb_1h`` the same two for a 1 h, 100 Hz flight (compiled, not run).
 
 Timings exclude compilation (each jitted function is run once first) and are the best of
 ``--repeat`` runs (the Python loops: one run).  Steps/s of a batch count every run's steps (B·T / seconds).
@@ -649,6 +650,16 @@ def main(argv=None):
             th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, block=0)))
         mem0 = vg0.lower(th, bt.params, bt.flights, bt.starts).compile().memory_analysis()
         res["grad_temp_mb_unchecked"] = None if mem0 is None else mem0.temp_size_in_bytes / 2**20
+        # the memory bound: a 1 h, 100 Hz flight (compiled only, XLA's temporary buffers)
+        log("gradient memory of a 1 h flight (compile only) ...")
+        f1h, _ = simulate(jax.random.PRNGKey(0), SimConfig(duration=3600.0))
+        b1h = sw.make_batch([sw.prepare(f1h, "two_level_raw")])
+        res["grad_temp_mb_1h"] = {}
+        for key, blk in (("checkpointed", None), ("unchecked", 0)):
+            vgh = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_, blk=blk: tn.objective(
+                th_, b1h.model, b1h.base_dim, b1h.bias, names, "truth", p_, fl_, st_, block=blk)))
+            m1h = vgh.lower(th, b1h.params, b1h.flights, b1h.starts).compile().memory_analysis()
+            res["grad_temp_mb_1h"][key] = None if m1h is None else m1h.temp_size_in_bytes / 2**20
     res["compile_s"] = dict(COMPILE_S)
     res["machine"] = machine_info()
     res["seconds_total"] = time.perf_counter() - t_start
@@ -668,6 +679,8 @@ def main(argv=None):
     print(f"value_and_grad / forward: {res['grad_over_forward']:.2f} (stepwise), "
           f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
           + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else ""))
+    if "grad_temp_mb_1h" in res:
+        print("grad temp, 1 h flight: " + ", ".join(f"{k} {v:.1f} MB" for k, v in res["grad_temp_mb_1h"].items()))
     print(f"total {res['seconds_total']:.1f} s on {res['machine']['cpu']} ({res['machine']['cores']} cores)")
     return 0
 
