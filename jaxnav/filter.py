@@ -279,8 +279,9 @@ def run(
         (a ``vmap``, off the serial covariance chain) and the L covariance products as fused
         multiply-reduces; any other block runs its steps one by one (``lax.cond``).  The same
         estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU is
-        faster; under a ``vmap`` over flights the ``cond`` becomes a select of both paths, so
-        sweeps keep ``None``.  :func:`auto_block` picks it from a flight's masks.
+        faster.  Batches keep ``None``: under a ``vmap`` over flights the ``cond`` becomes a
+        select of both paths, and even over parameters alone the blocked run measured 2× slower
+        (BENCHMARKS.md, item 10).  :func:`auto_block` picks it from a flight's masks.
 
     Returns :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
     """
