@@ -65,6 +65,8 @@ class RunConfig(NamedTuple):
         error) instead of ``init.gyr_bias``; None: no static gyro calibration.  At rest nothing
         else observes the z-axis bias, and a 0.01 rad/s prior lets the filter explain sparse-range
         position errors by a yaw drift (MILUV, docs/real_data.md).
+    nlos_prob, nlos_mean, nlos_sd : the LOS / NLOS mixture range update (see FilterParams; the
+        probability, mean [m] and 1-σ [m] of the NLOS excess length); ``nlos_prob = 0``: off.
     """
 
     kind: str
@@ -92,6 +94,9 @@ class RunConfig(NamedTuple):
     zupt: bool = True
     sigma_zupt: float = 0.01
     static_gyro_bias_sd: float | None = 1e-3
+    nlos_prob: float = 0.0
+    nlos_mean: float = 0.8
+    nlos_sd: float = 0.5
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:

@@ -136,7 +136,28 @@ def reset_cov(model: Model, x, dx, P):
     return _sym(P)
 
 
-def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R, red=None):
+def _mixture_gain(params: FilterParams, y, S):
+    """The LOS / NLOS mixture update of one range as ``(g, c)``: ``dx = g b`` and ``P ← P − c b bᵀ``
+    (``b = P Hᵀ``).  Hypotheses j: LOS (error ``N(0, R)``) and NLOS (longer by ``N(μ, s²)``), with
+    innovations ``y_j = y − μ_j`` and variances ``S_j = S + s_j²``; posterior weights
+    ``w_j ∝ π_j N(y_j; 0, S_j)``.  Each hypothesis alone is the Kalman update ``dx_j = b y_j/S_j``,
+    ``P_j = P − b bᵀ/S_j``; their moment-matched mixture is ``g = Σ w_j y_j/S_j`` and
+    ``c = Σ w_j/S_j − (Σ w_j (y_j/S_j)² − g²)`` (all its terms lie along b)."""
+    pi = jnp.asarray(params.nlos_prob, y.dtype)
+    mu = jnp.asarray(params.nlos_mean, y.dtype)
+    S1 = S + jnp.asarray(params.nlos_sd, y.dtype) ** 2
+    y1 = y - mu
+    l0 = jnp.log1p(-pi) - 0.5 * (jnp.log(S) + y * y / S)
+    l1 = jnp.log(jnp.where(pi > 0, pi, 1.0)) - 0.5 * (jnp.log(S1) + y1 * y1 / S1)
+    w1 = jnp.where(pi > 0, jax.nn.sigmoid(l1 - l0), 0.0)
+    w0 = 1.0 - w1
+    r0, r1 = y / S, y1 / S1
+    g = w0 * r0 + w1 * r1
+    c = w0 / S + w1 / S1 - (w0 * r0 * r0 + w1 * r1 * r1 - g * g)
+    return g, c
+
+
+def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R, red=None, mixture: bool = False):
     """One scalar EKF update (Joseph form, χ² gate, optional Huber reweighting, error-state reset).
 
     z, h : measured and predicted value; H : (n_err,) Jacobian; R : noise variance; present : bool.
@@ -145,6 +166,9 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R,
     :func:`joseph` (eq 62); with Huber, S and K use the inflated R.
     ``red`` (a :class:`~jaxnav.models.base.ReducedCov`): P is the reduced block and H the full
     row; H is taken and the gain expanded (the same update, since P is zero elsewhere).
+    ``mixture`` (static; the range updates): where ``params.nlos_prob > 0`` the update is the
+    LOS / NLOS mixture of :func:`_mixture_gain` instead (no Huber; the gate and the reported y, S,
+    NIS are the LOS ones); elsewhere the plain update, bit for bit.
     """
     if red is not None:
         H = red.take(H)
@@ -158,8 +182,15 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R,
     Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
     Su = jnp.where(huber, HPH + Rh, S)  # the S of the R actually used
     K = jnp.where(ok, PHt / Su, 0.0)
-    dx = K * y if red is None else red.expand(K * y)
-    P = joseph(P, K, PHt, Su)
+    if mixture:
+        mix = ok & (jnp.asarray(params.nlos_prob) > 0)
+        g, c = _mixture_gain(params, y, S)
+        dx_k = jnp.where(mix, g * PHt, K * y)
+        dx = dx_k if red is None else red.expand(dx_k)
+        P = jnp.where(mix, _sym(P - c * jnp.outer(PHt, PHt)), joseph(P, K, PHt, Su))
+    else:
+        dx = K * y if red is None else red.expand(K * y)
+        P = joseph(P, K, PHt, Su)
     if model.reset_jac is not None:  # error-state models: reset after injecting dx
         P = reset_cov(model, x, dx, P)
     x = model.plus(x, dx)
@@ -186,7 +217,7 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
         zj, mj, aj, lj, sj, j = inp
         h = model.measure(x, aj, lj, j)
         H = model.measure_jac(x, aj, lj, j)
-        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red)
+        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red, mixture=True)
         return (x, P), (y, S, nis, ok)
 
     cols = jnp.arange(mask.shape[0])

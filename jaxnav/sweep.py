@@ -36,6 +36,9 @@ name                FilterParams path(s)                                   unit
 ``range_bias_rw``   ``range_bias_rw``                                      m/√s
 ``sigma_h``         ``sigma_h`` (height sensor, flights with heights)      m
 ``sigma_zupt``      ``sigma_zupt`` (zero-velocity update at rest)          m/s
+``nlos_prob``       ``nlos_prob`` (LOS / NLOS mixture range update)        —
+``nlos_mean``       ``nlos_mean`` (mean NLOS excess length)                m
+``nlos_sd``         ``nlos_sd`` (its 1-σ)                                  m
 ==================  =====================================================  ==================
 
 The initial covariance ``P0`` is rebuilt from the (swept) ``init`` inside the batch, so the
@@ -121,6 +124,9 @@ PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = {
     "range_bias_rw": (("range_bias_rw",),),
     "sigma_h": (("sigma_h",),),
     "sigma_zupt": (("sigma_zupt",),),
+    "nlos_prob": (("nlos_prob",),),
+    "nlos_mean": (("nlos_mean",),),
+    "nlos_sd": (("nlos_sd",),),
 }
 
 #: Parameters that :mod:`jaxnav.tune` scales by one multiplier per range column (a vector θ

@@ -223,3 +223,56 @@ def test_zero_velocity_update_is_never_gated():
     assert not bool(np.asarray(est.accepted).any())  # every range rejected
     k = np.arange(1, T + 1)
     np.testing.assert_allclose(np.asarray(est.x[:, 3]), 1.0 / (1.0 + 100.0 * k), rtol=1e-10)
+
+
+def _moment_matched_pair(P, H, R, y, pi, mu, sd):
+    """Reference for the LOS / NLOS mixture update: the two Kalman updates in dense Joseph form
+    (LOS: innovation y, noise R; NLOS: y − μ, R + s²), weighted by their posterior probabilities
+    and collapsed to one Gaussian (mean and covariance of the mixture)."""
+    P, H = np.asarray(P, float), np.asarray(H, float)
+    n = P.shape[0]
+    out = []
+    for prior, shift, r in ((1.0 - pi, 0.0, R), (pi, mu, R + sd * sd)):
+        S = H @ P @ H + r
+        K = P @ H / S
+        A = np.eye(n) - np.outer(K, H)
+        v = y - shift
+        out.append((prior * np.exp(-0.5 * v * v / S) / np.sqrt(2 * np.pi * S), K * v, A @ P @ A.T + r * np.outer(K, K)))
+    w = np.array([o[0] for o in out])
+    w = w / w.sum()
+    dx = sum(wi * o[1] for wi, o in zip(w, out))
+    Pm = sum(wi * (o[2] + np.outer(o[1] - dx, o[1] - dx)) for wi, o in zip(w, out))
+    return dx, Pm, w
+
+
+def test_mixture_update_is_the_moment_matched_pair_of_kalman_updates():
+    """``scalar_update(mixture=True)`` with ``nlos_prob > 0`` equals the collapsed mixture of a LOS
+    and an NLOS Kalman update, for innovations from clearly LOS to clearly NLOS; with
+    ``nlos_prob = 0`` it is the plain update bit for bit; a gated or absent range changes nothing."""
+    n = 6
+    model = _linear_model(jnp.eye(n), jnp.zeros((n, 3)), n)
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(n, n))
+    P = jnp.asarray(A @ A.T / n * 0.1 + 0.01 * np.eye(n))
+    H = jnp.asarray(rng.normal(size=n))
+    x = jnp.asarray(rng.normal(size=n))
+    R, pi, mu, sd = 0.01, 0.2, 1.25, 0.43
+    params = default_params(sigma_r=0.1)._replace(nlos_prob=pi, nlos_mean=mu, nlos_sd=sd)
+    weights = []
+    for y in (-0.3, 0.0, 0.2, 0.6, 1.2, 2.0):
+        h = jnp.asarray(0.5)
+        x1, P1, yy, S, nis, ok = kf.scalar_update(model, params, x, P, h + y, True, h, H, R, mixture=True)
+        dx, Pm, w = _moment_matched_pair(P, H, R, y, pi, mu, sd)
+        weights.append(w[1])
+        np.testing.assert_allclose(np.asarray(x1) - np.asarray(x), dx, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(P1, Pm, rtol=1e-10, atol=1e-14)
+        assert bool(ok) and np.isclose(float(S), float(H @ P @ H) + R)  # y, S, NIS: the LOS ones
+    assert weights[0] < 0.05 and weights[-1] > 0.95  # the mixture does discriminate
+    plain = kf.scalar_update(model, params._replace(nlos_prob=0.0), x, P, 1.3, True, 0.5, H, R)
+    off = kf.scalar_update(model, params._replace(nlos_prob=0.0), x, P, 1.3, True, 0.5, H, R, mixture=True)
+    for a, b in zip(plain, off):
+        np.testing.assert_array_equal(a, b)
+    for present, gate in ((False, jnp.inf), (True, 1e-6)):
+        x2, P2, *_ = kf.scalar_update(model, params._replace(gate=gate), x, P, 1.3, present, 0.5, H, R, mixture=True)
+        np.testing.assert_array_equal(x2, x)
+        np.testing.assert_array_equal(P2, P)

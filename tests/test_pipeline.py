@@ -199,3 +199,15 @@ def test_sweep_and_tune_see_the_flight_the_run_filters(aer_dirs):
     np.testing.assert_array_equal(np.asarray(prep.start.p0), np.asarray(cal.p0))
     for a, b in zip(jax.tree_util.tree_leaves(prep.params), jax.tree_util.tree_leaves(params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_run_nlos_option_parses_and_rejects_bad_values():
+    """``jaxnav run --nlos PROB,MEAN,SD`` sets the mixture update; malformed or out-of-range values
+    raise an InputError that names the option."""
+    from jaxnav.commands.run import parse_nlos
+    from jaxnav.errors import InputError
+
+    assert parse_nlos("0.2,1.25,0.43") == dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.43)
+    for bad in ("0.2,1.25", "a,b,c", "1.0,1,0.4", "0.2,1,0"):
+        with pytest.raises(InputError, match="--nlos"):
+            parse_nlos(bad)

@@ -19,7 +19,24 @@ def add_parser(sub):
     p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
     p.add_argument("--no-rest", action="store_true",
                    help="no zero-velocity updates and no static gyro bias from the rest before take-off (ablation)")
+    p.add_argument("--nlos", default=None, metavar="PROB,MEAN,SD",
+                   help="LOS / NLOS mixture range update: probability of an NLOS range and the mean and 1-σ [m] "
+                        "of its excess length, e.g. 0.2,1.25,0.43 (default: off)")
     p.set_defaults(func=run)
+
+
+def parse_nlos(text: str) -> dict:
+    """``"PROB,MEAN,SD"`` → the RunConfig fields of the mixture update; a clear error otherwise."""
+    from jaxnav.errors import InputError
+
+    try:
+        prob, mean, sd = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--nlos takes three numbers PROB,MEAN,SD (got {text!r}), e.g. 0.2,1.25,0.43",
+                         field="--nlos") from None
+    if not (0.0 <= prob < 1.0) or sd <= 0.0:
+        raise InputError(f"--nlos needs 0 <= PROB < 1 and SD > 0 (got {text!r})", field="--nlos")
+    return dict(nlos_prob=prob, nlos_mean=mean, nlos_sd=sd)
 
 
 def run(args) -> int:
@@ -45,6 +62,8 @@ def run(args) -> int:
         cfg = cfg._replace(use_height=False)
     if args.no_rest:
         cfg = cfg._replace(zupt=False, static_gyro_bias_sd=None)
+    if args.nlos:
+        cfg = cfg._replace(**parse_nlos(args.nlos))
     methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     bar = None
     if not args.json:

@@ -58,6 +58,10 @@ class FilterParams(NamedTuple):
     sigma_h : height-sensor noise 1-σ [m] (used only when the flight carries heights).
     sigma_zupt : 1-σ [m/s] of each component of the zero-velocity update at steps the flight marks
         ``stationary`` (used only when it marks some).
+    nlos_prob, nlos_mean, nlos_sd : the range error as a two-component mixture (beyond the paper):
+        with probability ``nlos_prob`` a non-line-of-sight range, longer by ``N(nlos_mean,
+        nlos_sd²)`` [m]; each range update is then the moment-matched mixture of the two Kalman
+        updates (:func:`jaxnav.filter.scalar_update`).  ``nlos_prob = 0`` (default) disables it.
     """
 
     noise: ImuNoise
@@ -73,6 +77,9 @@ class FilterParams(NamedTuple):
     recover_inflate: Array = 100.0
     sigma_h: Array = 0.05
     sigma_zupt: Array = 0.01
+    nlos_prob: Array = 0.0
+    nlos_mean: Array = 0.8
+    nlos_sd: Array = 0.5
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
