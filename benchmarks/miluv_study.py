@@ -8,8 +8,10 @@ the innovation NLL per range, and how often height lowers the error.  The NLL (n
 the preset's noise was chosen.
 
 ``nlos``: eskf / eskf_smoothed with the preset (gated), without the gate and the re-acquisition,
-with Huber k = 2, and two oracle references built from mocap (evaluation only; the oracle never
-feeds a gated run): ``clean`` — ranges whose error against the mocap tag–anchor distance exceeds
+with Huber k = 2, with the LOS / NLOS mixture range update (the gated preset plus ``MIXTURE``: the
+NLOS model of the simulator and of issue 6 — 20 % of the ranges longer by 0.5…2 m, uniform — not
+fitted to these flights; the mixture's innovation NLL per range is reported beside it), and two
+oracle references built from mocap (evaluation only; the oracle never feeds a gated run): ``clean`` — ranges whose error against the mocap tag–anchor distance exceeds
 0.3 m replaced by that distance plus an error drawn from the other ranges' errors; ``dropped`` —
 those ranges removed.
 
@@ -40,6 +42,8 @@ from jaxnav.io.dataset import to_flight  # noqa: E402
 from jaxnav.pipeline import run_methods, summarize  # noqa: E402
 
 ROBOTS = ("ifo001", "ifo002", "ifo003")
+#: the NLOS model of the mixture update: π = 0.2, excess uniform on 0.5…2 m (mean 1.25 m, 1-σ 0.43 m)
+MIXTURE = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
 GRID = {"sigma_w_acc": [0.03, 0.05, 0.07, 0.1, 0.14, 0.2], "sigma_b_acc": [3e-4, 1e-3, 3e-3, 1e-2]}
 
 
@@ -77,6 +81,20 @@ def tag_errors(ds) -> np.ndarray:
     return ds.range_m - gt, gt
 
 
+def mixture_nll(est, nlos_prob, nlos_mean, nlos_sd) -> float:
+    """Innovation NLL per range under the LOS / NLOS mixture (no truth): ``−log[(1 − π) N(y; 0, S)
+    + π N(y; μ, S + s²)]`` averaged over the ranges present (S > 0)."""
+    from scipy.special import logsumexp
+
+    y, S = np.asarray(est.innovation).ravel(), np.asarray(est.innovation_var).ravel()
+    k = S > 0
+    y, S = y[k], S[k]
+    S1 = S + nlos_sd**2
+    l0 = np.log1p(-nlos_prob) - 0.5 * (np.log(2 * np.pi * S) + y * y / S)
+    l1 = np.log(nlos_prob) - 0.5 * (np.log(2 * np.pi * S1) + (y - nlos_mean) ** 2 / S1)
+    return float(-np.mean(logsumexp(np.stack([l0, l1]), axis=0)))
+
+
 def nlos(dss: dict) -> dict:
     out = {}
     for r, ds in dss.items():
@@ -87,7 +105,8 @@ def nlos(dss: dict) -> dict:
         cfg = preset("px4")
         keep = ~bad
         runs = {"gated": (cfg, ds), "no_gate": (cfg._replace(gate=float("inf"), recover_after=float("inf")), ds),
-                "huber2": (cfg._replace(huber_k=2.0), ds), "clean": (cfg, ds._replace(range_m=clean)),
+                "huber2": (cfg._replace(huber_k=2.0), ds), "mixture": (cfg._replace(**MIXTURE), ds),
+                "clean": (cfg, ds._replace(range_m=clean)),
                 "dropped": (cfg, ds._replace(range_t=ds.range_t[keep], range_anchor=ds.range_anchor[keep],
                                              range_m=ds.range_m[keep], range_tag=ds.range_tag[keep]))}
         ref = to_flight(ds)
@@ -96,6 +115,8 @@ def nlos(dss: dict) -> dict:
             res, _ = run_methods(to_flight(d), ("eskf", "eskf_smoothed"), c)
             s = summarize(ref, res)
             row[name] = [s["eskf"]["mean_error_m"], s["eskf_smoothed"]["mean_error_m"]]
+            if name == "mixture":
+                row["mixture_nll"] = mixture_nll(res["eskf"].estimates, **MIXTURE)
         out[r] = row
         print(r, {k: (np.round(v, 3).tolist() if isinstance(v, list) else v) for k, v in row.items()}, file=sys.stderr)
     return out
@@ -128,13 +149,14 @@ def main(argv=None) -> int:
               f"{g['all_better_fraction']:.2f}; median ratio {np.round(g['median_ratio'], 2).tolist()}; "
               f"NLL-best point {g['nll_best_point']}")
     if "nlos" in obj:
-        print("| robot | NLOS | gated | no gate | Huber 2 | clean (oracle) | dropped (oracle) | gated / clean |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| robot | NLOS | gated | no gate | Huber 2 | mixture | clean (oracle) | dropped (oracle) "
+              "| gated / clean | mixture / clean |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for r, row in obj["nlos"].items():
             f = lambda k: "{:.3f} / {:.3f}".format(*row[k])  # noqa: E731
-            ratio = row["gated"][0] / row["clean"][0]
+            q = lambda k: "{:.2f} / {:.2f}".format(*(np.asarray(row[k]) / np.asarray(row["clean"])))  # noqa: E731
             print(f"| {r} | {row['n_nlos']}/{row['n_ranges']} | {f('gated')} | {f('no_gate')} | {f('huber2')} | "
-                  f"{f('clean')} | {f('dropped')} | {ratio:.2f} |")
+                  f"{f('mixture')} | {f('clean')} | {f('dropped')} | {q('gated')} | {q('mixture')} |")
     return 0
 
 

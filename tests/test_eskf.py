@@ -270,9 +270,14 @@ def test_gradient_through_filter_and_smoother_is_finite_and_right():
 # Robust updates
 
 
+MIXTURE = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
+
+
 def test_nlos_outliers_gated_huber_and_ungated():
     """20 % NLOS ranges (+0.5…2 m): the 99 % χ²(1) gate keeps the error within 1.2× of the clean
-    run; without it the error is much worse; Huber (k = 1.5) alone is in between.  (A 3-σ gate,
+    run; without it the error is much worse; Huber (k = 1.5) alone is in between; the LOS / NLOS
+    mixture update with the simulator's NLOS model stays within 1.2× too, and costs little on the
+    clean flights.  (A 3-σ gate,
     9.0, lets early outliers through while √S is still ~0.3 m: see docs/eskf.md.)"""
     n = 8
     clean_f, clean_t = _flights(n, 5)
@@ -286,11 +291,16 @@ def test_nlos_outliers_gated_huber_and_ungated():
         "nlos, ungated": _mean_errors(M, PARAMS, nlos_f, nlos_t).mean(),
         "nlos, huber 1.5": _mean_errors(M, PARAMS._replace(huber_k=1.5), nlos_f, nlos_t).mean(),
         "nlos, gated + huber": _mean_errors(M, gated._replace(huber_k=1.5), nlos_f, nlos_t).mean(),
+        # the simulator's own NLOS model: 20 %, excess uniform on 0.5…2 m (mean 1.25, 1-σ 0.43 m)
+        "nlos, gated + mixture": _mean_errors(M, gated._replace(**MIXTURE), nlos_f, nlos_t).mean(),
+        "clean, gated + mixture": _mean_errors(M, gated._replace(**MIXTURE), clean_f, clean_t).mean(),
     }
     print("\nNLOS mean position error [m]: " + ", ".join(f"{k} {v:.4f}" for k, v in e.items()))
     assert e["nlos, gated"] < 1.2 * e["clean, gated"], e
     assert e["nlos, ungated"] > 2.0 * e["nlos, gated"], e
     assert e["nlos, huber 1.5"] < e["nlos, ungated"], e
+    assert e["nlos, gated + mixture"] < 1.2 * e["clean, gated"], e
+    assert e["clean, gated + mixture"] < 1.2 * e["clean, gated"], e  # little cost where there is no NLOS
 
 
 def test_recovery_reacquires_a_lost_filter():
