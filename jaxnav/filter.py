@@ -212,19 +212,24 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
     """
     sigma_r = jnp.broadcast_to(params.sigma_r, mask.shape).astype(x.dtype)
 
-    def one(carry, inp):
-        x, P = carry
-        zj, mj, aj, lj, sj, j = inp
-        h = model.measure(x, aj, lj, j)
-        H = model.measure_jac(x, aj, lj, j)
-        x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red, mixture=True)
-        return (x, P), (y, S, nis, ok)
+    def columns(mixture):
+        def one(carry, inp):
+            x, P = carry
+            zj, mj, aj, lj, sj, j = inp
+            h = model.measure(x, aj, lj, j)
+            H = model.measure_jac(x, aj, lj, j)
+            x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red, mixture=mixture)
+            return (x, P), (y, S, nis, ok)
 
-    cols = jnp.arange(mask.shape[0])
-    # a scan, not an unrolled chain: the same compiled body for every column, so results do not
-    # depend on how many (padded, never present) columns follow — sweep.py pads with such columns
-    (x, P), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
-    return x, P, y, S, nis, ok
+        cols = jnp.arange(mask.shape[0])
+        # a scan, not an unrolled chain: the same compiled body for every column, so results do not
+        # depend on how many (padded, never present) columns follow — sweep.py pads with such columns
+        (x1, P1), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
+        return x1, P1, y, S, nis, ok
+
+    # the mixture update only where it is on: one branch per epoch, so the plain update costs
+    # what it did (a select of both under a vmap over nlos_prob)
+    return jax.lax.cond(jnp.any(jnp.asarray(params.nlos_prob) > 0), lambda: columns(True), lambda: columns(False))
 
 
 def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
