@@ -182,7 +182,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R,
     Rh = R * _huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
     Su = jnp.where(huber, HPH + Rh, S)  # the S of the R actually used
     K = jnp.where(ok, PHt / Su, 0.0)
-    if mixture:
+    if mixture and params.nlos_prob is not None:
         mix = ok & (jnp.asarray(params.nlos_prob) > 0)
         g, c = _mixture_gain(params, y, S)
         dx_k = jnp.where(mix, g * PHt, K * y)
@@ -227,8 +227,10 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
         (x1, P1), (y, S, nis, ok) = jax.lax.scan(one, (x, P), (z, mask, anchors, lever, sigma_r, cols))
         return x1, P1, y, S, nis, ok
 
-    # the mixture update only where it is on: one branch per epoch, so the plain update costs
-    # what it did (a select of both under a vmap over nlos_prob)
+    if params.nlos_prob is None:  # off (the default): the plain update alone is compiled
+        return columns(False)
+    # on: one branch per epoch, so a zero nlos_prob costs what the plain update does (a select of
+    # both under a vmap over nlos_prob)
     return jax.lax.cond(jnp.any(jnp.asarray(params.nlos_prob) > 0), lambda: columns(True), lambda: columns(False))
 
 

@@ -162,7 +162,8 @@ def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
     p = default_params(sigma_r=cfg.sigma_r, noise=cfg.noise, gate=cfg.gate, init=cfg.init)
     p = p._replace(sigma_r=jnp.asarray(cal.sigma_r), range_bias0=cfg.range_bias0,
                    range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after,
-                   sigma_h=cfg.sigma_h, sigma_zupt=cfg.sigma_zupt, nlos_prob=cfg.nlos_prob,
+                   sigma_h=cfg.sigma_h, sigma_zupt=cfg.sigma_zupt,
+                   nlos_prob=cfg.nlos_prob if cfg.nlos_prob > 0 else None,
                    nlos_mean=cfg.nlos_mean, nlos_sd=cfg.nlos_sd)
     import jax
 

@@ -173,7 +173,11 @@ def set_param(params: FilterParams, name: str, value) -> FilterParams:
     Works on traced values (inside ``jit``/``vmap``/``grad``)."""
     _check_name(name)
     for path in PARAM_PATHS[name]:
-        old = jnp.asarray(_get_path(params, path))
+        leaf = _get_path(params, path)
+        if leaf is None:  # an option that is off (nlos_prob): setting it turns it on
+            params = _set_path(params, path, jnp.asarray(value, jnp.asarray(params.sigma_r).dtype))
+            continue
+        old = jnp.asarray(leaf)
         new = jnp.broadcast_to(jnp.asarray(value, old.dtype), old.shape)
         params = _set_path(params, path, new)
     return params
@@ -183,7 +187,11 @@ def scale_param(params: FilterParams, name: str, factor) -> FilterParams:
     """``params`` with the named parameter multiplied by ``factor`` (keeps per-axis ratios)."""
     _check_name(name)
     for path in PARAM_PATHS[name]:
-        old = jnp.asarray(_get_path(params, path))
+        leaf = _get_path(params, path)
+        if leaf is None:
+            raise InputError(f"{name} is off (None) in these parameters: give it a base value to scale "
+                             f"(e.g. jaxnav run --nlos, or RunConfig.{name})", field=name)
+        old = jnp.asarray(leaf)
         params = _set_path(params, path, old * jnp.asarray(factor, old.dtype))
     return params
 

@@ -276,3 +276,28 @@ def test_mixture_update_is_the_moment_matched_pair_of_kalman_updates():
         x2, P2, *_ = kf.scalar_update(model, params._replace(gate=gate), x, P, 1.3, present, 0.5, H, R, mixture=True)
         np.testing.assert_array_equal(x2, x)
         np.testing.assert_array_equal(P2, P)
+
+
+def test_mixture_off_by_default_is_not_compiled_and_can_be_set():
+    """``nlos_prob = None`` (the default) leaves the mixture out of the program; setting it by name
+    (a sweep) turns it on; scaling an option that is off says what to do."""
+    import pytest
+
+    from jaxnav import sweep as sw
+    from jaxnav.errors import InputError
+
+    n = 6
+    model = _linear_model(jnp.eye(n), jnp.zeros((n, 3)), n)
+    p = default_params(sigma_r=0.1)
+    assert p.nlos_prob is None
+    args = (jnp.zeros(n), jnp.eye(n) * 0.01, jnp.array([0.3]), jnp.array([True]), jnp.array([[1.0, 0, 0]]),
+            jnp.zeros((1, 3)))
+
+    def ops(params):
+        return len(jax.make_jaxpr(lambda *a: kf.update(model, params, *a))(*args).eqns)
+
+    on = sw.set_param(p, "nlos_prob", 0.2)
+    assert float(on.nlos_prob) == 0.2
+    assert ops(p) < ops(on)  # the off program has no cond and no mixture branch
+    with pytest.raises(InputError, match="nlos_prob"):
+        sw.scale_param(p, "nlos_prob", 2.0)

@@ -61,7 +61,8 @@ class FilterParams(NamedTuple):
     nlos_prob, nlos_mean, nlos_sd : the range error as a two-component mixture (beyond the paper):
         with probability ``nlos_prob`` a non-line-of-sight range, longer by ``N(nlos_mean,
         nlos_sd²)`` [m]; each range update is then the moment-matched mixture of the two Kalman
-        updates (:func:`jaxnav.filter.scalar_update`).  ``nlos_prob = 0`` (default) disables it.
+        updates (:func:`jaxnav.filter.scalar_update`).  ``nlos_prob = None`` (default) disables it
+        statically (nothing compiled); a value, even 0, compiles it under one ``lax.cond``.
     """
 
     noise: ImuNoise
@@ -77,7 +78,7 @@ class FilterParams(NamedTuple):
     recover_inflate: Array = 100.0
     sigma_h: Array = 0.05
     sigma_zupt: Array = 0.01
-    nlos_prob: Array = 0.0
+    nlos_prob: Array | None = None
     nlos_mean: Array = 0.8
     nlos_sd: Array = 0.5
 
