@@ -504,8 +504,8 @@ def auto_block(flight: Flight, min_len: int = 4, min_fast: float = 0.75) -> tupl
     ``first`` on have all their readings (ranges, height, rest) at their first step, else None
     (also for a flight whose masks are traced, e.g. inside ``jit`` or ``vmap``).  Any choice gives
     the same estimates to rounding; this one only decides how fast the run is.  The blocked path
-    compiles a second program (a few seconds), which pays for itself over repeated runs of the
-    same flight (benchmarks, parameter sweeps on one flight), not in one short run.
+    compiles a second program (a few seconds), which pays for itself over repeated single runs of
+    the same flight (benchmarks), not in one short run nor under a ``vmap`` (see :func:`run`).
     """
     masks = [flight.range_mask, flight.height_mask, flight.stationary]
     if any(isinstance(m, jax.core.Tracer) for m in masks):
