@@ -197,7 +197,7 @@ def scalar_update(model: Model, params: FilterParams, x, P, z, present, h, H, R,
     return (x, P, jnp.where(present, y, 0.0), jnp.where(present, S, 0.0), jnp.where(present, nis, 0.0), ok)
 
 
-def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, red=None):
+def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, red=None, sd=None):
     """Sequential scalar range updates (Joseph form) for the anchors flagged in ``mask``.
 
     z, mask : (M,) ranges [m] and presence; anchors (M, 3); lever (M, 3) tag lever arm per column.
@@ -209,8 +209,14 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
     Huber's loss in its iteratively-reweighted form, one iteration.  The gain is continuous in the
     data (no hard accept/reject) and its gradient is finite everywhere.  With ``k = inf`` R is
     untouched (bit-identical to the plain update).
+
+    ``sd`` (M,) or None: per-range 1-σ [m] (``Flight.range_sd``) replacing ``params.sigma_r`` where
+    finite and positive.
     """
     sigma_r = jnp.broadcast_to(params.sigma_r, mask.shape).astype(x.dtype)
+    if sd is not None:
+        sd = sd.astype(x.dtype)
+        sigma_r = jnp.where(jnp.isfinite(sd) & (sd > 0), sd, sigma_r)
 
     def columns(mixture):
         def one(carry, inp):
@@ -339,6 +345,10 @@ def run(
     hm = flight.height_mask if use_height else jnp.zeros(T, bool)
     use_zupt = flight.stationary is not None and model.measure_velocity is not None
     st = flight.stationary if use_zupt else jnp.zeros(T, bool)
+    use_sd = flight.range_sd is not None  # static switch, like the heights
+    rsd = flight.range_sd if use_sd else jnp.zeros((T, 0), x0.dtype)
+    moving = flight.anchor_track is not None  # static switch: per-step anchor positions
+    trk = flight.anchor_track.astype(x0.dtype) if moving else jnp.zeros((T, 0), x0.dtype)
     # the zero-velocity update is a known state, not a sensor: never gated or reweighted
     zparams = params._replace(gate=jnp.asarray(jnp.inf, x0.dtype), huber_k=jnp.asarray(jnp.inf, x0.dtype))
 
@@ -353,11 +363,12 @@ def run(
     def make_correct(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def correct(x, P, since, inp):
             """Steps 1–2 at one IMU step: ``(x, P, since, y, S, nis, ok, h_nis, h_ok)``."""
-            uk, dtk, zk, mk, hk, hmk, sk = inp
+            uk, dtk, zk, mk, hk, hmk, sk, sdk, ak = inp
 
             def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
                 x, P, since = xPs
-                x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, anchors, lever, red)
+                x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, ak if moving else anchors, lever, red,
+                                                sdk if use_sd else None)
                 h_ok = jnp.zeros((), bool)
                 h_nis = jnp.zeros((), x.dtype)
                 if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
@@ -462,7 +473,7 @@ def run(
         return blk
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
-    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st)
+    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st, rsd, trk)
     red = model.reduced if model.reduced_ok() else None
     tm = jax.tree_util.tree_map
     pieces = []  # per-step outputs of consecutive pieces of the flight, concatenated at the end

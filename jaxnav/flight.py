@@ -22,6 +22,12 @@ Conventions
 * ``stationary``: optional ``(T,)`` bool, steps at which the vehicle is known to be at rest (from
   the IMU, e.g. :func:`jaxnav.calibrate.static_duration`); the filters apply a zero-velocity update
   there.  None: no such knowledge.
+* ``range_sd``: optional ``(T, M)`` per-range noise 1-σ [m].  Where it is finite and positive it
+  replaces the filter's ``sigma_r`` for that range (a sensor's own quality figure, or the
+  range to another robot whose position is only estimated); elsewhere ``sigma_r`` applies.
+* ``anchor_track``: optional ``(T, M, 3)`` anchor positions per step [m], for columns whose
+  "anchor" moves (another robot's tag, :mod:`jaxnav.cooperative`); where given, the filters use it
+  instead of ``anchors`` (which then holds a representative position, e.g. the mean).
 """
 from __future__ import annotations
 
@@ -47,6 +53,8 @@ class Flight(NamedTuple):
     height: Optional[Array] = None  # (T,) m above the floor
     height_mask: Optional[Array] = None  # (T,) bool
     stationary: Optional[Array] = None  # (T,) bool, vehicle at rest (zero-velocity update)
+    range_sd: Optional[Array] = None  # (T, M) m, per-range 1-σ replacing sigma_r where finite and > 0
+    anchor_track: Optional[Array] = None  # (T, M, 3) m, per-step anchor positions (moving anchors)
 
     @property
     def n_steps(self) -> int:

@@ -319,10 +319,12 @@ def time_leaves(flight: Flight) -> tuple:
     return tuple(k for k in flight._fields if k not in STATIC_LEAVES and getattr(flight, k) is not None)
 
 
-def _filled(flight: Flight, height: bool = False, stationary: bool = False) -> Flight:
+def _filled(flight: Flight, height: bool = False, stationary: bool = False, range_sd: bool = False,
+            anchor_track: bool = False) -> Flight:
     """The flight with its optional leaves present (no truth → zeros, invalid; no lever → 0;
     with ``height``, no height → zeros with the mask False; with ``stationary``, no stationary
-    mask → all False)."""
+    mask → all False; with ``range_sd``, none → zeros, i.e. ``sigma_r`` everywhere; with
+    ``anchor_track``, none → the fixed anchors at every step)."""
     T = flight.t.shape[0]
     dt = flight.accel.dtype
     tp = jnp.zeros((T, 3), dt) if flight.truth_pos is None else jnp.asarray(flight.truth_pos, dt)
@@ -340,16 +342,22 @@ def _filled(flight: Flight, height: bool = False, stationary: bool = False) -> F
             fl = fl._replace(height_mask=jnp.ones(T, bool))
     if stationary and fl.stationary is None:
         fl = fl._replace(stationary=jnp.zeros(T, bool))
+    if range_sd and fl.range_sd is None:
+        fl = fl._replace(range_sd=jnp.zeros(fl.ranges.shape, dt))
+    if anchor_track and fl.anchor_track is None:
+        fl = fl._replace(anchor_track=jnp.broadcast_to(jnp.asarray(fl.anchors, dt), (T,) + fl.anchors.shape))
     return fl
 
 
 def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: bool = False,
-               stationary: bool = False) -> Flight:
+               stationary: bool = False, range_sd: bool = False, anchor_track: bool = False) -> Flight:
     """Pad a flight to ``n_steps`` IMU steps (and ``n_cols`` range columns) with steps that change
     nothing (see the module docstring).  Optional leaves are filled in (truth invalid, lever 0;
     with ``height``, an absent height sensor becomes one that never reads; with ``stationary``, an
-    absent stationary mask becomes all False; padded steps are never stationary).  Traceable."""
-    fl = _filled(flight, height, stationary)
+    absent stationary mask becomes all False; padded steps are never stationary; with ``range_sd``,
+    an absent per-range 1-σ becomes zeros, i.e. ``sigma_r``; with ``anchor_track``, an absent track
+    becomes the fixed anchors; padded steps and columns of a track hold zeros, never read).  Traceable."""
+    fl = _filled(flight, height, stationary, range_sd, anchor_track)
     T, M = fl.t.shape[0], fl.anchors.shape[0]
     n_cols = M if n_cols is None else n_cols
     if n_steps < T or n_cols < M:
@@ -373,6 +381,11 @@ def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: 
         rows = lambda a: jnp.concatenate([a, jnp.zeros((k,) + a.shape[1:], a.dtype)])  # noqa: E731
         fl = fl._replace(ranges=cols(fl.ranges), range_mask=cols(fl.range_mask), anchors=rows(fl.anchors),
                          lever_arm=rows(fl.lever_arm))
+        if fl.range_sd is not None:
+            fl = fl._replace(range_sd=cols(fl.range_sd))
+        if fl.anchor_track is not None:
+            a = fl.anchor_track
+            fl = fl._replace(anchor_track=jnp.concatenate([a, jnp.zeros(a.shape[:1] + (k, 3), a.dtype)], axis=1))
     return fl
 
 
@@ -420,7 +433,9 @@ def make_batch(prepared: Sequence[Prepared]) -> Batch:
     model = build_model(prepared[0].model_name, cfg, M)
     height = any(getattr(p.flight, "height", None) is not None for p in prepared)
     still = any(getattr(p.flight, "stationary", None) is not None for p in prepared)
-    flights = stack([pad_flight(p.flight, T, M, height, still) for p in prepared])
+    rsd = any(getattr(p.flight, "range_sd", None) is not None for p in prepared)
+    trk = any(getattr(p.flight, "anchor_track", None) is not None for p in prepared)
+    flights = stack([pad_flight(p.flight, T, M, height, still, rsd, trk) for p in prepared])
     params = stack([_pad_params(p.params, M, cfg.sigma_r) for p in prepared])
     starts = stack([p.start for p in prepared])
     return Batch(tuple(p.name for p in prepared), model, MODELS[prepared[0].model_name].dim, cfg.bias,

@@ -72,6 +72,17 @@ def test_padded_run_equals_unpadded_on_the_common_prefix(sim30):
     est_w = kf.run(model, pw, wide, x0, P0)
     np.testing.assert_array_equal(np.asarray(est_w.x), np.asarray(ref.x))
     np.testing.assert_array_equal(np.asarray(est_w.P_diag), np.asarray(ref.P_diag))
+    # per-range noise and moving anchors (jaxnav.cooperative) pad the same way: steps and columns
+    T0, M0 = 321, int(short.anchors.shape[0])
+    sd = jnp.full((T0, M0), 0.2).at[::3].set(0.0)
+    trk = jnp.broadcast_to(short.anchors, (T0, M0, 3)) + 0.05 * jnp.sin(jnp.arange(T0))[:, None, None]
+    moving = short._replace(range_sd=sd, anchor_track=trk)
+    ref_m = kf.run(model, p_short.params, sw.pad_flight(moving, T0), x0, P0)
+    est_m = kf.run(model, pw, sw.pad_flight(moving, 500, n_cols=6), x0, P0)
+    np.testing.assert_array_equal(np.asarray(est_m.x)[:T0], np.asarray(ref_m.x))
+    assert float(jnp.max(jnp.abs(ref_m.x - ref.x))) > 1e-3  # and they are used
+    filled = sw.pad_flight(short, T0, range_sd=True, anchor_track=True)  # absent → sigma_r, fixed anchors
+    np.testing.assert_array_equal(np.asarray(kf.run(model, p_short.params, filled, x0, P0).x), np.asarray(ref.x))
     # the batched sweep's metrics of the padded flight equal those of its unpadded run
     res = sw.sweep(batch, ("sigma_r",), np.array([[float(p_short.params.sigma_r[0])]]), progress=False)
     single = sw.reduce_stats(sw.step_stats(ref, filled))

@@ -41,14 +41,17 @@ def _linear_model(A, B, n):
 def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r, return_priors=False):
     """Textbook KF (batch update of the present measurements, eqs 58–62), NumPy.
 
+    Hs : (M, 3), or (T, M, 3) for measurement rows that change per step; r : (M,) or (T, M).
     Returns posteriors (x (T, n), P (T, n, n)), and with ``return_priors`` also the priors of the
     next step (for an RTS reference)."""
     x, P = x0.copy(), P0.copy()
     out_x, out_P, pri_x, pri_P = [], [], [], []
-    for z, m in zip(zs, masks):
+    for k, (z, m) in enumerate(zip(zs, masks)):
+        Hk = Hs[k] if Hs.ndim == 3 else Hs
+        rk = r[k] if r.ndim == 2 else r
         if m.any():
-            H = np.hstack([Hs[m], np.zeros((m.sum(), len(x) - 3))])
-            S = H @ P @ H.T + np.diag(r[m] ** 2)
+            H = np.hstack([Hk[m], np.zeros((m.sum(), len(x) - 3))])
+            S = H @ P @ H.T + np.diag(rk[m] ** 2)
             K = P @ H.T @ np.linalg.inv(S)
             x = x + K @ (z[m] - H @ x)
             P = (np.eye(len(x)) - K @ H) @ P
@@ -103,6 +106,48 @@ def test_linear_special_case_matches_plain_kalman_filter():
     nz = masks
     np.testing.assert_allclose(np.asarray(est.nis)[nz], np.asarray(est.innovation)[nz] ** 2 /
                                np.asarray(est.innovation_var)[nz])
+
+
+def test_moving_anchors_and_per_range_noise_match_plain_kalman_filter():
+    """``Flight.anchor_track`` (per-step anchors) and ``Flight.range_sd`` (per-range 1-σ) against the
+    NumPy KF with per-step measurement rows and noise; the blocked path gives the same."""
+    n, T, M = 6, 300, 4
+    A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(n=n, T=T, M=M)
+    rng = np.random.default_rng(11)
+    Hk = Hs[None] + 0.3 * rng.normal(size=(T, M, 3))  # the linear model's "anchor" is its H row
+    rk = np.broadcast_to(r, (T, M)) * rng.uniform(0.5, 3.0, size=(T, M))
+    rk[:, 1] = 0.0  # 0: this column keeps params.sigma_r
+    xs_true = np.array(zs)  # re-drawn below with the moving rows
+    x_true = np.zeros(n)
+    for k in range(T):
+        xs_true[k] = Hk[k] @ x_true[:3] + np.where(rk[k] > 0, rk[k], r) * rng.normal(size=M)
+        x_true = A @ x_true + B @ (0.3 * rng.normal(size=3))
+    fl = flight._replace(ranges=jnp.asarray(xs_true * masks), anchor_track=jnp.asarray(Hk),
+                         range_sd=jnp.asarray(rk))
+    model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
+    est = kf.run(model, params, fl, jnp.asarray(x0), jnp.asarray(P0), full_cov=True)
+    r_used = np.where(rk > 0, rk, r)
+    xr, Pr = _numpy_kf(A, B, 0.09 * np.eye(3), x0, P0, Hk, xs_true, masks, r_used)
+    np.testing.assert_allclose(est.x, xr, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(est.P, Pr, rtol=0, atol=1e-11)
+    # the fixed anchors are not what was used: the same flight without the track differs
+    est_fixed = kf.run(model, params, fl._replace(anchor_track=None), jnp.asarray(x0), jnp.asarray(P0))
+    assert float(np.max(np.abs(np.asarray(est_fixed.x) - xr))) > 1e-2
+    blocked = kf.run(model, params, fl, jnp.asarray(x0), jnp.asarray(P0), full_cov=True, block=(5, 0))
+    np.testing.assert_allclose(blocked.x, xr, rtol=0, atol=1e-11)
+
+
+def test_range_sd_equal_to_sigma_r_changes_nothing():
+    A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem()
+    model = _linear_model(jnp.asarray(A), jnp.asarray(B), 6)
+    a = kf.run(model, params, flight, jnp.asarray(x0), jnp.asarray(P0))
+    sd = jnp.broadcast_to(jnp.asarray(r), flight.ranges.shape)
+    sd = sd.at[::7, 0].set(jnp.nan).at[::5, 2].set(-1.0)  # not finite / not positive: sigma_r
+    b = kf.run(model, params, flight._replace(range_sd=sd), jnp.asarray(x0), jnp.asarray(P0))
+    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
+    c = kf.run(model, params, flight._replace(anchor_track=jnp.broadcast_to(flight.anchors, (300, 4, 3))),
+               jnp.asarray(x0), jnp.asarray(P0))
+    np.testing.assert_array_equal(np.asarray(a.x), np.asarray(c.x))
 
 
 def test_gate_rejects_outlier_but_logs_its_nis():
