@@ -196,6 +196,19 @@ def innovation_nll(est: kf.Estimates, mask, gate: float = 16.0) -> jax.Array:
     return 0.5 * jnp.sum(jnp.where(mask, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, gate), 0.0))
 
 
+def mixture_nll(est: kf.Estimates, mask, nlos_prob, nlos_mean, nlos_sd) -> jax.Array:
+    """Innovation negative log-likelihood under the LOS / NLOS range mixture of
+    :func:`jaxnav.filter.update`, ``−Σ log[(1 − π) N(y; 0, S) + π N(y; μ, S + s²)]`` over the ranges
+    present (no cap: the NLOS component is what keeps an outlier's cost finite)."""
+    m = jnp.asarray(mask) & (jnp.asarray(est.innovation_var) > 0)
+    S = jnp.where(m, est.innovation_var, 1.0)
+    y = jnp.where(m, est.innovation, 0.0)
+    S1 = S + jnp.asarray(nlos_sd) ** 2
+    l0 = jnp.log1p(-jnp.asarray(nlos_prob)) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
+    l1 = jnp.log(jnp.asarray(nlos_prob)) - 0.5 * (jnp.log(2 * jnp.pi * S1) + (y - nlos_mean) ** 2 / S1)
+    return -jnp.sum(jnp.where(m, jnp.logaddexp(l0, l1), 0.0))
+
+
 def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[float, dict]:
     """Profile-likelihood UWB latency [s] over ``grid_s`` (rounded to whole IMU steps).
 

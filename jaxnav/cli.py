@@ -12,7 +12,7 @@ import sys
 
 from jaxnav.errors import JaxnavError
 
-COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert", "sweep", "tune")
+COMMANDS = ("demo", "run", "check_jacobians", "denoise", "allan", "convert", "sweep", "tune", "team")
 #: XLA CPU threads per sub-command when ``--threads`` is not given (see :mod:`jaxnav.runtime`):
 #: one for the filter runs and batches (3x faster single runs, faster batches on the benchmark
 #: machine), XLA's default (0, one per core) for ``tune``, whose reverse pass gains from the pool

@@ -400,6 +400,43 @@ def convert_miluv(
     return ds
 
 
+def miluv_peer_ranges(src: str | Path, robot: str = "ifo001", *, config_dir: str | Path | None = None):
+    """The robot-to-robot rows of one robot's ``uwb_range.csv`` (those :func:`convert_miluv` leaves
+    out) as :class:`jaxnav.cooperative.PeerRanges`: rows between one of ``robot``'s tags and a tag
+    of another robot of ``config/uwb/tags.yaml``, on the experiment's time base (as the converted
+    datasets).  The same exchange appears in both robots' files; each robot reads its own.
+
+    Raises :class:`InputError` for a missing file, column or robot, or a robot without such rows.
+    """
+    from jaxnav.cooperative import PeerRanges
+
+    src = Path(src)
+    if not src.is_dir():
+        raise InputError("MILUV experiment folder not found", src)
+    robot_dir = _find_robot_dir(src, robot)
+    config = Path(config_dir) if config_dir is not None else _find_config(robot_dir.parent)
+    tags_yaml = config / "uwb" / "tags.yaml"
+    tags_all = parse_simple_yaml(tags_yaml)
+    if robot not in tags_all or not isinstance(tags_all[robot], dict):
+        raise InputError(f"robot {robot!r} not in the file (have {', '.join(tags_all)}); check --robot",
+                         tags_yaml, robot)
+    owner = {str(k): str(r) for r, tg in tags_all.items() if isinstance(tg, dict) for k in tg}
+    uwb_path = robot_dir / "uwb_range.csv"
+    uwb = _read_cols(uwb_path, UWB_COLS, strings=("from_id", "to_id"))
+    fr = np.asarray([_id(x) for x in uwb["from_id"]], dtype=str)
+    to = np.asarray([_id(x) for x in uwb["to_id"]], dtype=str)
+    who_fr = np.asarray([owner.get(x, "") for x in fr], dtype=str)
+    who_to = np.asarray([owner.get(x, "") for x in to], dtype=str)
+    fwd = (who_fr == robot) & (who_to != "") & (who_to != robot)
+    rev = (who_to == robot) & (who_fr != "") & (who_fr != robot)
+    keep = fwd | rev
+    if not keep.any():
+        raise InputError(f"no rows between {robot}'s tags and another robot's tags", uwb_path, "from_id/to_id")
+    return PeerRanges(t=uwb["timestamp"][keep], tag=np.where(fwd, fr, to)[keep],
+                      peer=np.where(fwd, who_to, who_fr)[keep], peer_tag=np.where(fwd, to, fr)[keep],
+                      range_m=uwb["range"][keep])
+
+
 def _id(x: str) -> str:
     x = x.strip()
     return str(int(float(x))) if re.fullmatch(r"[+-]?\d+(\.0*)?", x) else x

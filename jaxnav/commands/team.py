@@ -1,0 +1,82 @@
+"""``jaxnav team MILUV_EXPERIMENT``: cooperative positioning of a MILUV team from its anchor and
+robot-to-robot ranges (:mod:`jaxnav.cooperative`: a solo pass, then a pass with the peers'
+smoothed tags as moving anchors, κ chosen by the innovation NLL)."""
+from __future__ import annotations
+
+import json
+
+
+def add_parser(sub):
+    p = sub.add_parser("team", help="cooperative run of a MILUV team with the robot-to-robot ranges")
+    p.add_argument("src", help="MILUV experiment folder (holding <robot>/imu_px4.csv), or a folder above it")
+    p.add_argument("--robots", default="ifo001,ifo002,ifo003", help="comma-separated robots (default all three)")
+    p.add_argument("--config", default=None, help="the MILUV config/ folder (default: searched upwards)")
+    p.add_argument("--kappa", default="1,2,4,8",
+                   help="comma-separated κ (peer covariance inflation, ≥ 1 sensible); the least NLL is kept")
+    p.add_argument("--nlos", default=None, metavar="PROB,MEAN,SD",
+                   help="LOS / NLOS mixture range update for every column, or 'off', as in 'jaxnav run' "
+                        "(default: the preset's; on for px4)")
+    p.add_argument("--kind", default=None, help="sensor kind preset (default: from the datasets, px4)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    import jax
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+
+    from jaxnav.commands.run import parse_nlos
+    from jaxnav.config import kind_of, preset
+    from jaxnav.cooperative import run_team
+    from jaxnav.errors import InputError
+    from jaxnav.io.convert_miluv import convert_miluv, miluv_peer_ranges
+    from jaxnav.io.dataset import to_flight
+    from jaxnav.metrics import position_errors
+
+    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+    if len(robots) < 2:
+        raise InputError(f"a team needs at least two robots (got {args.robots!r})", field="--robots")
+    try:
+        kappa = [float(k) for k in args.kappa.split(",") if k.strip()]
+    except ValueError:
+        raise InputError(f"--kappa takes comma-separated numbers (got {args.kappa!r}), e.g. 1,2,4",
+                         field="--kappa") from None
+    if not kappa or min(kappa) <= 0:
+        raise InputError(f"--kappa values must be > 0 (got {args.kappa!r})", field="--kappa")
+    with tempfile.TemporaryDirectory() as tmp:
+        dss = {r: convert_miluv(args.src, Path(tmp) / r, robot=r, config_dir=args.config) for r in robots}
+    peers = {r: miluv_peer_ranges(args.src, r, config_dir=args.config) for r in robots}
+    kind = args.kind or kind_of(dss[robots[0]].meta)
+    cfg = preset(kind)
+    if args.nlos:
+        cfg = cfg._replace(**parse_nlos(args.nlos))
+    flights = {r: to_flight(ds) for r, ds in dss.items()}
+    progress = None if args.json else (lambda s: print(f"  {s} ...", file=sys.stderr, flush=True))
+    res = run_team(flights, peers, {r: ds.meta["tags"] for r, ds in dss.items()}, cfg, kappa, progress=progress)
+    obj = {"kind": kind, "kappa": res.inflate, "nll_per_range": {str(k): v for k, v in res.nll.items()}, "robots": {}}
+    for r, f in flights.items():
+        row = {"anchor_ranges": int(dss[r].range_t.size), "peer_ranges": int(peers[r].t.size)}
+        if f.truth_pos is not None:
+            ev = lambda p: position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]  # noqa: E731,B023
+            for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
+                row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}
+        row["healthy"] = bool(np.all(np.asarray(res.peer[r].est.healthy)))
+        obj["robots"][r] = row
+    if args.json:
+        print(json.dumps(obj))
+        return 0
+    print(f"kind {kind}; κ = {res.inflate:g} (innovation NLL per range, summed over the robots: "
+          + ", ".join(f"{k:g}: {sum(v.values()):.3f}" for k, v in res.nll.items()) + ")")
+    print("robot    ranges (anchor + peer)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]")
+    for r, row in obj["robots"].items():
+        s, p = row.get("solo"), row.get("peers")
+        err = (f"{s['eskf_m']:.3f} / {s['eskf_smoothed_m']:.3f}", f"{p['eskf_m']:.3f} / {p['eskf_smoothed_m']:.3f}") if s else ("no truth", "no truth")
+        print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges']:<6d}          {err[0]:>17s}          {err[1]:>17s}"
+              + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
+    return 0

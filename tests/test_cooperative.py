@@ -1,0 +1,122 @@
+"""Cooperative positioning: peer columns built from another robot's track, MILUV's robot-to-robot
+rows, and the two passes on the three MILUV robots (real data)."""
+import tempfile
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import cooperative as co
+from jaxnav.errors import InputError
+from jaxnav.flight import Flight
+from jaxnav.rotation import quat_from_euler
+
+MILUV = ("miluv_cirObstacles_3_random_0", "data", "source_data", "miluv", "cirObstacles_3_random_0")
+
+
+def _track(T=101, cov=0.04, yaw=0.0):
+    t = np.linspace(0.0, 10.0, T)
+    pos = np.stack([t, np.zeros(T), np.ones(T)], -1)  # 1 m/s along x at 1 m height
+    q = np.broadcast_to(np.asarray(quat_from_euler(0.0, 0.0, yaw)), (T, 4))
+    return co.Track(t, pos, q, np.broadcast_to(cov * np.eye(3), (T, 3, 3)), {"b": np.array([1.0, 0.0, 0.0])})
+
+
+def test_tag_track_rotates_the_lever_and_interpolates():
+    tr = _track(yaw=np.pi / 2)
+    p, cov = co.tag_track(tr, "b", np.array([0.05, 5.0]))
+    # yaw 90°: the body x lever points along navigation y
+    np.testing.assert_allclose(p, [[0.05, 1.0, 1.0], [5.0, 1.0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(cov, np.broadcast_to(0.04 * np.eye(3), (2, 3, 3)))
+
+
+def test_with_peers_appends_columns_with_track_noise_and_lever():
+    T, M = 201, 2
+    t = np.linspace(0.0, 10.0, T)
+    fl = Flight(t=jnp.asarray(t), accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
+                ranges=jnp.zeros((T, M)), range_mask=jnp.zeros((T, M), bool),
+                anchors=jnp.asarray([[0.0, 5.0, 0.0], [5.0, 5.0, 0.0]]), lever_arm=jnp.asarray([0.0, 0.0, 0.1]))
+    peers = co.PeerRanges(t=np.array([1.02, 2.0, 7.49]), tag=np.array(["a", "a", "c"]),
+                          peer=np.array(["B", "B", "B"]), peer_tag=np.array(["b", "b", "b"]),
+                          range_m=np.array([3.0, 3.5, 4.0]))
+    own = np.stack([t, -3.0 * np.ones(T), np.ones(T)], -1)  # 3 m beside the peer's path, along −y
+    tags = {"a": np.array([0.0, 0.1, 0.0]), "c": np.array([0.0, -0.1, 0.0])}
+    out, cols = co.with_peers(fl, peers, {"B": _track()}, tags, own, sigma_r=0.1, inflate=2.0)
+    assert cols == [("a", "B", "b"), ("c", "B", "b")]
+    assert out.ranges.shape == (T, M + 2) and out.anchor_track.shape == (T, M + 2, 3)
+    i = np.searchsorted(t, [1.0, 2.0, 7.5])
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(out.range_mask[:, 2])), i[:2])
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(out.range_mask[:, 3])), i[2:])
+    np.testing.assert_allclose(np.asarray(out.ranges)[i, [2, 2, 3]], [3.0, 3.5, 4.0])
+    # the peer tag: the track plus its (unrotated) lever; fixed anchors repeated
+    np.testing.assert_allclose(np.asarray(out.anchor_track)[:, 2], np.stack([t + 1.0, 0 * t, 1 + 0 * t], -1), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out.anchor_track)[:, :M], np.broadcast_to(np.asarray(fl.anchors), (T, M, 3)))
+    # isotropic peer covariance c I: R = σ_r² + κ c along any line of sight; anchor columns keep σ_r
+    np.testing.assert_allclose(np.asarray(out.range_sd)[:, 2:], np.sqrt(0.01 + 2.0 * 0.04), rtol=1e-12)
+    assert np.all(np.asarray(out.range_sd)[:, :M] == 0)
+    np.testing.assert_allclose(np.asarray(out.lever_arm), [[0, 0, 0.1], [0, 0, 0.1], [0, 0.1, 0], [0, -0.1, 0]])
+    with pytest.raises(InputError, match="own_tags"):
+        co.with_peers(fl, peers, {"B": _track()}, {"a": tags["a"]}, own, 0.1)
+    with pytest.raises(InputError, match="no robot-to-robot range"):
+        co.with_peers(fl, peers, {"C": _track()}, tags, own, 0.1)
+
+
+@pytest.fixture(scope="module")
+def miluv(shared_data):
+    from jaxnav.io.convert_miluv import convert_miluv, miluv_peer_ranges
+
+    exp = shared_data.joinpath(*MILUV)
+    with tempfile.TemporaryDirectory() as tmp:
+        dss = {r: convert_miluv(exp, Path(tmp) / r, robot=r) for r in ("ifo001", "ifo002", "ifo003")}
+    return exp, dss, {r: miluv_peer_ranges(exp, r) for r in dss}
+
+
+def test_miluv_peer_rows_are_the_rows_the_converter_leaves_out(miluv):
+    import pandas as pd
+
+    exp, dss, peers = miluv
+    tags = {r: set(ds.meta["tags"]) for r, ds in dss.items()}
+    for r, ds in dss.items():
+        n_rows = len(pd.read_csv(exp / r / "uwb_range.csv"))
+        pr = peers[r]
+        assert pr.t.size == n_rows - ds.range_t.size > 50  # every row is an anchor or a peer row
+        assert set(pr.tag) <= tags[r] and set(pr.peer) == set(dss) - {r}
+        assert all(b in tags[q] for q, b in zip(pr.peer, pr.peer_tag))
+        assert np.all(np.isfinite(pr.range_m)) and np.all((pr.range_m > 0) & (pr.range_m < 20))
+        assert ds.imu_t[0] <= pr.t.min() and pr.t.max() <= ds.imu_t[-1]  # the shared time base
+
+
+def test_miluv_peer_ranges_error_names_the_robot(tmp_path):
+    from jaxnav.io.convert_miluv import miluv_peer_ranges
+
+    with pytest.raises(InputError, match="ifo009"):
+        miluv_peer_ranges(tmp_path, "ifo009")
+
+
+def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys):
+    """The robot-to-robot ranges add information: with them (κ = 2, the NLL's choice on these
+    flights; docs/real_data.md), each robot's filter error against mocap is lower than alone.
+    Run through ``jaxnav team --json``, which calls :func:`jaxnav.cooperative.run_team`."""
+    import json
+
+    from jaxnav.cli import main
+
+    exp, dss, peers = miluv
+    assert main(["team", str(exp), "--kappa", "2", "--nlos", "0.2,1.25,0.433", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["kappa"] == 2.0 and obj["kind"] == "px4"
+    for r, row in obj["robots"].items():
+        assert row["peer_ranges"] == peers[r].t.size and row["anchor_ranges"] == dss[r].range_t.size
+        solo, peer = row["solo"]["eskf_m"], row["peers"]["eskf_m"]
+        assert peer < 0.9 * solo, (r, solo, peer)
+        assert row["healthy"] and np.isfinite(obj["nll_per_range"]["2.0"][r])
+
+
+def test_team_command_rejects_bad_arguments(miluv, capsys):
+    from jaxnav.cli import main
+
+    exp = str(miluv[0])
+    for argv, field in ((["--robots", "ifo001"], "--robots"), (["--kappa", "1,x"], "--kappa"),
+                        (["--kappa", "0"], "--kappa")):
+        assert main(["team", exp, *argv]) == 2
+        assert field in capsys.readouterr().err
