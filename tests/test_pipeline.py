@@ -208,6 +208,15 @@ def test_run_nlos_option_parses_and_rejects_bad_values():
     from jaxnav.errors import InputError
 
     assert parse_nlos("0.2,1.25,0.43") == dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.43)
+    assert parse_nlos("off") == dict(nlos_prob=0.0)  # the px4 preset has it on: this turns it off
+    from jaxnav.config import preset
+    from jaxnav.pipeline import build_params
+
+    from types import SimpleNamespace
+
+    cal = SimpleNamespace(sigma_r=0.1)  # build_params reads only the calibrated σ_r
+    assert float(build_params(preset("px4"), cal, float).nlos_prob) > 0
+    assert build_params(preset("px4")._replace(**parse_nlos("off")), cal, float).nlos_prob is None
     for bad in ("0.2,1.25", "a,b,c", "1.0,1,0.4", "0.2,1,0"):
         with pytest.raises(InputError, match="--nlos"):
             parse_nlos(bad)

@@ -21,14 +21,17 @@ def add_parser(sub):
                    help="no zero-velocity updates and no static gyro bias from the rest before take-off (ablation)")
     p.add_argument("--nlos", default=None, metavar="PROB,MEAN,SD",
                    help="LOS / NLOS mixture range update: probability of an NLOS range and the mean and 1-σ [m] "
-                        "of its excess length, e.g. 0.2,1.25,0.43 (default: off)")
+                        "of its excess length, e.g. 0.2,1.25,0.43, or 'off' (default: the preset's; on for px4)")
     p.set_defaults(func=run)
 
 
 def parse_nlos(text: str) -> dict:
-    """``"PROB,MEAN,SD"`` → the RunConfig fields of the mixture update; a clear error otherwise."""
+    """``"PROB,MEAN,SD"`` → the RunConfig fields of the mixture update (``"off"``: probability 0);
+    a clear error otherwise."""
     from jaxnav.errors import InputError
 
+    if text.strip().lower() == "off":
+        return dict(nlos_prob=0.0)
     try:
         prob, mean, sd = (float(v) for v in text.split(","))
     except ValueError:
