@@ -7,13 +7,18 @@ robots, once with height and once without; prints, per grid point, each robot's 
 the innovation NLL per range, and how often height lowers the error.  The NLL (no truth) is how
 the preset's noise was chosen.
 
-``nlos``: eskf / eskf_smoothed with the preset (gated), without the gate and the re-acquisition,
-with Huber k = 2, with the LOS / NLOS mixture range update (the gated preset plus ``MIXTURE``: the
-NLOS model of the simulator and of issue 6 — 20 % of the ranges longer by 0.5…2 m, uniform — not
-fitted to these flights; the mixture's innovation NLL per range is reported beside it), and two
-oracle references built from mocap (evaluation only; the oracle never feeds a gated run): ``clean`` — ranges whose error against the mocap tag–anchor distance exceeds
-0.3 m replaced by that distance plus an error drawn from the other ranges' errors; ``dropped`` —
-those ranges removed.
+``nlos``: eskf / eskf_smoothed with the preset's mixture off (``OFF``: the gate alone), without
+the gate and the re-acquisition, with Huber k = 2, with the LOS / NLOS mixture range update (the
+preset: ``MIXTURE``, the NLOS model of the simulator and of issue 6 — 20 % of the ranges longer by
+0.5…2 m, uniform — not fitted to these flights; its innovation NLL per range is reported beside
+it), and oracle references built from mocap (evaluation only; the oracle never feeds a run on
+the recorded ranges): ``clean`` (gate alone) and ``clean_mixture`` — ranges whose error against
+the mocap tag–anchor distance exceeds 0.3 m replaced by that distance plus an error drawn from
+the other ranges' errors; ``dropped`` — those ranges removed.
+
+``coop``: the cooperative runs of :mod:`jaxnav.cooperative` (solo pass, then the peer pass with the
+robot-to-robot ranges, κ from ``KAPPA`` by the NLL), with the gate alone and with the mixture, on
+the ranges as recorded and oracle-cleaned (anchor and robot-to-robot ranges, as for ``nlos``).
 
 Reads ``../shared/data`` (or ``$JAXNAV_DATA``) like ``benchmarks/accuracy.py``.
 """
@@ -35,28 +40,37 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy import data_root  # noqa: E402
 
 from jaxnav import rotation as rot  # noqa: E402
+from jaxnav.calibrate import mixture_nll as _mixture_nll  # noqa: E402
 from jaxnav import sweep as sw  # noqa: E402
 from jaxnav.config import preset  # noqa: E402
 from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
 from jaxnav.io.dataset import to_flight  # noqa: E402
+from jaxnav.metrics import position_errors  # noqa: E402
 from jaxnav.pipeline import run_methods, summarize  # noqa: E402
 
 ROBOTS = ("ifo001", "ifo002", "ifo003")
 #: the NLOS model of the mixture update: π = 0.2, excess uniform on 0.5…2 m (mean 1.25 m, 1-σ 0.43 m)
-MIXTURE = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
+MIXTURE = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))  # the px4 preset's
+#: the preset with the mixture off: the gate alone
+OFF = dict(nlos_prob=0.0)
+#: the grid of κ (peer covariance inflation) of the cooperative runs; the NLL picks one
+KAPPA = (1.0, 2.0, 4.0, 8.0)
 GRID = {"sigma_w_acc": [0.03, 0.05, 0.07, 0.1, 0.14, 0.2], "sigma_b_acc": [3e-4, 1e-3, 3e-3, 1e-2]}
 
 
+def _experiment() -> Path:
+    return data_root() / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
+
+
 def datasets(tmp: Path) -> dict:
-    exp = data_root() / "miluv_cirObstacles_3_random_0" / "data" / "source_data" / "miluv" / "cirObstacles_3_random_0"
-    return {r: convert_miluv(exp, tmp / r, robot=r) for r in ROBOTS}
+    return {r: convert_miluv(_experiment(), tmp / r, robot=r) for r in ROBOTS}
 
 
 def grid(dss: dict) -> dict:
     values = sw.grid_points(GRID)
     out = {}
     for h in (False, True):
-        cfg = preset("px4")._replace(use_height=h)
+        cfg = preset("px4")._replace(use_height=h, **OFF)  # as the preset's noise was chosen: mixture off
         prep = [sw.prepare(to_flight(ds), "eskf", cfg, name=r) for r, ds in dss.items()]
         res = sw.sweep(sw.make_batch(prep), tuple(GRID), values)
         out["height" if h else "no_height"] = {k: np.asarray(res.metrics[k]).tolist() for k in ("mean_error_m", "nll")}
@@ -82,17 +96,9 @@ def tag_errors(ds) -> np.ndarray:
 
 
 def mixture_nll(est, nlos_prob, nlos_mean, nlos_sd) -> float:
-    """Innovation NLL per range under the LOS / NLOS mixture (no truth): ``−log[(1 − π) N(y; 0, S)
-    + π N(y; μ, S + s²)]`` averaged over the ranges present (S > 0)."""
-    from scipy.special import logsumexp
-
-    y, S = np.asarray(est.innovation).ravel(), np.asarray(est.innovation_var).ravel()
-    k = S > 0
-    y, S = y[k], S[k]
-    S1 = S + nlos_sd**2
-    l0 = np.log1p(-nlos_prob) - 0.5 * (np.log(2 * np.pi * S) + y * y / S)
-    l1 = np.log(nlos_prob) - 0.5 * (np.log(2 * np.pi * S1) + (y - nlos_mean) ** 2 / S1)
-    return float(-np.mean(logsumexp(np.stack([l0, l1]), axis=0)))
+    """Innovation NLL per range under the LOS / NLOS mixture (no truth; :func:`jaxnav.calibrate.mixture_nll`)."""
+    mask = np.asarray(est.innovation_var) > 0
+    return float(_mixture_nll(est, mask, nlos_prob, nlos_mean, nlos_sd)) / max(int(mask.sum()), 1)
 
 
 def nlos(dss: dict) -> dict:
@@ -102,12 +108,13 @@ def nlos(dss: dict) -> dict:
         bad = np.abs(err) > 0.3
         clean = ds.range_m.copy()
         clean[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
-        cfg = preset("px4")
+        cfg = preset("px4")._replace(**MIXTURE)
+        off = cfg._replace(**OFF)
         keep = ~bad
-        runs = {"gated": (cfg, ds), "no_gate": (cfg._replace(gate=float("inf"), recover_after=float("inf")), ds),
-                "huber2": (cfg._replace(huber_k=2.0), ds), "mixture": (cfg._replace(**MIXTURE), ds),
-                "clean": (cfg, ds._replace(range_m=clean)),
-                "dropped": (cfg, ds._replace(range_t=ds.range_t[keep], range_anchor=ds.range_anchor[keep],
+        runs = {"gated": (off, ds), "no_gate": (off._replace(gate=float("inf"), recover_after=float("inf")), ds),
+                "huber2": (off._replace(huber_k=2.0), ds), "mixture": (cfg, ds),
+                "clean": (off, ds._replace(range_m=clean)), "clean_mixture": (cfg, ds._replace(range_m=clean)),
+                "dropped": (off, ds._replace(range_t=ds.range_t[keep], range_anchor=ds.range_anchor[keep],
                                              range_m=ds.range_m[keep], range_tag=ds.range_tag[keep]))}
         ref = to_flight(ds)
         row = {"n_ranges": int(err.size), "n_nlos": int(bad.sum()), "max_error_m": float(err.max())}
@@ -122,9 +129,60 @@ def nlos(dss: dict) -> dict:
     return out
 
 
+def peer_errors(dss: dict, r: str, peers) -> tuple[np.ndarray, np.ndarray]:
+    """Robot-to-robot range error against the mocap tag–tag distance (evaluation only)."""
+    def tag_at(ds, tag, t):
+        p = np.stack([np.interp(t, ds.truth_t, ds.truth_pos[:, j]) for j in range(3)], -1)
+        i = np.searchsorted(ds.truth_t, t).clip(0, len(ds.truth_t) - 1)
+        return p + np.asarray(jax.vmap(rot.rotate, in_axes=(0, None))(ds.truth_quat[i], np.asarray(ds.meta["tags"][tag], float)))
+    gt = np.empty(peers.t.size)
+    for k in range(peers.t.size):
+        a = tag_at(dss[r], str(peers.tag[k]), peers.t[k:k + 1])
+        b = tag_at(dss[str(peers.peer[k])], str(peers.peer_tag[k]), peers.t[k:k + 1])
+        gt[k] = np.linalg.norm(a - b)
+    return peers.range_m - gt, gt
+
+
+def coop(dss: dict) -> dict:
+    """Solo and peer passes (:func:`jaxnav.cooperative.run_team`, κ from the NLL), gated preset and
+    mixture, on the ranges as recorded and with the oracle-cleaned anchor and peer ranges."""
+    from jaxnav.cooperative import run_team
+    from jaxnav.io.convert_miluv import miluv_peer_ranges
+
+    peers = {r: miluv_peer_ranges(_experiment(), r) for r in dss}
+    tags = {r: ds.meta["tags"] for r, ds in dss.items()}
+    clean_ds, clean_peers, info = {}, {}, {}
+    for r, ds in dss.items():
+        err, gt = tag_errors(ds)
+        bad = np.abs(err) > 0.3
+        c = ds.range_m.copy()
+        c[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
+        clean_ds[r] = ds._replace(range_m=c)
+        perr, pgt = peer_errors(dss, r, peers[r])
+        pbad = np.abs(perr) > 0.3
+        pc = peers[r].range_m.copy()
+        pc[pbad] = pgt[pbad] + np.random.default_rng(1).choice(err[~bad], pbad.sum())
+        clean_peers[r] = peers[r]._replace(range_m=pc)
+        info[r] = {"n_peer": int(perr.size), "n_peer_nlos": int(pbad.sum()), "peer_max_error_m": float(perr.max())}
+    out = {"robots": info}
+    for cname, cfg in (("gated", preset("px4")._replace(**OFF)), ("mixture", preset("px4")._replace(**MIXTURE))):
+        for vname, d, pr in (("recorded", dss, peers), ("clean", clean_ds, clean_peers)):
+            fl = {r: to_flight(ds) for r, ds in d.items()}
+            res = run_team(fl, pr, tags, cfg, inflate=KAPPA)
+            row = {"kappa": res.inflate, "nll": {str(k): v for k, v in res.nll.items()}}
+            for r in d:
+                ref = to_flight(dss[r])
+                ev = lambda p: position_errors(np.asarray(p), np.asarray(ref.truth_pos), np.asarray(ref.truth_valid))["mean_error_m"]  # noqa: E731
+                row[r] = {"solo": [ev(res.solo[r].est.position), ev(res.solo[r].smoothed.position)],
+                          "peer": [ev(res.peer[r].est.position), ev(res.peer[r].smoothed.position)]}
+            out[f"{cname}_{vname}"] = row
+            print(cname, vname, {k: v for k, v in row.items() if k != "nll"}, file=sys.stderr)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "all"))
+    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "coop", "all"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     obj = {}
@@ -134,6 +192,8 @@ def main(argv=None) -> int:
             obj["grid"] = grid(dss)
         if args.what in ("nlos", "all"):
             obj["nlos"] = nlos(dss)
+        if args.what in ("coop", "all"):
+            obj["coop"] = coop(dss)
     if args.json:
         print(json.dumps(obj))
         return 0
@@ -149,14 +209,26 @@ def main(argv=None) -> int:
               f"{g['all_better_fraction']:.2f}; median ratio {np.round(g['median_ratio'], 2).tolist()}; "
               f"NLL-best point {g['nll_best_point']}")
     if "nlos" in obj:
-        print("| robot | NLOS | gated | no gate | Huber 2 | mixture | clean (oracle) | dropped (oracle) "
-              "| gated / clean | mixture / clean |")
-        print("|---|---|---|---|---|---|---|---|---|---|")
+        print("| robot | NLOS | gated | no gate | Huber 2 | mixture (preset) | clean (oracle), gated | clean, mixture "
+              "| dropped (oracle) | gated / clean | mixture / clean, mixture |")
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
         for r, row in obj["nlos"].items():
             f = lambda k: "{:.3f} / {:.3f}".format(*row[k])  # noqa: E731
             q = lambda k: "{:.2f} / {:.2f}".format(*(np.asarray(row[k]) / np.asarray(row["clean"])))  # noqa: E731
+            qm = "{:.2f} / {:.2f}".format(*(np.asarray(row["mixture"]) / np.asarray(row["clean_mixture"])))
             print(f"| {r} | {row['n_nlos']}/{row['n_ranges']} | {f('gated')} | {f('no_gate')} | {f('huber2')} | "
-                  f"{f('mixture')} | {f('clean')} | {f('dropped')} | {q('gated')} | {q('mixture')} |")
+                  f"{f('mixture')} | {f('clean')} | {f('clean_mixture')} | {f('dropped')} | {q('gated')} | {qm} |")
+    if "coop" in obj:
+        c = obj["coop"]
+        print("| robot | peer rows (NLOS) | " + " | ".join(f"{k} solo | {k} peers" for k in c if k != "robots") + " |")
+        print("|---|---|" + "---|---|" * (len(c) - 1))
+        for r, inf in c["robots"].items():
+            cells = [f"{r}", f"{inf['n_peer']} ({inf['n_peer_nlos']})"]
+            for k, row in c.items():
+                if k != "robots":
+                    cells += ["{:.3f} / {:.3f}".format(*row[r]["solo"]), "{:.3f} / {:.3f}".format(*row[r]["peer"])]
+            print("| " + " | ".join(cells) + " |")
+        print("κ chosen by the NLL: " + ", ".join(f"{k} {row['kappa']:g}" for k, row in c.items() if k != "robots"))
     return 0
 
 
