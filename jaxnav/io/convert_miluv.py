@@ -8,7 +8,8 @@ Inputs (see ``shared/data/miluv_*/PROVENANCE.md``), for robot ``R`` (``ifo001``�
   (body → Vicon) — written to ``truth.csv`` as ``qw,qx,qy,qz``;
 * ``…/E/R/uwb_range.csv``: DS-TWR rows; only rows between one of the robot's tags (ids 10, 11 for
   ifo001, 20, 21 for ifo002, …) and an anchor (ids of the constellation, 0–5) are kept, with the
-  calibrated ``range`` column; robot-to-robot rows are counted and left out;
+  calibrated ``range`` column; robot-to-robot rows are counted and left out
+  (:func:`miluv_peer_ranges` reads them, for :mod:`jaxnav.cooperative`);
 * ``…/E/R/height.csv``: ``timestamp, range`` [m] downward laser → ``height = range − bias``;
 * ``config/uwb/anchors.yaml`` (constellation from ``config/experiments.csv``, default ``"0"``),
   ``config/uwb/tags.yaml`` (per-tag lever arms, body frame), ``config/height/bias.yaml``.
