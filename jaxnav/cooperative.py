@@ -76,6 +76,8 @@ class RobotRun(NamedTuple):
     smoothed: SmoothedEstimates
     n_anchor_cols: int
     nll_per_range: float
+    attitude: np.ndarray  # (T, 4) body → navigation [w, x, y, z] of the filter
+    smoothed_attitude: np.ndarray  # (T, 4) of the smoother
 
 
 class TeamResult(NamedTuple):
@@ -189,8 +191,9 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     sm = rts_smooth(model, est, full_cov=tags is not None)
     track = None if tags is None else track_of(model, flight.t, sm, tags)
     est = est._replace(P=None, x_pred=None, P_pred=None, F=None)
+    att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
     return RobotRun(flight, est, sm._replace(P=None), n_anchor_cols,
-                    nll_per_range(est, flight.range_mask, params)), track
+                    nll_per_range(est, flight.range_mask, params), *att), track
 
 
 def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None):

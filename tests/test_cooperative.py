@@ -93,23 +93,36 @@ def test_miluv_peer_ranges_error_names_the_robot(tmp_path):
         miluv_peer_ranges(tmp_path, "ifo009")
 
 
-def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys):
+def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_path):
     """The robot-to-robot ranges add information: with them (κ = 2, the NLL's choice on these
     flights; docs/real_data.md), each robot's filter error against mocap is lower than alone.
-    Run through ``jaxnav team --json``, which calls :func:`jaxnav.cooperative.run_team`."""
+    Run through ``jaxnav team --json --out``, which calls :func:`jaxnav.cooperative.run_team`;
+    the TUM files it writes give the errors it reports."""
     import json
 
     from jaxnav.cli import main
+    from jaxnav.io.dataset import to_flight
+    from jaxnav.io.tum import read_tum
+    from jaxnav.metrics import position_errors
 
     exp, dss, peers = miluv
-    assert main(["team", str(exp), "--kappa", "2", "--nlos", "0.2,1.25,0.433", "--json"]) == 0
+    argv = ["team", str(exp), "--kappa", "2", "--nlos", "0.2,1.25,0.433", "--json", "--out", str(tmp_path)]
+    assert main(argv) == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["kappa"] == 2.0 and obj["kind"] == "px4"
+    assert json.loads((tmp_path / "results.json").read_text())["robots"] == obj["robots"]
     for r, row in obj["robots"].items():
         assert row["peer_ranges"] == peers[r].t.size and row["anchor_ranges"] == dss[r].range_t.size
         solo, peer = row["solo"]["eskf_m"], row["peers"]["eskf_m"]
         assert peer < 0.9 * solo, (r, solo, peer)
         assert row["healthy"] and np.isfinite(obj["nll_per_range"]["2.0"][r])
+        f = to_flight(dss[r])
+        t, p, q = read_tum(obj["trajectories"][r]["eskf_peers"])
+        np.testing.assert_array_equal(t, np.round(np.asarray(dss[r].imu_t), 6))
+        e = position_errors(p, np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]
+        assert abs(e - peer) < 1e-5
+        assert set(obj["trajectories"][r]) == {"eskf_solo", "eskf_smoothed_solo", "eskf_peers",
+                                               "eskf_smoothed_peers", "truth"}
 
 
 def test_team_command_rejects_bad_arguments(miluv, capsys):

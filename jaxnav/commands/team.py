@@ -17,6 +17,8 @@ def add_parser(sub):
                    help="LOS / NLOS mixture range update for every column, or 'off', as in 'jaxnav run' "
                         "(default: the preset's; on for px4)")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from the datasets, px4)")
+    p.add_argument("--out", default=None,
+                   help="directory for OUT/<robot>/{eskf,eskf_smoothed}_{solo,peers}.tum, truth.tum and results.json")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -68,6 +70,9 @@ def run(args) -> int:
                 row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}
         row["healthy"] = bool(np.all(np.asarray(res.peer[r].est.healthy)))
         obj["robots"][r] = row
+    if args.out:
+        obj["trajectories"] = _write(Path(args.out), dss, res)
+        (Path(args.out) / "results.json").write_text(json.dumps(obj, indent=1))
     if args.json:
         print(json.dumps(obj))
         return 0
@@ -80,3 +85,22 @@ def run(args) -> int:
         print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges']:<6d}          {err[0]:>17s}          {err[1]:>17s}"
               + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
     return 0
+
+
+def _write(out, dss, res) -> dict:
+    """TUM files of every robot's four trajectories and its truth; returns robot → name → path."""
+    from jaxnav.io.tum import write_tum
+
+    paths = {}
+    for r, ds in dss.items():
+        d, paths[r] = out / r, {}
+        for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
+            for method, pos, att in (("eskf", rr.est.position, rr.attitude),
+                                     ("eskf_smoothed", rr.smoothed.position, rr.smoothed_attitude)):
+                paths[r][f"{method}_{name}"] = str(write_tum(
+                    d / f"{method}_{name}.tum", ds.imu_t, pos, att,
+                    header=f"jaxnav team {r} {method} ({name}): t x y z qx qy qz qw (body -> navigation)"))
+        if ds.truth_t is not None:
+            paths[r]["truth"] = str(write_tum(d / "truth.tum", ds.truth_t, ds.truth_pos, ds.truth_quat,
+                                              header=f"truth {r}: t x y z qx qy qz qw (body -> navigation)"))
+    return paths
