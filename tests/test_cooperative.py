@@ -61,6 +61,61 @@ def test_with_peers_appends_columns_with_track_noise_and_lever():
         co.with_peers(fl, peers, {"C": _track()}, tags, own, 0.1)
 
 
+def _sim():
+    import jax
+
+    from jaxnav.models import MODELS
+    from jaxnav.models.base import InitStd, default_params
+    from jaxnav.sim import SimConfig, default_sim_params, simulate
+
+    init = InitStd(pos=jnp.full(3, 0.3), vel=jnp.full(3, 0.1), att=jnp.full(3, 0.03),
+                   acc_bias=jnp.full(3, 0.05), gyr_bias=jnp.full(3, 0.005))
+    sp = default_sim_params(bias0_acc=init.acc_bias, bias0_gyr=init.gyr_bias)
+    params = default_params(sigma_r=0.1, init=init)
+    fl, tr = simulate(jax.random.PRNGKey(5), SimConfig(duration=60.0), sp)
+    model = MODELS["eskf"]
+    x0, P0 = model.init(params, tr.pos[0], tr.vel[0], tr.quat[0])
+    return model, params, fl, tr, x0, P0
+
+
+def test_peers_parked_on_anchors_reproduce_the_anchor_run_and_a_moving_peer_restores_observability():
+    """Two anchors' ranges re-entered as robot-to-robot ranges to peers that stand on those anchors
+    (exact tracks, zero covariance) give the four-anchor run (same updates, same order); with two
+    anchors only the flight drifts by metres, and one exactly known peer flying its own circle
+    brings it back to decimetres (simulated flight, eskf)."""
+    from jaxnav import filter as kf
+
+    model, params, fl, tr, x0, P0 = _sim()
+    t = np.asarray(fl.t)
+    T = t.size
+    err = lambda e: float(np.mean(np.linalg.norm(np.asarray(e.position) - np.asarray(tr.pos), axis=1)))  # noqa: E731
+    full = kf.run(model, params, fl, x0, P0)
+    two = fl._replace(range_mask=fl.range_mask & (jnp.arange(4) < 2)[None])
+    solo = kf.run(model, params, two, x0, P0)
+    m = np.asarray(fl.range_mask)
+    rows = [(k, j) for k in range(T) for j in (2, 3) if m[k, j]]
+    peers = co.PeerRanges(t[[k for k, _ in rows]], np.full(len(rows), "a"),
+                          np.asarray([f"P{j}" for _, j in rows]), np.full(len(rows), "b"),
+                          np.asarray([float(fl.ranges[k, j]) for k, j in rows]))
+    still = lambda p: co.Track(t, np.broadcast_to(p, (T, 3)), np.tile([1.0, 0, 0, 0], (T, 1)),  # noqa: E731
+                               np.zeros((T, 3, 3)), {"b": np.zeros(3)})
+    tracks = {f"P{j}": still(np.asarray(fl.anchors[j])) for j in (2, 3)}
+    parked, cols = co.with_peers(two, peers, tracks, {"a": np.zeros(3)}, np.asarray(solo.position), 0.1)
+    assert cols == [("a", "P2", "b"), ("a", "P3", "b")]
+    est = kf.run(model, params, parked, x0, P0)
+    np.testing.assert_allclose(np.asarray(est.x), np.asarray(full.x), rtol=0, atol=1e-9)
+    # one peer on its own circle, known exactly, ranged at 10 Hz with the anchors' noise
+    w = 0.25
+    pB = np.stack([1.5 + 2 * np.cos(w * t), -1.0 + 2 * np.sin(w * t), 1.0 + 0.3 * np.sin(0.5 * w * t)], -1)
+    k = np.arange(3, T, 10)
+    rr = np.linalg.norm(np.asarray(tr.pos)[k] - pB[k], axis=1) + 0.1 * np.random.default_rng(0).normal(size=k.size)
+    one = co.PeerRanges(t[k], np.full(k.size, "a"), np.full(k.size, "B"), np.full(k.size, "b"), rr)
+    moving = co.Track(t, pB, np.tile([1.0, 0, 0, 0], (T, 1)), np.zeros((T, 3, 3)), {"b": np.zeros(3)})
+    fl3, _ = co.with_peers(two, one, {"B": moving}, {"a": np.zeros(3)}, np.asarray(solo.position), 0.1)
+    e_full, e_solo, e_peer = err(full), err(solo), err(kf.run(model, params, fl3, x0, P0))
+    assert e_solo > 1.0 and e_peer < 0.2 * e_solo and e_peer < 0.5, (e_full, e_solo, e_peer)
+
+
 @pytest.fixture(scope="module")
 def miluv(shared_data):
     from jaxnav.io.convert_miluv import convert_miluv, miluv_peer_ranges
