@@ -129,6 +129,11 @@ def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, 
 
     Returns ``(flight with M + C columns, anchor_track, range_sd and lever arms set; the C columns)``.
     """
+    for name in ("t", "range_m"):
+        v = np.asarray(getattr(peers, name), float)
+        if not np.all(np.isfinite(v)):
+            raise InputError(f"{int((~np.isfinite(v)).sum())} robot-to-robot row(s) have a non-finite {name}; "
+                             "drop those rows (miluv_peer_ranges does)", field=f"peers.{name}")
     cols = peer_columns(peers, tracks)
     if not cols:
         raise InputError("no robot-to-robot range has a peer with a track; give the peers' tracks",
@@ -235,6 +240,10 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
     unknown = sorted(set(peers) - set(flights))
     if unknown:
         raise InputError(f"peer ranges for robot(s) {unknown} without a flight", field="peers")
+    no_tags = sorted(set(flights) - set(tags))
+    if no_tags:
+        raise InputError(f"robot(s) {no_tags} have no tag lever arms; give tags[robot] = {{tag id: (3,) m}} "
+                         "(MILUV: the dataset's meta['tags'])", field="tags")
     solo_runs, tracks, scale = {}, {}, {}
     for r, f in flights.items():
         if progress is not None:

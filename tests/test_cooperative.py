@@ -59,6 +59,10 @@ def test_with_peers_appends_columns_with_track_noise_and_lever():
         co.with_peers(fl, peers, {"B": _track()}, {"a": tags["a"]}, own, 0.1)
     with pytest.raises(InputError, match="no robot-to-robot range"):
         co.with_peers(fl, peers, {"C": _track()}, tags, own, 0.1)
+    with pytest.raises(InputError, match="non-finite range_m"):
+        co.with_peers(fl, peers._replace(range_m=np.array([3.0, np.nan, 4.0])), {"B": _track()}, tags, own, 0.1)
+    with pytest.raises(InputError, match="tags"):
+        co.run_team({"A": fl}, {"A": peers}, {}, inflate=1.0)
 
 
 def _sim():
@@ -146,6 +150,26 @@ def test_miluv_peer_ranges_error_names_the_robot(tmp_path):
 
     with pytest.raises(InputError, match="ifo009"):
         miluv_peer_ranges(tmp_path, "ifo009")
+
+
+def test_miluv_peer_ranges_leave_out_a_bad_row_and_say_where(miluv, tmp_path):
+    """A robot-to-robot row with an empty range is left out with a warning naming the file and
+    its CSV line; the others are kept."""
+    import shutil
+
+    from jaxnav.io.convert_miluv import miluv_peer_ranges
+
+    exp, _, peers = miluv
+    cfg = next(p for p in exp.parents if (p / "config").is_dir()) / "config"
+    dst = tmp_path / exp.name
+    shutil.copytree(exp / "ifo001", dst / "ifo001")
+    lines = (dst / "ifo001" / "uwb_range.csv").read_text().splitlines()
+    k = next(i for i, ln in enumerate(lines[1:], 1) if ",10,20," in ln or ",20,10," in ln)
+    lines[k] = "," + lines[k].split(",", 1)[1]  # empty range cell
+    (dst / "ifo001" / "uwb_range.csv").write_text("\n".join(lines) + "\n")
+    with pytest.warns(UserWarning, match=rf"uwb_range.csv.*1 robot-to-robot row.*line\(s\) {k + 1}"):
+        pr = miluv_peer_ranges(dst, "ifo001", config_dir=cfg)
+    assert pr.t.size == peers["ifo001"].t.size - 1 and np.all(np.isfinite(pr.range_m))
 
 
 def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_path):

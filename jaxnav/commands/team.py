@@ -63,7 +63,9 @@ def run(args) -> int:
     res = run_team(flights, peers, {r: ds.meta["tags"] for r, ds in dss.items()}, cfg, kappa, progress=progress)
     obj = {"kind": kind, "kappa": res.inflate, "nll_per_range": {str(k): v for k, v in res.nll.items()}, "robots": {}}
     for r, f in flights.items():
-        row = {"anchor_ranges": int(dss[r].range_t.size), "peer_ranges": int(peers[r].t.size)}
+        team_rows = np.isin(peers[r].peer, robots)
+        row = {"anchor_ranges": int(dss[r].range_t.size), "peer_ranges": int(peers[r].t.size),
+               "peer_ranges_used": int(team_rows.sum())}  # rows to robots outside --robots have no track
         if f.truth_pos is not None:
             ev = lambda p: position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]  # noqa: E731,B023
             for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
@@ -78,11 +80,11 @@ def run(args) -> int:
         return 0
     print(f"kind {kind}; κ = {res.inflate:g} (innovation NLL per range, summed over the robots: "
           + ", ".join(f"{k:g}: {sum(v.values()):.3f}" for k, v in res.nll.items()) + ")")
-    print("robot    ranges (anchor + peer)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]")
+    print("robot    ranges (anchor + peer used)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]")
     for r, row in obj["robots"].items():
         s, p = row.get("solo"), row.get("peers")
         err = (f"{s['eskf_m']:.3f} / {s['eskf_smoothed_m']:.3f}", f"{p['eskf_m']:.3f} / {p['eskf_smoothed_m']:.3f}") if s else ("no truth", "no truth")
-        print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges']:<6d}          {err[0]:>17s}          {err[1]:>17s}"
+        print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges_used']:<6d}               {err[0]:>17s}          {err[1]:>17s}"
               + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
     return 0
 

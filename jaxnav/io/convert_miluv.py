@@ -433,6 +433,14 @@ def miluv_peer_ranges(src: str | Path, robot: str = "ifo001", *, config_dir: str
     keep = fwd | rev
     if not keep.any():
         raise InputError(f"no rows between {robot}'s tags and another robot's tags", uwb_path, "from_id/to_id")
+    bad = keep & ~(np.isfinite(uwb["timestamp"]) & np.isfinite(uwb["range"]))
+    if bad.any():
+        import warnings
+
+        lines = ", ".join(str(int(n)) for n in uwb["_lines"][bad][:5])
+        warnings.warn(f"{uwb_path}: left out {int(bad.sum())} robot-to-robot row(s) with a non-finite timestamp "
+                      f"or range (CSV line(s) {lines})", stacklevel=2)
+        keep &= ~bad
     return PeerRanges(t=uwb["timestamp"][keep], tag=np.where(fwd, fr, to)[keep],
                       peer=np.where(fwd, who_to, who_fr)[keep], peer_tag=np.where(fwd, to, fr)[keep],
                       range_m=uwb["range"][keep])
