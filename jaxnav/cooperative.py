@@ -78,6 +78,7 @@ class RobotRun(NamedTuple):
     nll_per_range: float
     attitude: np.ndarray  # (T, 4) body → navigation [w, x, y, z] of the filter
     smoothed_attitude: np.ndarray  # (T, 4) of the smoother
+    healthy: bool  # every filter step finite (Estimates.healthy) and every smoothed position finite
 
 
 class TeamResult(NamedTuple):
@@ -197,8 +198,9 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     track = None if tags is None else track_of(model, flight.t, sm, tags)
     est = est._replace(P=None, x_pred=None, P_pred=None, F=None)
     att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
+    ok = bool(np.all(np.asarray(est.healthy)) and np.all(np.isfinite(np.asarray(sm.position))))
     return RobotRun(flight, est, sm._replace(P=None), n_anchor_cols,
-                    nll_per_range(est, flight.range_mask, params), *att), track
+                    nll_per_range(est, flight.range_mask, params), *att, ok), track
 
 
 def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None):
@@ -252,20 +254,21 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
         solo_runs[r], tr = _filter_and_smooth(model, params, fl, x0, P0, int(fl.anchors.shape[0]), tags[r])
         scale[r] = consistency_scale(solo_runs[r].est, fl.range_mask) if nis_scale else 1.0
         tracks[r] = tr._replace(pos_cov=tr.pos_cov * scale[r])
+    setup = {}  # each robot's peer-pass model and start, the same for every κ
+    for r, f in flights.items():
+        if r in peers:
+            others = {q: tr for q, tr in tracks.items() if q != r}
+            fl, model, params, x0, P0, sr = solo(f, cfg, model_name, len(peer_columns(peers[r], others)))
+            sw = float(np.median(np.asarray(params.sigma_r)[:sr.size]))
+            setup[r] = (others, fl, model, params, x0, P0, sr.size, sw)
     best, best_runs, nll = None, None, {}
     for k in grid:
         runs, nll[k] = {}, {}
-        for r, f in flights.items():
-            if r not in peers:
-                continue
+        for r, (others, fl, model, params, x0, P0, m, sw) in setup.items():
             if progress is not None:
                 progress(f"{r} peers κ={k:g}")
-            others = {q: tr for q, tr in tracks.items() if q != r}
-            n_extra = len(peer_columns(peers[r], others))
-            fl, model, params, x0, P0, sr = solo(f, cfg, model_name, n_extra)
-            sw = float(np.median(np.asarray(params.sigma_r)[:sr.size]))
             flp, _ = with_peers(fl, peers[r], others, tags[r], np.asarray(solo_runs[r].smoothed.position), sw, k)
-            runs[r], _ = _filter_and_smooth(model, params, flp, x0, P0, sr.size)
+            runs[r], _ = _filter_and_smooth(model, params, flp, x0, P0, m)
             nll[k][r] = runs[r].nll_per_range
         if best is None or sum(nll[k].values()) < sum(nll[best].values()):
             best, best_runs = k, runs

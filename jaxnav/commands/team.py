@@ -70,7 +70,7 @@ def run(args) -> int:
             ev = lambda p: position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]  # noqa: E731,B023
             for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
                 row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}
-        row["healthy"] = bool(np.all(np.asarray(res.peer[r].est.healthy)))
+        row["healthy"] = bool(res.solo[r].healthy and res.peer[r].healthy)
         obj["robots"][r] = row
     if args.out:
         obj["trajectories"] = _write(Path(args.out), dss, res)
