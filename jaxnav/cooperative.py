@@ -13,15 +13,21 @@ is only estimated.  This module uses them without a joint filter:
    step (``Flight.anchor_track``) and its noise is the range noise plus the peer's position
    uncertainty along the line of sight, ``R = σ_r² + κ uᵀ Σ_j u`` (``Flight.range_sd``; ``u`` the
    unit vector between the solo estimates, ``Σ_j`` the peer's smoothed 3 × 3 position covariance).
+3. **Choice**: per robot, the peer pass is kept where it explains the robot's *own anchor
+   ranges* — the data both passes share — better than the solo pass (lower innovation NLL per
+   anchor range), else the solo pass (:meth:`TeamResult.best`).  On MILUV this keeps the peer pass
+   on all three robots with the mixture, and with the gate alone only on ifo003, which in both
+   cases are exactly the robots whose error it lowers (docs/real_data.md).
 
 The peer pass of robot i uses robot j's *solo* estimate, which has not seen robot i's ranges, so
 no range is counted twice; what it leaves out are the correlations between the robots' errors
 (shared anchors), which the factor κ ≥ 1 absorbs.  A peer whose solo filter was inconsistent
 would pass its errors on as confident anchors, so each track's covariance is first scaled by
 ``c_j = max(1, mean NIS)`` of the peer's solo ranges (a consistent filter has E[NIS] = 1; MILUV
-with the gated preset: 1.15, 1.42 and 18.5 on ifo003, whose solo run is 6 m off).  κ is chosen without truth: the value of a
-grid with the least innovation NLL per range, summed over the robots (:func:`run_team`).  All
-the engine's options apply to the peer columns too (gate, Huber, the LOS / NLOS mixture).
+with the gate alone: 1.15, 1.42 and 18.5 on ifo003, whose solo run is 6 m off).  κ is chosen
+without truth: the value of a grid with the least innovation NLL per range (all columns),
+summed over the robots (:func:`run_team`).  All the engine's options apply to the peer columns
+too (gate, Huber, the LOS / NLOS mixture).
 """
 from __future__ import annotations
 
@@ -79,17 +85,25 @@ class RobotRun(NamedTuple):
     attitude: np.ndarray  # (T, 4) body → navigation [w, x, y, z] of the filter
     smoothed_attitude: np.ndarray  # (T, 4) of the smoother
     healthy: bool  # every filter step finite (Estimates.healthy) and every smoothed position finite
+    anchor_nll: float  # innovation NLL per range of the anchor columns alone (the data both passes share)
 
 
 class TeamResult(NamedTuple):
     """What :func:`run_team` returns: ``solo`` and ``peer`` runs by robot, the chosen κ, the NLL
-    per range of every κ tried (``{κ: {robot: nll}}``) and each track's consistency scale c_j."""
+    per range of every κ tried (``{κ: {robot: nll}}``), each track's consistency scale c_j, and
+    per robot the pass kept (``"peers"`` or ``"solo"``, by :attr:`RobotRun.anchor_nll`)."""
 
     solo: dict
     peer: dict
     inflate: float
     nll: dict
     track_scale: dict
+    chosen: dict
+
+    def best(self, robot: str) -> RobotRun:
+        """The run kept for ``robot``: the peer pass where it explains the robot's own anchor
+        ranges better than the solo pass (lower NLL per range), else the solo pass."""
+        return self.peer[robot] if self.chosen.get(robot) == "peers" else self.solo[robot]
 
 
 def track_of(model, t, smoothed: SmoothedEstimates, tags: dict) -> Track:
@@ -199,8 +213,10 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     est = est._replace(P=None, x_pred=None, P_pred=None, F=None)
     att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
     ok = bool(np.all(np.asarray(est.healthy)) and np.all(np.isfinite(np.asarray(sm.position))))
+    anchors_only = jnp.asarray(flight.range_mask) & (jnp.arange(flight.range_mask.shape[1]) < n_anchor_cols)
     return RobotRun(flight, est, sm._replace(P=None), n_anchor_cols,
-                    nll_per_range(est, flight.range_mask, params), *att, ok), track
+                    nll_per_range(est, flight.range_mask, params), *att, ok,
+                    nll_per_range(est, anchors_only, params)), track
 
 
 def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None):
@@ -272,4 +288,6 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
             nll[k][r] = runs[r].nll_per_range
         if best is None or sum(nll[k].values()) < sum(nll[best].values()):
             best, best_runs = k, runs
-    return TeamResult(solo_runs, best_runs, best, nll, scale)
+    chosen = {r: "peers" if r in best_runs and best_runs[r].healthy and best_runs[r].anchor_nll < solo_runs[r].anchor_nll
+              else "solo" for r in flights}
+    return TeamResult(solo_runs, best_runs, best, nll, scale, chosen)

@@ -201,7 +201,32 @@ def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_pat
         e = position_errors(p, np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]
         assert abs(e - peer) < 1e-5
         assert set(obj["trajectories"][r]) == {"eskf_solo", "eskf_smoothed_solo", "eskf_peers",
-                                               "eskf_smoothed_peers", "truth"}
+                                               "eskf_smoothed_peers", "eskf", "eskf_smoothed", "truth"}
+        # the peer pass explains the robot's own anchor ranges better, so it is the one kept
+        assert row["chosen"] == "peers", row["anchor_nll_per_range"]
+        assert read_tum(obj["trajectories"][r]["eskf"])[1].tolist() == p.tolist()
+
+
+def test_the_anchor_likelihood_keeps_the_peer_pass_only_where_it_helps(miluv):
+    """With the gate alone (no mixture) ifo003's solo track is 6 m off and the peer pass helps
+    ifo003 but hurts the other two (docs/real_data.md).  The pass kept per robot — the one with
+    the lower innovation NLL of the robot's own anchor ranges, no truth — is the one with the
+    lower error against mocap on every robot."""
+    from jaxnav.config import preset
+    from jaxnav.io.dataset import to_flight
+    from jaxnav.metrics import position_errors
+
+    _, dss, peers = miluv
+    flights = {r: to_flight(ds) for r, ds in dss.items()}
+    res = co.run_team(flights, peers, {r: ds.meta["tags"] for r, ds in dss.items()},
+                      preset("px4")._replace(nlos_prob=0.0), inflate=4.0)
+    for r, f in flights.items():
+        ev = lambda rr: position_errors(np.asarray(rr.est.position), np.asarray(f.truth_pos),  # noqa: E731
+                                        np.asarray(f.truth_valid))["mean_error_m"]
+        errors = {"solo": ev(res.solo[r]), "peers": ev(res.peer[r])}
+        assert res.chosen[r] == min(errors, key=errors.get), (r, errors, res.chosen)
+        assert ev(res.best(r)) == min(errors.values())
+    assert set(res.chosen.values()) == {"solo", "peers"}  # both outcomes occur here
 
 
 def test_team_command_rejects_bad_arguments(miluv, capsys):

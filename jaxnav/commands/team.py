@@ -1,6 +1,7 @@
 """``jaxnav team MILUV_EXPERIMENT``: cooperative positioning of a MILUV team from its anchor and
 robot-to-robot ranges (:mod:`jaxnav.cooperative`: a solo pass, then a pass with the peers'
-smoothed tags as moving anchors, κ chosen by the innovation NLL)."""
+smoothed tags as moving anchors, κ chosen by the innovation NLL, and per robot the pass that
+explains its own anchor ranges better kept)."""
 from __future__ import annotations
 
 import json
@@ -18,7 +19,8 @@ def add_parser(sub):
                         "(default: the preset's; on for px4)")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from the datasets, px4)")
     p.add_argument("--out", default=None,
-                   help="directory for OUT/<robot>/{eskf,eskf_smoothed}_{solo,peers}.tum, truth.tum and results.json")
+                   help="directory for OUT/<robot>/{eskf,eskf_smoothed}.tum (the pass kept), "
+                        "{eskf,eskf_smoothed}_{solo,peers}.tum, truth.tum and results.json")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -71,6 +73,8 @@ def run(args) -> int:
             for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
                 row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}
         row["healthy"] = bool(res.solo[r].healthy and res.peer[r].healthy)
+        row["chosen"] = res.chosen[r]
+        row["anchor_nll_per_range"] = {"solo": res.solo[r].anchor_nll, "peers": res.peer[r].anchor_nll}
         obj["robots"][r] = row
     if args.out:
         obj["trajectories"] = _write(Path(args.out), dss, res)
@@ -80,12 +84,13 @@ def run(args) -> int:
         return 0
     print(f"kind {kind}; κ = {res.inflate:g} (innovation NLL per range, summed over the robots: "
           + ", ".join(f"{k:g}: {sum(v.values()):.3f}" for k, v in res.nll.items()) + ")")
-    print("robot    ranges (anchor + peer used)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]")
+    print("robot    ranges (anchor + peer used)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]   kept")
     for r, row in obj["robots"].items():
         s, p = row.get("solo"), row.get("peers")
         err = (f"{s['eskf_m']:.3f} / {s['eskf_smoothed_m']:.3f}", f"{p['eskf_m']:.3f} / {p['eskf_smoothed_m']:.3f}") if s else ("no truth", "no truth")
         print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges_used']:<6d}               {err[0]:>17s}          {err[1]:>17s}"
-              + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
+              f"   {row['chosen']}" + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
+    print("kept: the pass with the lower innovation NLL per anchor range (no truth)")
     return 0
 
 
@@ -96,12 +101,14 @@ def _write(out, dss, res) -> dict:
     paths = {}
     for r, ds in dss.items():
         d, paths[r] = out / r, {}
-        for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
+        for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r]), ("", res.best(r))):
+            label = name or f"kept: {res.chosen[r]}"
             for method, pos, att in (("eskf", rr.est.position, rr.attitude),
                                      ("eskf_smoothed", rr.smoothed.position, rr.smoothed_attitude)):
-                paths[r][f"{method}_{name}"] = str(write_tum(
-                    d / f"{method}_{name}.tum", ds.imu_t, pos, att,
-                    header=f"jaxnav team {r} {method} ({name}): t x y z qx qy qz qw (body -> navigation)"))
+                key = f"{method}_{name}" if name else method
+                paths[r][key] = str(write_tum(
+                    d / f"{key}.tum", ds.imu_t, pos, att,
+                    header=f"jaxnav team {r} {method} ({label}): t x y z qx qy qz qw (body -> navigation)"))
         if ds.truth_t is not None:
             paths[r]["truth"] = str(write_tum(d / "truth.tum", ds.truth_t, ds.truth_pos, ds.truth_quat,
                                               header=f"truth {r}: t x y z qx qy qz qw (body -> navigation)"))
