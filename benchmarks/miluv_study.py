@@ -83,15 +83,20 @@ def grid(dss: dict) -> dict:
     return out
 
 
+def tag_truth(ds, tags, t) -> np.ndarray:
+    """Mocap position (N, 3) of the robot's tags ``tags`` (N,) at times ``t`` (N,) [m]: the body
+    position interpolated, the attitude of the next mocap sample, the tag's lever arm rotated."""
+    p = np.stack([np.interp(t, ds.truth_t, ds.truth_pos[:, j]) for j in range(3)], -1)
+    i = np.searchsorted(ds.truth_t, t).clip(0, len(ds.truth_t) - 1)
+    arms = np.asarray([ds.meta["tags"][str(k)] for k in tags], float)
+    return p + np.asarray(jax.vmap(rot.rotate)(ds.truth_quat[i], arms))
+
+
 def tag_errors(ds) -> np.ndarray:
     """Range error against the mocap tag–anchor distance (evaluation only)."""
-    p = np.stack([np.interp(ds.range_t, ds.truth_t, ds.truth_pos[:, j]) for j in range(3)], -1)
-    i = np.searchsorted(ds.truth_t, ds.range_t).clip(0, len(ds.truth_t) - 1)
-    arms = np.asarray([ds.meta["tags"][str(t)] for t in ds.range_tag], float)
-    tag = p + np.asarray(jax.vmap(rot.rotate)(ds.truth_quat[i], arms))
     idx = {a: k for k, a in enumerate(ds.anchor_ids)}
     A = ds.anchors[[idx[str(a)] for a in ds.range_anchor]]
-    gt = np.linalg.norm(tag - A, axis=1)
+    gt = np.linalg.norm(tag_truth(ds, ds.range_tag, ds.range_t) - A, axis=1)
     return ds.range_m - gt, gt
 
 
@@ -131,15 +136,11 @@ def nlos(dss: dict) -> dict:
 
 def peer_errors(dss: dict, r: str, peers) -> tuple[np.ndarray, np.ndarray]:
     """Robot-to-robot range error against the mocap tag–tag distance (evaluation only)."""
-    def tag_at(ds, tag, t):
-        p = np.stack([np.interp(t, ds.truth_t, ds.truth_pos[:, j]) for j in range(3)], -1)
-        i = np.searchsorted(ds.truth_t, t).clip(0, len(ds.truth_t) - 1)
-        return p + np.asarray(jax.vmap(rot.rotate, in_axes=(0, None))(ds.truth_quat[i], np.asarray(ds.meta["tags"][tag], float)))
-    gt = np.empty(peers.t.size)
-    for k in range(peers.t.size):
-        a = tag_at(dss[r], str(peers.tag[k]), peers.t[k:k + 1])
-        b = tag_at(dss[str(peers.peer[k])], str(peers.peer_tag[k]), peers.t[k:k + 1])
-        gt[k] = np.linalg.norm(a - b)
+    other = np.empty((peers.t.size, 3))
+    for q in set(peers.peer.tolist()):
+        k = peers.peer == q
+        other[k] = tag_truth(dss[str(q)], peers.peer_tag[k], peers.t[k])
+    gt = np.linalg.norm(tag_truth(dss[r], peers.tag, peers.t) - other, axis=1)
     return peers.range_m - gt, gt
 
 
@@ -174,7 +175,9 @@ def coop(dss: dict) -> dict:
                 ref = to_flight(dss[r])
                 ev = lambda p: position_errors(np.asarray(p), np.asarray(ref.truth_pos), np.asarray(ref.truth_valid))["mean_error_m"]  # noqa: E731
                 row[r] = {"solo": [ev(res.solo[r].est.position), ev(res.solo[r].smoothed.position)],
-                          "peer": [ev(res.peer[r].est.position), ev(res.peer[r].smoothed.position)]}
+                          "peer": [ev(res.peer[r].est.position), ev(res.peer[r].smoothed.position)],
+                          "kept": res.chosen[r],
+                          "anchor_nll": [res.solo[r].anchor_nll, res.peer[r].anchor_nll]}
             out[f"{cname}_{vname}"] = row
             print(cname, vname, {k: v for k, v in row.items() if k != "nll"}, file=sys.stderr)
     return out
@@ -229,6 +232,8 @@ def main(argv=None) -> int:
                     cells += ["{:.3f} / {:.3f}".format(*row[r]["solo"]), "{:.3f} / {:.3f}".format(*row[r]["peer"])]
             print("| " + " | ".join(cells) + " |")
         print("κ chosen by the NLL: " + ", ".join(f"{k} {row['kappa']:g}" for k, row in c.items() if k != "robots"))
+        print("pass kept by the anchor-range NLL: " + "; ".join(
+            f"{k} " + ", ".join(f"{r} {row[r]['kept']}" for r in c["robots"]) for k, row in c.items() if k != "robots"))
     return 0
 
 
