@@ -463,14 +463,29 @@ def safe_norm(d):
     return jnp.where(ok, jnp.sqrt(jnp.where(ok, d2, 1.0)), 0.0)
 
 
-def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0) -> dict:
+def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0, params: FilterParams | None = None) -> dict:
     """Per-step terms of the objectives: position error × truth-valid, truth-valid count, innovation
-    NLL terms ``½(log 2πS + min(NIS, cap))`` summed over the ranges present, range count.  (T,) each."""
+    NLL terms summed over the ranges present, range count.  (T,) each.
+
+    The NLL terms are the capped Gaussian ``½(log 2πS + min(NIS, cap))``, or, where ``params``
+    has the LOS / NLOS mixture on (``nlos_prob`` not None), the mixture's own
+    ``−log[(1 − π) N(y; 0, S) + π N(y; μ, S + s²)]`` (uncapped: its NLOS component is what bounds
+    an outlier's cost), so that a sweep or a tuning run of a mixture filter scores the likelihood
+    that filter assumes (:func:`jaxnav.calibrate.mixture_nll`)."""
     valid = flight.truth_valid
     err = jnp.where(valid, safe_norm(est.position - flight.truth_pos.astype(est.position.dtype)), 0.0)
     m = flight.range_mask
     S = jnp.where(m, est.innovation_var, 1.0)
-    nll = 0.5 * jnp.sum(jnp.where(m, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, cap), 0.0), axis=-1)
+    if params is not None and params.nlos_prob is not None:
+        y = jnp.where(m, est.innovation, 0.0)
+        pi = jnp.asarray(params.nlos_prob, S.dtype)
+        S1 = S + jnp.asarray(params.nlos_sd, S.dtype) ** 2
+        l0 = jnp.log1p(-pi) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
+        l1 = jnp.where(pi > 0, jnp.log(jnp.where(pi > 0, pi, 1.0)), -jnp.inf) - 0.5 * (
+            jnp.log(2 * jnp.pi * S1) + (y - params.nlos_mean) ** 2 / S1)
+        nll = -jnp.sum(jnp.where(m, jnp.logaddexp(l0, l1), 0.0), axis=-1)
+    else:
+        nll = 0.5 * jnp.sum(jnp.where(m, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, cap), 0.0), axis=-1)
     return dict(err=err, n_truth=valid.astype(err.dtype), nll=nll, n_ranges=jnp.sum(m, -1).astype(err.dtype),
                 healthy=est.healthy)
 
@@ -490,7 +505,7 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
         params = set_param(params, name, values[i])
     x0, P0 = initial(model, base_dim, bias, params, start)
     est = kf.run(model, params, flight, x0, P0)
-    return reduce_stats(step_stats(est, flight, cap))
+    return reduce_stats(step_stats(est, flight, cap, params))
 
 
 @partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "cap", "inner"))

@@ -13,7 +13,9 @@ Objectives:
 
 * ``nll`` — the innovation negative log-likelihood per range, ``Σ ½(log 2πS + min(NIS, cap))/N``
   (the prediction-error decomposition of the likelihood; no truth needed; the cap makes outliers
-  weigh the same under every hypothesis — as in :func:`jaxnav.calibrate.innovation_nll`);
+  weigh the same under every hypothesis — as in :func:`jaxnav.calibrate.innovation_nll`); with the
+  LOS / NLOS mixture update on (``nlos_prob`` set), the mixture's own uncapped likelihood
+  (:func:`jaxnav.sweep.step_stats`);
 * ``truth`` — the mean 3-D position error against truth [m] over the truth-valid steps.
 
 Memory: √T rematerialisation
@@ -83,7 +85,7 @@ def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, bl
     T = flight.t.shape[0]
     if block == 0:  # the plain single run (reverse mode then stores every step)
         est = kf.run(model, params, flight, x0, P0)
-        s = step_stats(est, flight, cap)
+        s = step_stats(est, flight, cap, params)
         return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
     L = block_length(T) if block is None else min(int(block), T)
     blocks, t_next, B = _blocks(flight, L)
@@ -93,7 +95,7 @@ def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, bl
         tn = blk.pop("t_next")
         f = blocks._replace(**blk)
         est, carry = kf.run(model, params, f, x, P, since0=since, t_next=tn, return_carry=True)
-        s = step_stats(est, f, cap)
+        s = step_stats(est, f, cap, params)
         tot = {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
         return carry, tot
 

@@ -48,6 +48,41 @@ def test_sweep_minimum_is_the_simulators_tau_b_and_sigma_r():
     assert sw.best(res, by="nll")["sigma_r"] == 0.1
 
 
+def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_simulators_nlos_model():
+    # 60 s flight with 20 % NLOS ranges (longer by U(0.5, 2) m: mean 1.25 m, 1-σ 0.43 m).  With the
+    # mixture update on, the sweep's NLL is the mixture's own likelihood (jaxnav.calibrate.mixture_nll
+    # of the same run, per range) and, over a grid of NLOS probabilities and means, it is least at
+    # the simulator's values: the likelihood the filter assumes identifies its NLOS model (no truth).
+    from jaxnav.calibrate import mixture_nll
+    from jaxnav.config import preset
+    from jaxnav.sim import default_sim_params
+
+    fl, tr = simulate(jax.random.PRNGKey(4), SimConfig(duration=60.0), default_sim_params(nlos_prob=jnp.asarray(0.2)))
+    assert 0.15 < float(tr.nlos.sum() / fl.range_mask.sum()) < 0.25
+    mix = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
+    prep = sw.prepare(fl, "eskf", preset("sim")._replace(**mix), name="nlos20")
+    batch = sw.make_batch([prep])
+    spec = {"nlos_prob": [0.05, 0.2, 0.5], "nlos_mean": [0.5, 1.25, 2.5]}
+    res = sw.sweep(batch, tuple(spec), sw.grid_points(spec), progress=False)
+    best = sw.best(res, by="nll")
+    assert (best["nlos_prob"], best["nlos_mean"]) == (0.2, 1.25), sw.rows(res)
+    # the reference: the same run, scored by calibrate.mixture_nll
+    x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, prep.params, prep.start)
+    est = kf.run(batch.model, prep.params, sw.pad_flight(fl, fl.t.shape[0]), x0, P0)
+    ref = float(mixture_nll(est, fl.range_mask, **mix)) / int(fl.range_mask.sum())
+    k = [i for i, v in enumerate(np.asarray(res.values)) if tuple(v) == (0.2, 1.25)][0]
+    np.testing.assert_allclose(float(res.metrics["nll"][k, 0]), ref, rtol=1e-10)
+    # with the mixture off, the capped Gaussian NLL as before
+    off = sw.prepare(fl, "eskf", preset("sim"), name="gauss")
+    assert off.params.nlos_prob is None
+    r_off = sw.sweep(sw.make_batch([off]), ("sigma_r",), np.array([[0.1]]), progress=False)
+    est0 = kf.run(batch.model, off.params._replace(sigma_r=jnp.full_like(off.params.sigma_r, 0.1)),
+                  sw.pad_flight(fl, fl.t.shape[0]), *sw.initial(batch.model, batch.base_dim, batch.bias, off.params,
+                                                                off.start))
+    s = sw.reduce_stats(sw.step_stats(est0, sw.pad_flight(fl, fl.t.shape[0])))
+    np.testing.assert_allclose(float(r_off.metrics["nll"][0, 0]), float(s["nll"]), rtol=1e-10)
+
+
 def test_padded_run_equals_unpadded_on_the_common_prefix(sim30):
     # padding is model-independent: the 10-state basic model keeps this test fast
     full, short = _head(sim30, 500), _head(_sim(30.0, seed=3), 321)
