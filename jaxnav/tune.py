@@ -52,7 +52,7 @@ from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.models.base import FilterParams, Model
 from jaxnav.sweep import (PER_COLUMN, Batch, Prepared, _check_name, get_param, initial, make_batch, pad_flight,
-                          reduce_stats, scale_param, step_stats, time_leaves)
+                          reduce_stats, scale_param, set_param, step_stats, time_leaves)
 
 OBJECTIVES = ("nll", "truth")
 #: default tuned parameters: Q white-noise scales per sensor and R
@@ -130,13 +130,22 @@ def split_theta(names: Sequence[str], sizes: Sequence[int], theta) -> dict:
     return out
 
 
+#: Probabilities, tuned on the logit scale: ``value = σ(logit(base) + θ)`` stays in (0, 1).
+LOGIT = frozenset({"nlos_prob"})
+
+
 def apply_theta(params: FilterParams, names: Sequence[str], theta) -> FilterParams:
     """``params`` with each named parameter multiplied by ``exp(θ_block)``: one θ entry per name,
-    or one per range column for the names of :data:`jaxnav.sweep.PER_COLUMN`."""
+    or one per range column for the names of :data:`jaxnav.sweep.PER_COLUMN`; the probabilities
+    of :data:`LOGIT` are moved by θ on the logit scale instead (``σ(logit(base) + θ)``)."""
     i = 0
     for n, k in zip(names, theta_sizes(params, names)):
-        f = jnp.exp(theta[i]) if k == 1 and n not in PER_COLUMN else jnp.exp(theta[i:i + k])
-        params = scale_param(params, n, f)
+        if n in LOGIT:
+            b = jnp.asarray(get_param(params, n))
+            params = set_param(params, n, jax.nn.sigmoid(jnp.log(b) - jnp.log1p(-b) + theta[i]))
+        else:
+            f = jnp.exp(theta[i]) if k == 1 and n not in PER_COLUMN else jnp.exp(theta[i:i + k])
+            params = scale_param(params, n, f)
         i += k
     return params
 
@@ -227,8 +236,15 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
         raise InputError(f"--steps must be >= 0 (got {steps})", field="--steps")
     if objective_kind == "truth" and not bool(np.any(np.asarray(batch.flights.truth_valid))):
         raise InputError("objective 'truth' needs a flight with truth; use --objective nll", field="--objective")
-    _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
     p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
+    for n in names:
+        if n in LOGIT:
+            b = get_param(p0, n)
+            if b is None or not bool(np.all((np.asarray(b) > 0) & (np.asarray(b) < 1))):
+                raise InputError(f"{n} is tuned on the logit scale and needs a start strictly between 0 and 1 "
+                                 f"(got {None if b is None else np.asarray(b).tolist()}); set it with "
+                                 f"jaxnav run/tune --nlos P,M,S or RunConfig.{n}", field="--params")
+    _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
     theta = jnp.zeros(sum(theta_sizes(p0, names)), batch.flights.accel.dtype)
     sched = optax.cosine_decay_schedule(lr, max(int(steps), 1), alpha=0.05) if decay else lr
     opt = optax.adam(sched, b1=b1)

@@ -48,17 +48,25 @@ def test_sweep_minimum_is_the_simulators_tau_b_and_sigma_r():
     assert sw.best(res, by="nll")["sigma_r"] == 0.1
 
 
-def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_simulators_nlos_model():
-    # 60 s flight with 20 % NLOS ranges (longer by U(0.5, 2) m: mean 1.25 m, 1-σ 0.43 m).  With the
-    # mixture update on, the sweep's NLL is the mixture's own likelihood (jaxnav.calibrate.mixture_nll
-    # of the same run, per range) and, over a grid of NLOS probabilities and means, it is least at
-    # the simulator's values: the likelihood the filter assumes identifies its NLOS model (no truth).
-    from jaxnav.calibrate import mixture_nll
-    from jaxnav.config import preset
+@pytest.fixture(scope="module")
+def nlos60():
+    """60 s simulated flight with 20 % NLOS ranges (longer by U(0.5, 2) m: mean 1.25 m, 1-σ 0.43 m)."""
     from jaxnav.sim import default_sim_params
 
     fl, tr = simulate(jax.random.PRNGKey(4), SimConfig(duration=60.0), default_sim_params(nlos_prob=jnp.asarray(0.2)))
     assert 0.15 < float(tr.nlos.sum() / fl.range_mask.sum()) < 0.25
+    return fl
+
+
+def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_simulators_nlos_model(nlos60):
+    # With the mixture update on, the sweep's NLL is the mixture's own likelihood
+    # (jaxnav.calibrate.mixture_nll of the same run, per range) and, over a grid of NLOS
+    # probabilities and means, it is least at the simulator's values: the likelihood the filter
+    # assumes identifies its NLOS model (no truth).
+    from jaxnav.calibrate import mixture_nll
+    from jaxnav.config import preset
+
+    fl = nlos60
     mix = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
     prep = sw.prepare(fl, "eskf", preset("sim")._replace(**mix), name="nlos20")
     batch = sw.make_batch([prep])
@@ -81,6 +89,50 @@ def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_s
                                                                 off.start))
     s = sw.reduce_stats(sw.step_stats(est0, sw.pad_flight(fl, fl.t.shape[0])))
     np.testing.assert_allclose(float(r_off.metrics["nll"][0, 0]), float(s["nll"]), rtol=1e-10)
+
+
+def test_tuning_the_nlos_model_by_nll_recovers_the_simulators(nlos60):
+    # From a wrong NLOS model (π 0.05 instead of 0.2, excess mean 0.5 instead of 1.25 m), Adam on the
+    # mixture likelihood (no truth) recovers both within 30 %.  The probability moves on the logit
+    # scale (tune.LOGIT), so it stays in (0, 1) at every step.
+    from jaxnav.config import preset
+
+    cfg = preset("sim")._replace(nlos_prob=0.05, nlos_mean=0.5, nlos_sd=1.5 / np.sqrt(12.0))
+    batch = sw.make_batch([sw.prepare(nlos60, "eskf", cfg, name="nlos20")])
+    res = tn.tune(batch, ("nlos_prob", "nlos_mean"), "nll", steps=30)
+    assert res.start == {"nlos_prob": 0.05, "nlos_mean": 0.5}
+    assert abs(res.final["nlos_prob"] / 0.2 - 1) < 0.3, res.final
+    assert abs(res.final["nlos_mean"] / 1.25 - 1) < 0.3, res.final
+    assert res.history[-1] < res.history[0]
+    # θ → values: σ(logit(0.05) + θ) for the probability, 0.5·exp(θ) for the mean
+    th = np.asarray(res.theta)
+    np.testing.assert_allclose(res.final["nlos_prob"], 1 / (1 + 19 * np.exp(-th[0])), rtol=1e-12)
+    np.testing.assert_allclose(res.final["nlos_mean"], 0.5 * np.exp(th[1]), rtol=1e-12)
+    # the gradient through the logit parameter and the mixture update: central finite differences
+    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
+    fl = jax.tree_util.tree_map(lambda a: a[0], batch.flights)
+    st = jax.tree_util.tree_map(lambda a: a[0], batch.starts)
+    short = fl._replace(**{k: getattr(fl, k)[:1500] for k in sw.time_leaves(fl)})
+
+    def nll(theta):
+        p = tn.apply_theta(p0, ("nlos_prob", "nlos_mean"), theta)
+        x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, p, st)
+        return tn.objective_value(tn.blocked_stats(batch.model, p, short, x0, P0), "nll")
+
+    theta = jnp.array([0.7, 0.5])
+    g = np.asarray(jax.jit(jax.grad(nll))(theta))
+    f, h = jax.jit(nll), 1e-5
+    fd = np.array([(float(f(theta + h * e)) - float(f(theta - h * e))) / (2 * h) for e in np.eye(2)])
+    assert np.all(np.abs(g) > 0)
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=0)
+
+
+def test_tuning_a_probability_needs_a_start_inside_0_1(sim30):
+    from jaxnav.errors import InputError
+
+    batch = sw.make_batch([sw.prepare(_head(sim30, 50), "basic")])  # mixture off: nlos_prob None
+    with pytest.raises(InputError, match="nlos_prob is tuned on the logit scale"):
+        tn.tune(batch, ("nlos_prob",), "nll", steps=1)
 
 
 def test_padded_run_equals_unpadded_on_the_common_prefix(sim30):
