@@ -242,8 +242,8 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
             b = get_param(p0, n)
             if b is None or not bool(np.all((np.asarray(b) > 0) & (np.asarray(b) < 1))):
                 raise InputError(f"{n} is tuned on the logit scale and needs a start strictly between 0 and 1 "
-                                 f"(got {None if b is None else np.asarray(b).tolist()}); set it with "
-                                 f"jaxnav run/tune --nlos P,M,S or RunConfig.{n}", field="--params")
+                                 f"(got {None if b is None else np.asarray(b).tolist()}); start it with "
+                                 f"jaxnav tune --start {n}=0.2 (or RunConfig.{n})", field="--params")
     _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
     theta = jnp.zeros(sum(theta_sizes(p0, names)), batch.flights.accel.dtype)
     sched = optax.cosine_decay_schedule(lr, max(int(steps), 1), alpha=0.05) if decay else lr

@@ -81,6 +81,7 @@ def run(args) -> int:
     obj = {
         "objective": args.objective, "method": args.method, "params": list(names), "steps": len(res.history) - 1,
         "lr": args.lr, "start": res.start, "final": res.final,
+        # exp(θ): the value's multiplier (for the probabilities of tune.LOGIT, the odds' multiplier)
         "multipliers": {n: (float(np.exp(v)) if np.isscalar(v) else np.exp(v).tolist())
                         for n, v in tn.split_theta(names, tn.theta_sizes(p0, names), res.theta).items()},
         "objective_start": res.history[0], "objective_final": res.history[-1], "history": res.history,
@@ -103,7 +104,8 @@ def run(args) -> int:
         for n in names:
             a, b = res.start[n], res.final[n]
             fmt = lambda v: ", ".join(f"{x:.4g}" for x in (v if isinstance(v, list) else [v]))  # noqa: E731
-            print(f"  {n:<14} {fmt(a)}  →  {fmt(b)}   (× {fmt(obj['multipliers'][n])})")
+            what = "odds ×" if n in tn.LOGIT else "×"  # a probability moves on the logit scale
+            print(f"  {n:<14} {fmt(a)}  →  {fmt(b)}   ({what} {fmt(obj['multipliers'][n])})")
         for part in ("train", "eval"):
             for r in obj.get(part, []):
                 e0, e1 = r["before"]["mean_error_m"], r["after"]["mean_error_m"]
