@@ -1,6 +1,6 @@
 """The MILUV study of docs/real_data.md: the px4 noise grid with and without height, and the NLOS runs.
 
-Usage: ``python benchmarks/miluv_study.py [grid|nlos|all] [--json]``
+Usage: ``python benchmarks/miluv_study.py [grid|nlos|coop|tune_nlos|all] [--json]``
 
 ``grid``: one vmapped ``jaxnav.sweep`` (eskf, the ``px4`` preset) over σ_w,a × σ_b,a on the three
 robots, once with height and once without; prints, per grid point, each robot's mean 3-D error and
@@ -19,6 +19,11 @@ the other ranges' errors; ``dropped`` — those ranges removed.
 ``coop``: the cooperative runs of :mod:`jaxnav.cooperative` (solo pass, then the peer pass with the
 robot-to-robot ranges, κ from ``KAPPA`` by the NLL), with the gate alone and with the mixture, on
 the ranges as recorded and oracle-cleaned (anchor and robot-to-robot ranges, as for ``nlos``).
+
+``tune_nlos``: the NLOS model (π, μ, s) tuned by gradient on the mixture likelihood (no truth,
+:func:`jaxnav.tune.tune`) on the three robots and with each robot left out in turn, and the eskf /
+eskf_smoothed errors of each tuned model on the recorded and the oracle-clean ranges (about 20
+min here).
 
 Reads ``../shared/data`` (or ``$JAXNAV_DATA``) like ``benchmarks/accuracy.py``.
 """
@@ -106,13 +111,22 @@ def mixture_nll(est, nlos_prob, nlos_mean, nlos_sd) -> float:
     return float(_mixture_nll(est, mask, nlos_prob, nlos_mean, nlos_sd)) / max(int(mask.sum()), 1)
 
 
+def clean_ranges(ds):
+    """The oracle reference (evaluation only): ``(dataset with its NLOS ranges made clean, error,
+    NLOS flags)`` — ranges whose error against the mocap tag–anchor distance exceeds 0.3 m replaced
+    by that distance plus an error drawn from the other ranges' errors."""
+    err, gt = tag_errors(ds)
+    bad = np.abs(err) > 0.3
+    clean = ds.range_m.copy()
+    clean[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
+    return ds._replace(range_m=clean), err, bad
+
+
 def nlos(dss: dict) -> dict:
     out = {}
     for r, ds in dss.items():
-        err, gt = tag_errors(ds)
-        bad = np.abs(err) > 0.3
-        clean = ds.range_m.copy()
-        clean[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
+        clean_d, err, bad = clean_ranges(ds)
+        clean = clean_d.range_m
         cfg = preset("px4")._replace(**MIXTURE)
         off = cfg._replace(**OFF)
         keep = ~bad
@@ -154,11 +168,7 @@ def coop(dss: dict) -> dict:
     tags = {r: ds.meta["tags"] for r, ds in dss.items()}
     clean_ds, clean_peers, info = {}, {}, {}
     for r, ds in dss.items():
-        err, gt = tag_errors(ds)
-        bad = np.abs(err) > 0.3
-        c = ds.range_m.copy()
-        c[bad] = gt[bad] + np.random.default_rng(0).choice(err[~bad], bad.sum())
-        clean_ds[r] = ds._replace(range_m=c)
+        clean_ds[r], err, bad = clean_ranges(ds)
         perr, pgt = peer_errors(dss, r, peers[r])
         pbad = np.abs(perr) > 0.3
         pc = peers[r].range_m.copy()
@@ -183,9 +193,35 @@ def coop(dss: dict) -> dict:
     return out
 
 
+def tune_nlos(dss: dict, steps: int = 25) -> dict:
+    """The NLOS model (π, μ, s) tuned by gradient on the mixture's innovation likelihood (no
+    truth; :func:`jaxnav.tune.tune`, eskf, the preset with height, from its π 0.2, μ 1.25 m,
+    s 0.43 m), on all three robots and leaving each robot out in turn; each tuned model's eskf /
+    eskf_smoothed errors on the recorded and on the oracle-clean ranges (evaluation only)."""
+    from jaxnav import tune as tn
+
+    names = ("nlos_prob", "nlos_mean", "nlos_sd")
+    prep = {r: sw.prepare(to_flight(ds), "eskf", preset("px4"), name=r) for r, ds in dss.items()}
+    clean = {r: clean_ranges(ds)[0] for r, ds in dss.items()}
+    out = {}
+    for held in (None,) + tuple(dss):
+        train = [r for r in dss if r != held]
+        res = tn.tune(sw.make_batch([prep[r] for r in train]), names, "nll", steps=steps)
+        cfg = preset("px4")._replace(**res.final)
+        row = {"trained_on": train, "final": res.final, "nll": [res.history[0], res.history[-1]], "seconds": res.seconds}
+        for r, ds in dss.items():
+            ref = to_flight(ds)
+            for vname, d in (("recorded", ds), ("clean", clean[r])):
+                s = summarize(ref, run_methods(to_flight(d), ("eskf", "eskf_smoothed"), cfg)[0])
+                row.setdefault(r, {})[vname] = [s["eskf"]["mean_error_m"], s["eskf_smoothed"]["mean_error_m"]]
+        out["all" if held is None else f"without_{held}"] = row
+        print(held, row, file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "coop", "all"))
+    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "coop", "tune_nlos", "all"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     obj = {}
@@ -197,6 +233,8 @@ def main(argv=None) -> int:
             obj["nlos"] = nlos(dss)
         if args.what in ("coop", "all"):
             obj["coop"] = coop(dss)
+        if args.what in ("tune_nlos", "all"):
+            obj["tune_nlos"] = tune_nlos(dss)
     if args.json:
         print(json.dumps(obj))
         return 0
@@ -234,6 +272,16 @@ def main(argv=None) -> int:
         print("κ chosen by the NLL: " + ", ".join(f"{k} {row['kappa']:g}" for k, row in c.items() if k != "robots"))
         print("pass kept by the anchor-range NLL: " + "; ".join(
             f"{k} " + ", ".join(f"{r} {row[r]['kept']}" for r in c["robots"]) for k, row in c.items() if k != "robots"))
+    if "tune_nlos" in obj:
+        print("| tuned on | π | μ [m] | s [m] | " + " | ".join(f"{r}: recorded | clean | ratio" for r in ROBOTS) + " |")
+        print("|---|---|---|---|" + "---|---|---|" * len(ROBOTS))
+        for k, row in obj["tune_nlos"].items():
+            f = row["final"]
+            cells = [", ".join(row["trained_on"]), f"{f['nlos_prob']:.3f}", f"{f['nlos_mean']:.2f}", f"{f['nlos_sd']:.2f}"]
+            for r in ROBOTS:
+                a, b = row[r]["recorded"], row[r]["clean"]
+                cells += ["{:.3f} / {:.3f}".format(*a), "{:.3f} / {:.3f}".format(*b), f"{a[0] / b[0]:.2f}"]
+            print("| " + " | ".join(cells) + " |")
     return 0
 
 
