@@ -196,17 +196,26 @@ def innovation_nll(est: kf.Estimates, mask, gate: float = 16.0) -> jax.Array:
     return 0.5 * jnp.sum(jnp.where(mask, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, gate), 0.0))
 
 
+def mixture_loglik(y, S, m, nlos_prob, nlos_mean, nlos_sd) -> jax.Array:
+    """Per-range log-likelihood ``log[(1 − π) N(y; 0, S) + π N(y; μ, S + s²)]`` of innovations ``y``
+    with variances ``S`` under the LOS / NLOS range mixture of :func:`jaxnav.filter.update`; 0
+    where ``m`` is False (any shape, broadcast).  ``π = 0`` is the Gaussian term alone."""
+    S = jnp.where(m, S, 1.0)
+    y = jnp.where(m, y, 0.0)
+    pi = jnp.asarray(nlos_prob, S.dtype)
+    S1 = S + jnp.asarray(nlos_sd, S.dtype) ** 2
+    l0 = jnp.log1p(-pi) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
+    l1 = jnp.where(pi > 0, jnp.log(jnp.where(pi > 0, pi, 1.0)), -jnp.inf) - 0.5 * (
+        jnp.log(2 * jnp.pi * S1) + (y - nlos_mean) ** 2 / S1)
+    return jnp.where(m, jnp.logaddexp(l0, l1), 0.0)
+
+
 def mixture_nll(est: kf.Estimates, mask, nlos_prob, nlos_mean, nlos_sd) -> jax.Array:
     """Innovation negative log-likelihood under the LOS / NLOS range mixture of
     :func:`jaxnav.filter.update`, ``−Σ log[(1 − π) N(y; 0, S) + π N(y; μ, S + s²)]`` over the ranges
     present (no cap: the NLOS component is what keeps an outlier's cost finite)."""
     m = jnp.asarray(mask) & (jnp.asarray(est.innovation_var) > 0)
-    S = jnp.where(m, est.innovation_var, 1.0)
-    y = jnp.where(m, est.innovation, 0.0)
-    S1 = S + jnp.asarray(nlos_sd) ** 2
-    l0 = jnp.log1p(-jnp.asarray(nlos_prob)) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
-    l1 = jnp.log(jnp.asarray(nlos_prob)) - 0.5 * (jnp.log(2 * jnp.pi * S1) + (y - nlos_mean) ** 2 / S1)
-    return -jnp.sum(jnp.where(m, jnp.logaddexp(l0, l1), 0.0))
+    return -jnp.sum(mixture_loglik(est.innovation, est.innovation_var, m, nlos_prob, nlos_mean, nlos_sd))
 
 
 def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[float, dict]:

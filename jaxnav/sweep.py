@@ -93,6 +93,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxnav import filter as kf
+from jaxnav.calibrate import mixture_loglik
 from jaxnav.config import RunConfig, kind_of, preset
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
@@ -477,13 +478,8 @@ def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0, params: Fil
     m = flight.range_mask
     S = jnp.where(m, est.innovation_var, 1.0)
     if params is not None and params.nlos_prob is not None:
-        y = jnp.where(m, est.innovation, 0.0)
-        pi = jnp.asarray(params.nlos_prob, S.dtype)
-        S1 = S + jnp.asarray(params.nlos_sd, S.dtype) ** 2
-        l0 = jnp.log1p(-pi) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
-        l1 = jnp.where(pi > 0, jnp.log(jnp.where(pi > 0, pi, 1.0)), -jnp.inf) - 0.5 * (
-            jnp.log(2 * jnp.pi * S1) + (y - params.nlos_mean) ** 2 / S1)
-        nll = -jnp.sum(jnp.where(m, jnp.logaddexp(l0, l1), 0.0), axis=-1)
+        nll = -jnp.sum(mixture_loglik(est.innovation, est.innovation_var, m, params.nlos_prob, params.nlos_mean,
+                                      params.nlos_sd), axis=-1)
     else:
         nll = 0.5 * jnp.sum(jnp.where(m, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, cap), 0.0), axis=-1)
     return dict(err=err, n_truth=valid.astype(err.dtype), nll=nll, n_ranges=jnp.sum(m, -1).astype(err.dtype),
