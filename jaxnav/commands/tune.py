@@ -18,7 +18,8 @@ def add_parser(sub):
     p.add_argument("--params", default=",".join(("sigma_w_acc", "sigma_w_gyr", "sigma_r")),
                    help="comma-separated parameters to tune (default sigma_w_acc,sigma_w_gyr,sigma_r; "
                         "also sigma_b_acc, sigma_b_gyr, tau_b_acc, tau_b_gyr, sigma_r_col (one multiplier "
-                        "per range column: per-anchor noise learned from the innovations), ...)")
+                        "per range column: per-anchor noise learned from the innovations), nlos_prob "
+                        "(on the logit scale), nlos_mean, nlos_sd (the NLOS model of the mixture update), ...)")
     p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
                    help="start a parameter from VALUE instead of the preset (repeat)")
     p.add_argument("--eval", nargs="+", default=[], metavar="DIR_OR_demo",
