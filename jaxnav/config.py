@@ -127,7 +127,10 @@ PRESETS = {
         kind="px4", noise=_noise(0.14, 1e-2, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
-        init=_init(0.3, 0.1, 0.03, 0.5, 0.1, 0.01),
+        # initial accelerometer-bias 1-σ 0.01 m/s² (0.1 until 2026-12-14): the least mixture NLL of
+        # 0.003, 0.01, 0.03 and 0.1, averaged over the three MILUV robots with and without height
+        # (docs/real_data.md); with 0.1 the sparse ranges let the bias absorb position errors
+        init=_init(0.3, 0.1, 0.03, 0.5, 0.01, 0.01),
         # the LOS / NLOS mixture with the NLOS model of the simulator and of issue 6 (20 % of the
         # ranges longer by 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it
         # beats the gate alone on all three MILUV robots (docs/real_data.md, NLOS section)

@@ -173,8 +173,8 @@ def test_miluv_peer_ranges_leave_out_a_bad_row_and_say_where(miluv, tmp_path):
 
 
 def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_path):
-    """The robot-to-robot ranges add information: with them (κ = 2, the NLL's choice on these
-    flights; docs/real_data.md), each robot's filter error against mocap is lower than alone.
+    """The robot-to-robot ranges add information: with them (κ = 2; the NLL picks 1 or 2 on these
+    flights, docs/real_data.md), each robot's filter error against mocap is lower than alone.
     Run through ``jaxnav team --json --out``, which calls :func:`jaxnav.cooperative.run_team`;
     the TUM files it writes give the errors it reports."""
     import json
@@ -202,9 +202,12 @@ def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_pat
         assert abs(e - peer) < 1e-5
         assert set(obj["trajectories"][r]) == {"eskf_solo", "eskf_smoothed_solo", "eskf_peers",
                                                "eskf_smoothed_peers", "eskf", "eskf_smoothed", "truth"}
-        # the peer pass explains the robot's own anchor ranges better, so it is the one kept
-        assert row["chosen"] == "peers", row["anchor_nll_per_range"]
-        assert read_tum(obj["trajectories"][r]["eskf"])[1].tolist() == p.tolist()
+        # the pass kept is the one that explains the robot's own anchor ranges better (no truth),
+        # and its trajectory is the one written as eskf.tum
+        nll = row["anchor_nll_per_range"]
+        assert row["chosen"] == min(nll, key=nll.get), nll
+        kept = p if row["chosen"] == "peers" else read_tum(obj["trajectories"][r]["eskf_solo"])[1]
+        assert read_tum(obj["trajectories"][r]["eskf"])[1].tolist() == kept.tolist()
 
 
 def test_the_anchor_likelihood_keeps_the_peer_pass_only_where_it_helps(miluv):
