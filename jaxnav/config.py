@@ -129,7 +129,7 @@ PRESETS = {
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
         # initial accelerometer-bias 1-σ 0.01 m/s² (0.1 until 2026-12-14): the least mixture NLL of
         # 0.003, 0.01, 0.03 and 0.1, averaged over the three MILUV robots with and without height
-        # (docs/real_data.md); with 0.1 the sparse ranges let the bias absorb position errors
+        # (docs/real_data.md)
         init=_init(0.3, 0.1, 0.03, 0.5, 0.01, 0.01),
         # the LOS / NLOS mixture with the NLOS model of the simulator and of issue 6 (20 % of the
         # ranges longer by 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it
