@@ -1,6 +1,6 @@
 """The MILUV study of docs/real_data.md: the px4 noise grid with and without height, and the NLOS runs.
 
-Usage: ``python benchmarks/miluv_study.py [grid|nlos|coop|tune_nlos|all] [--json]``
+Usage: ``python benchmarks/miluv_study.py [grid|nlos|coop|tune_nlos|profile|all] [--json]``
 
 ``grid``: one vmapped ``jaxnav.sweep`` (eskf, the ``px4`` preset) over σ_w,a × σ_b,a on the three
 robots, once with height and once without; prints, per grid point, each robot's mean 3-D error and
@@ -24,6 +24,11 @@ the ranges as recorded and oracle-cleaned (anchor and robot-to-robot ranges, as 
 :func:`jaxnav.tune.tune`) on the three robots and with each robot left out in turn, and the eskf /
 eskf_smoothed errors of each tuned model on the recorded and the oracle-clean ranges (about 20
 min here).
+
+``profile``: where the NLOS ranges fall (the oracle's; evaluation only): each robot's largest
+count of NLOS ranges in a 12 s window of its range times, the 10 s profile of the eskf and
+eskf_smoothed errors (the preset) on the recorded and the oracle-clean ranges, and basic, denoised
+and eskf on both (about 3 min).
 
 Reads ``../shared/data`` (or ``$JAXNAV_DATA``) like ``benchmarks/accuracy.py``.
 """
@@ -219,9 +224,44 @@ def tune_nlos(dss: dict, steps: int = 25) -> dict:
     return out
 
 
+def nlos_window(ds, window: float = 12.0) -> dict:
+    """The 12 s window of range times with the largest share of oracle-NLOS ranges (ties: more
+    NLOS ranges): ``{"start_s", "n_nlos", "n"}``, times from the first range (evaluation only)."""
+    _, _, bad = clean_ranges(ds)
+    t = ds.range_t - ds.range_t[0]
+    rows = [(int(bad[(t >= a) & (t < a + window)].sum()), int(((t >= a) & (t < a + window)).sum()), float(a)) for a in t]
+    k, n, a = max(rows, key=lambda r: (r[0] / max(r[1], 1), r[0]))
+    return {"start_s": a, "n_nlos": k, "n": n}
+
+
+def profile(dss: dict, step: float = 10.0) -> dict:
+    """:func:`nlos_window` per robot; the eskf / eskf_smoothed error per ``step`` s of flight on the
+    recorded and the oracle-clean ranges (the preset); basic, denoised and eskf on both."""
+    out = {}
+    methods = ("basic", "denoised", "eskf", "eskf_smoothed")
+    for r, ds in dss.items():
+        ref = to_flight(ds)
+        t = np.asarray(ref.t) - float(ref.t[0])
+        truth, tv = np.asarray(ref.truth_pos), np.asarray(ref.truth_valid)
+        edges = np.arange(0.0, t[-1] + step, step)
+        row = {"window": nlos_window(ds), "edges_s": edges.tolist()}
+        for vname, d in (("recorded", ds), ("clean", clean_ranges(ds)[0])):
+            res = run_methods(to_flight(d), methods, preset("px4"))[0]
+            s = summarize(ref, res)
+            row[vname] = {m: s[m]["mean_error_m"] for m in methods}
+            for m in ("eskf", "eskf_smoothed"):
+                e = np.linalg.norm(res[m].position - truth, axis=1)
+                row[vname][m + "_profile"] = [float(e[(t >= a) & (t < b) & tv].mean()) if ((t >= a) & (t < b) & tv).any()
+                                              else None for a, b in zip(edges[:-1], edges[1:])]
+        out[r] = row
+        print(r, row["window"], {v: {m: round(row[v][m], 3) for m in methods} for v in ("recorded", "clean")},
+              file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "coop", "tune_nlos", "all"))
+    ap.add_argument("what", nargs="?", default="all", choices=("grid", "nlos", "coop", "tune_nlos", "profile", "all"))
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     obj = {}
@@ -235,6 +275,8 @@ def main(argv=None) -> int:
             obj["coop"] = coop(dss)
         if args.what in ("tune_nlos", "all"):
             obj["tune_nlos"] = tune_nlos(dss)
+        if args.what in ("profile", "all"):
+            obj["profile"] = profile(dss)
     if args.json:
         print(json.dumps(obj))
         return 0
@@ -282,6 +324,23 @@ def main(argv=None) -> int:
                 a, b = row[r]["recorded"], row[r]["clean"]
                 cells += ["{:.3f} / {:.3f}".format(*a), "{:.3f} / {:.3f}".format(*b), f"{a[0] / b[0]:.2f}"]
             print("| " + " | ".join(cells) + " |")
+    if "profile" in obj:
+        p = obj["profile"]
+        print("| robot | most NLOS in 12 s | basic rec / clean | denoised rec / clean | eskf rec / clean | eskf ratio | basic ratio |")
+        print("|---|---|---|---|---|---|---|")
+        for r, row in p.items():
+            w, a, b = row["window"], row["recorded"], row["clean"]
+            cells = [r, f"{w['n_nlos']} of {w['n']} from {w['start_s']:.1f} s"]
+            cells += [f"{a[m]:.3f} / {b[m]:.3f}" for m in ("basic", "denoised", "eskf")]
+            cells += [f"{a['eskf'] / b['eskf']:.2f}", f"{a['basic'] / b['basic']:.2f}"]
+            print("| " + " | ".join(cells) + " |")
+        for r, row in p.items():
+            e = row["edges_s"]
+            print(f"{r} per {e[1] - e[0]:g} s, eskf / eskf_smoothed, recorded → clean:")
+            for k in range(len(e) - 1):
+                f = lambda v, m: "—" if row[v][m + "_profile"][k] is None else f"{row[v][m + '_profile'][k]:.3f}"  # noqa: E731
+                print(f"  {e[k]:4.0f}–{e[k + 1]:4.0f} s: {f('recorded', 'eskf')} / {f('recorded', 'eskf_smoothed')} → "
+                      f"{f('clean', 'eskf')} / {f('clean', 'eskf_smoothed')}")
     return 0
 
 
