@@ -74,6 +74,16 @@ BASELINES = ("visu", "bayes", "universal_hard")
 # --------------------------------------------------------------------------------------------
 # Thresholding functions (eqs 7, 8) and noise level (eq 14)
 # --------------------------------------------------------------------------------------------
+
+def _enable_x64():
+    """Context manager turning float64 on: ``jax.enable_x64(True)`` where jax has it, else the older
+    ``jax.experimental.enable_x64()`` (jax 0.4.x; the package supports jax ≥ 0.4.30)."""
+    if hasattr(jax, "enable_x64"):
+        return jax.enable_x64(True)
+    from jax.experimental import enable_x64
+
+    return enable_x64()
+
 def hard_threshold(x: Array, T: Array) -> Array:
     """Hard thresholding, eq 7: 0 where |x| ≤ T, x elsewhere.
 
@@ -589,7 +599,7 @@ def denoise_signal_pywt(
         raise ValueError(f"denoise_signal_pywt expects a 1-D signal, got shape {x.shape}")
     check_levels(x.shape[0], wavelet, levels)
     coeffs = pywt.wavedec(x, wavelet, mode=mode, level=levels)
-    with jax.enable_x64(True):
+    with _enable_x64():
         sigma = float(mad_sigma(jnp.asarray(coeffs[-1])))
         out = [coeffs[0]]
         for d in coeffs[1:]:
@@ -667,7 +677,7 @@ def denoise_file(
     except InputError as exc:
         raise InputError(str(exc), in_csv) from None
     raw = np.column_stack([imu.accel, imu.gyro])  # (N, 6)
-    with jax.enable_x64(True):
+    with _enable_x64():
         info = denoise_signal_info(jnp.asarray(raw.T, dtype=jnp.float64), wavelet, int(levels), rule)
         clean = np.asarray(info.clean, dtype=np.float64).T
         sig = np.asarray(info.sigma, dtype=np.float64)
