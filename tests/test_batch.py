@@ -35,9 +35,11 @@ def sim30():
 
 
 def test_sweep_minimum_is_the_simulators_tau_b_and_sigma_r():
-    # 60 s flight, raw IMU (the simulator's noise is then the filter's true noise): on a 3 × 3 grid
-    # the mean position error is least at the simulator's τ_b,a = 100 s and σ_r = 0.1 m.
-    prep = sw.prepare(_sim(60.0), "two_level_raw", name="sim60")
+    # 240 s flight, raw IMU (the simulator's noise is then the filter's true noise): on a 3 × 3 grid
+    # the mean position error is least at the simulator's τ_b,a = 100 s and σ_r = 0.1 m.  A 60 s
+    # flight does not separate τ_b,a = 100 from 1000 s by its error (ties within 1 % on some
+    # seeds and jax random streams, docs/reliability.md §4); 240 s did on all 8 flights tried.
+    prep = sw.prepare(_sim(240.0), "two_level_raw", name="sim240")
     batch = sw.make_batch([prep])
     spec = {"tau_b_acc": [10.0, 100.0, 1000.0], "sigma_r": [0.03, 0.1, 0.3]}
     res = sw.sweep(batch, tuple(spec), sw.grid_points(spec), chunk=9, progress=False, spec=spec)
@@ -240,9 +242,21 @@ def test_gradients_match_central_finite_differences(sim30):
 
 
 @pytest.mark.slow
-def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong(sim30):
-    # 30 s, raw IMU: σ_r (R) and the accelerometer white noise σ_w,a (Q) both started 10× too large
-    prep = sw.prepare(sim30, "two_level_raw")
+def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong():
+    # 30 s, raw IMU: σ_r (R) and the accelerometer white noise σ_w,a (Q) both started 10× too large.
+    # The IMU's σ_w,a is 30× Table 1's (0.07–0.12 m/s²/√Hz, an in-flight level: the px4 preset's is
+    # 0.14).  With Table 1's own σ_w,a (0.002–0.004) the NLL per range changes by under 0.003 nats
+    # between 0.5× and 5× σ_w,a: the ranges cannot see it, and recovering it was the optimiser's
+    # luck (2.4× on jax 0.4.30's random stream; docs/reliability.md §4).  Here the NLL has a clear
+    # minimum at the true σ_w,a, and 6 flights tried (two random streams) gave 0.99–1.16×.
+    from jaxnav.config import preset
+    from jaxnav.noise_model import table1_mpu6000
+    from jaxnav.sim import default_sim_params
+
+    nz = table1_mpu6000()
+    nz = nz._replace(sigma_w_acc=30.0 * nz.sigma_w_acc)
+    flight = simulate(jax.random.PRNGKey(0), SimConfig(duration=30.0), default_sim_params(noise=nz))[0]
+    prep = sw.prepare(flight, "two_level_raw", preset("sim")._replace(noise=nz))
     names = ("sigma_r", "sigma_w_acc")
     true = {n: np.asarray(sw.get_param(prep.params, n)) for n in names}
     batch = tn.prepare_batch([prep], {n: 10 * float(np.mean(true[n])) for n in names})
