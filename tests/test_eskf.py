@@ -110,13 +110,20 @@ def test_right_jacobian_closed_form_and_zero_rotation():
 # Monte-Carlo consistency
 
 
+#: the Monte-Carlo's parameters: a 0.15 m initial height 1-σ, so that no start reaches the anchor
+#: plane 0.7–0.9 m above the flight (4.7 σ), where the ranges fit the mirrored height as well and
+#: the filter can lock onto it (a different, global failure: test_anchor_plane_mirror_… below).
+#: With 0.3 m, a 2.7 σ start does that in about 30 % of 100-run sets (docs/reliability.md §4).
+MC_PARAMS = PARAMS._replace(init=INIT._replace(pos=jnp.array([0.3, 0.3, 0.15])))
+
+
 @pytest.fixture(scope="module")
 def monte_carlo():
     flights, truth = _flights(RUNS, 42)
 
     def one(k, fl, tr):
-        x0, P0 = _start(M, PARAMS, k, tr)
-        return kf.run(M, PARAMS, fl, x0, P0, full_cov=(0, 9))
+        x0, P0 = _start(M, MC_PARAMS, k, tr)
+        return kf.run(M, MC_PARAMS, fl, x0, P0, full_cov=(0, 9))
 
     est = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(43), RUNS), flights, truth)
     return est, truth
@@ -143,6 +150,34 @@ def test_eskf_is_consistent_nees_and_nis(monte_carlo):
     # bias estimates converge to the truth (same sign convention: a_m = a + b_a + n_a)
     ba_err = x[:, -1, 10:13] - np.asarray(truth.acc_bias[:, -1])
     assert np.sqrt(np.mean(ba_err**2)) < 0.3 * float(INIT.acc_bias[0])
+
+
+def test_anchor_plane_mirror_fits_the_ranges_and_height_aiding_removes_it():
+    """The simulator's anchors are nearly coplanar (z 1.70–1.90 m) and the flight is 0.8 m below
+    them: the height mirrored through their plane fits the ranges almost as well.  Started there
+    (with the Monte-Carlo's 0.3 m 1-σ), eskf stays on the mirror for the whole flight while its
+    ranges look consistent (mean NIS near 1).  A height reading (σ 0.05 m at 10 Hz, what a ToF
+    ranger gives) brings it to the truth."""
+    fl, tr = simulate(jax.random.PRNGKey(4), CFG, SIM)
+    za = float(np.mean(np.asarray(fl.anchors)[:, 2]))
+    x0, P0 = M.init(PARAMS, tr.pos[0], tr.vel[0], tr.quat[0])
+    x0 = x0.at[2].set(2 * za - tr.pos[0, 2])  # the mirror of the true start
+    late = np.arange(T := int(fl.t.shape[0])) >= 1000  # after 10 s
+    est = kf.run(M, PARAMS, fl, x0, P0)
+    z = np.asarray(est.position)[:, 2]
+    mirror = 2 * za - np.asarray(tr.pos)[:, 2]
+    m = np.asarray(fl.range_mask)
+    nis = np.asarray(est.nis)[late][m[late]].mean()
+    assert np.abs(z - mirror)[late].mean() < 0.1, np.abs(z - mirror)[late].mean()
+    assert np.abs(z - np.asarray(tr.pos)[:, 2])[late].min() > 1.0
+    assert nis < 2.0, nis  # the ranges hardly object: 1 dof, near 1
+    # with a height reading every 10 steps, the same start converges
+    hm = (np.arange(T) % 10) == 5
+    noise = 0.05 * np.asarray(jax.random.normal(jax.random.PRNGKey(5), (T,)))
+    fh = fl._replace(height=jnp.asarray(np.asarray(tr.pos)[:, 2] + noise), height_mask=jnp.asarray(hm))
+    eh = kf.run(M, PARAMS._replace(sigma_h=jnp.asarray(0.05)), fh, x0, P0)
+    err = np.linalg.norm(np.asarray(eh.position) - np.asarray(tr.pos), axis=1)
+    assert err[late].mean() < 0.1, err[late].mean()
 
 
 # --------------------------------------------------------------------------------------------
