@@ -84,6 +84,7 @@ def _enable_x64():
 
     return enable_x64()
 
+
 def hard_threshold(x: Array, T: Array) -> Array:
     """Hard thresholding, eq 7: 0 where |x| ≤ T, x elsewhere.
 

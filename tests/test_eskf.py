@@ -155,7 +155,7 @@ def test_eskf_is_consistent_nees_and_nis(monte_carlo):
 def test_anchor_plane_mirror_fits_the_ranges_and_height_aiding_removes_it():
     """The simulator's anchors are nearly coplanar (z 1.70–1.90 m) and the flight is 0.8 m below
     them: the height mirrored through their plane fits the ranges almost as well.  Started there
-    (with the Monte-Carlo's 0.3 m 1-σ), eskf stays on the mirror for the whole flight while its
+    (with PARAMS' 0.3 m position 1-σ), eskf stays on the mirror for the whole flight while its
     ranges look consistent (mean NIS near 1).  A height reading (σ 0.05 m at 10 Hz, what a ToF
     ranger gives) brings it to the truth."""
     fl, tr = simulate(jax.random.PRNGKey(4), CFG, SIM)
