@@ -164,3 +164,35 @@ def static_fix(flight: Flight, t_end: float, p_start: Array | None = None, iters
         p = p.at[2].set(2 * z_plane - p[2])
         p, _, _ = _solve(p, a, r, w, iters, 1e-6, cauchy)
     return np.asarray(p, float), int(k.size), n_cols
+
+
+#: anchors flatter than this (smallest / largest singular value of their centred positions) leave
+#: the height across their plane weakly observed (docs/reliability.md §4)
+FLAT_ANCHORS = 0.1
+
+
+def anchor_flatness(anchors) -> float:
+    """How far the anchors are from one plane: the smallest over the largest singular value of the
+    centred anchor positions (M, 3) [m] (0: coplanar; 1 for a cube's corners).  NaN for
+    fewer than 3 distinct anchors."""
+    A = np.unique(np.asarray(anchors, float).reshape(-1, 3), axis=0)
+    if A.shape[0] < 3:
+        return float("nan")
+    s = np.linalg.svd(A - A.mean(0), compute_uv=False)
+    return float(s[-1] / s[0]) if s[0] > 0 else float("nan")
+
+
+def mirror_note(flight: Flight, uses_height: bool) -> str | None:
+    """A one-line warning when the anchors are nearly coplanar (:func:`anchor_flatness` below
+    ``FLAT_ANCHORS``) and the run has no height readings (``uses_height`` False): the ranges then
+    fit the position mirrored through the anchors' plane almost as well as the true one, and a
+    filter whose height reaches that plane can settle on the mirror with consistent-looking
+    innovations (docs/reliability.md §4).  None otherwise, and for moving anchors."""
+    if uses_height or flight.anchor_track is not None:
+        return None
+    f = anchor_flatness(flight.anchors)
+    if not f < FLAT_ANCHORS:
+        return None
+    return (f"note: the anchors lie nearly in one plane (flatness {f:.3f} < {FLAT_ANCHORS}) and this run has no "
+            "height readings, so the height across that plane is weakly observed and a filter can settle on its "
+            "mirror image (docs/reliability.md §4); height aiding or anchors at different heights remove it")

@@ -178,6 +178,28 @@ def test_anchor_plane_mirror_fits_the_ranges_and_height_aiding_removes_it():
     eh = kf.run(M, PARAMS._replace(sigma_h=jnp.asarray(0.05)), fh, x0, P0)
     err = np.linalg.norm(np.asarray(eh.position) - np.asarray(tr.pos), axis=1)
     assert err[late].mean() < 0.1, err[late].mean()
+    # the runs warn of it: these anchors are flat, and the note goes away with heights
+    from jaxnav.multilateration import FLAT_ANCHORS, anchor_flatness, mirror_note
+
+    assert anchor_flatness(fl.anchors) < FLAT_ANCHORS
+    assert "mirror" in mirror_note(fl, uses_height=False)
+    assert mirror_note(fh, uses_height=True) is None
+
+
+def test_anchor_flatness():
+    """0 for coplanar anchors, 1 for a cube's corners, NaN below 3 distinct anchors; a tilted
+    plane is as flat as a level one."""
+    from jaxnav.multilateration import anchor_flatness
+
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float)
+    np.testing.assert_allclose(anchor_flatness(cube), 1.0)
+    plane = np.array([[0, 0, 0], [4, 0, 0], [0, 4, 0], [4, 4, 0], [2, 1, 0]], float)
+    assert anchor_flatness(plane) < 1e-12
+    c, s = np.cos(0.7), np.sin(0.7)
+    tilt = plane @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T + 5.0
+    assert anchor_flatness(tilt) < 1e-12
+    assert np.isnan(anchor_flatness(plane[:2]))
+    assert np.isnan(anchor_flatness(np.repeat(plane[:1], 4, axis=0)))
 
 
 # --------------------------------------------------------------------------------------------

@@ -47,6 +47,8 @@ def run(args) -> int:
         from jaxnav.noise import load_noise_json
 
         cfg = cfg._replace(noise=load_noise_json(args.noise))  # eqs 76–79 from the Allan fit
+    from jaxnav.multilateration import mirror_note
+
     results, _ = run_methods(flight, methods, cfg, progress=log)
     summary = summarize(flight, results)
     name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
@@ -55,11 +57,16 @@ def run(args) -> int:
         t = np.asarray(flight.t, float)
         tum = write_trajectories(args.out, t, results, (t, np.asarray(truth.pos), np.asarray(truth.quat)))
         paths += list(tum.values())
+    note = mirror_note(flight, uses_height=False)  # the simulated flight has no height readings
     if args.json:
-        print(json.dumps(result_json(name, flight, summary)))
+        obj = result_json(name, flight, summary)
+        obj["notes"] = [note] if note else []
+        print(json.dumps(obj))
     else:
         print(f"dataset {name}: {flight.t.shape[0]} IMU steps at 100 Hz, 4 anchors, ranges at 10 Hz")
         print(table(summary))
+        if note:
+            print(note)
         if args.out:
             for p in paths:
                 print(f"wrote {p}")

@@ -80,6 +80,8 @@ def run(args) -> int:
             bar.set_postfix_str(name)
             bar.update(0 if name == methods[0] and bar.n == 0 and not cfg.latency_grid else 1)
 
+    from jaxnav.multilateration import mirror_note
+
     results, info = run_methods(flight, methods, cfg, progress=progress)
     if bar is not None:
         bar.update(bar.total - bar.n)
@@ -92,6 +94,8 @@ def run(args) -> int:
     obj["range_offset_m"] = info.calibration.bias0
     obj["at_rest_s"] = info.calibration.static_s
     obj["static_gyro_bias_rad_s"] = [float(v) for v in info.calibration.gyro_bias0]
+    note = mirror_note(flight, uses_height=cfg.use_height and flight.height is not None)
+    obj["notes"] = [note] if note else []
     if flight.truth_pos is not None:
         obj["truth_time_offset_s"] = time_offset(flight, results)
     if args.out:
@@ -108,6 +112,8 @@ def run(args) -> int:
         print(f"dataset {ds.name}: {flight.t.shape[0]} IMU steps, {flight.anchors.shape[0]} range columns, "
               f"kind {kind}, UWB latency {info.latency_s * 1e3:.0f} ms, common range offset {info.calibration.bias0:+.3f} m")
         print(table(summary))
+        if note:
+            print(note)
         if args.out:
             print(f"wrote {Path(args.out) / 'report.md'}")
     return 0
