@@ -224,10 +224,10 @@ def tune_nlos(dss: dict, steps: int = 25) -> dict:
     return out
 
 
-def nlos_window(ds, window: float = 12.0) -> dict:
-    """The 12 s window of range times with the largest share of oracle-NLOS ranges (ties: more
-    NLOS ranges): ``{"start_s", "n_nlos", "n"}``, times from the first range (evaluation only)."""
-    _, _, bad = clean_ranges(ds)
+def nlos_window(ds, bad, window: float = 12.0) -> dict:
+    """The 12 s window of range times with the largest share of the oracle-NLOS ranges ``bad``
+    (:func:`clean_ranges`; ties: more NLOS ranges): ``{"start_s", "n_nlos", "n"}``, times from the
+    first range (evaluation only)."""
     t = ds.range_t - ds.range_t[0]
     rows = [(int(bad[(t >= a) & (t < a + window)].sum()), int(((t >= a) & (t < a + window)).sum()), float(a)) for a in t]
     k, n, a = max(rows, key=lambda r: (r[0] / max(r[1], 1), r[0]))
@@ -244,8 +244,9 @@ def profile(dss: dict, step: float = 10.0) -> dict:
         t = np.asarray(ref.t) - float(ref.t[0])
         truth, tv = np.asarray(ref.truth_pos), np.asarray(ref.truth_valid)
         edges = np.arange(0.0, t[-1] + step, step)
-        row = {"window": nlos_window(ds), "edges_s": edges.tolist()}
-        for vname, d in (("recorded", ds), ("clean", clean_ranges(ds)[0])):
+        clean, _, bad = clean_ranges(ds)
+        row = {"window": nlos_window(ds, bad), "edges_s": edges.tolist()}
+        for vname, d in (("recorded", ds), ("clean", clean)):
             res = run_methods(to_flight(d), methods, preset("px4"))[0]
             s = summarize(ref, res)
             row[vname] = {m: s[m]["mean_error_m"] for m in methods}

@@ -57,7 +57,7 @@ def run(args) -> int:
         t = np.asarray(flight.t, float)
         tum = write_trajectories(args.out, t, results, (t, np.asarray(truth.pos), np.asarray(truth.quat)))
         paths += list(tum.values())
-    note = mirror_note(flight, uses_height=False)  # the simulated flight has no height readings
+    note = mirror_note(flight, uses_height=flight.height is not None)
     if args.json:
         obj = result_json(name, flight, summary)
         obj["notes"] = [note] if note else []
