@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from jaxnav import rotation as rot
 from jaxnav.flight import Flight, step_lengths
 from jaxnav.models.base import FilterParams, Model, predict_split
 
@@ -131,8 +132,10 @@ def reset_cov(model: Model, x, dx, P):
         return _sym(J @ P @ J.T)
     s, Jb = model.reset_block(x, dx)
     k = Jb.shape[0]
-    P = P.at[s:s + k, :].set(Jb @ P[s:s + k, :])
-    P = P.at[:, s:s + k].set(P[:, s:s + k] @ Jb.T)
+    # k × k products as multiply-reduces: a dot here would keep XLA from compiling the step loop
+    # into one kernel (see ``products`` in :func:`run`)
+    P = P.at[s:s + k, :].set(rot.matmul_small(Jb, P[s:s + k, :]))
+    P = P.at[:, s:s + k].set(rot.matmul_small(P[:, s:s + k], Jb.T))
     return _sym(P)
 
 
@@ -280,7 +283,18 @@ def predict(model: Model, params: FilterParams, x, P, u, dt):
     return x1, _sym(P1), F
 
 
-@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "block"))
+PRODUCTS = ("auto", "fused", "dots")
+
+
+def _batched(*trees) -> bool:
+    """Whether any leaf is being traced by ``jax.vmap`` (a batching tracer, seen at trace time)."""
+    try:
+        from jax._src.interpreters.batching import BatchTracer
+    except ImportError:  # pragma: no cover - a JAX without the private module: assume a batch
+        return True
+    return any(isinstance(a, BatchTracer) for a in jax.tree_util.tree_leaves(trees))
+
+
 def run(
     model: Model,
     params: FilterParams,
@@ -294,6 +308,7 @@ def run(
     return_carry: bool = False,
     unroll: int = 1,
     block: tuple | None = None,
+    products: str = "auto",
 ):
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
 
@@ -322,13 +337,37 @@ def run(
         them — runs the update, then the L nominal steps, the L steps' prediction factors at once
         (a ``vmap``, off the serial covariance chain) and the L covariance products as fused
         multiply-reduces; any other block runs its steps one by one (``lax.cond``).  The same
-        estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU is
-        faster.  Batches keep ``None``: under a ``vmap`` over flights the ``cond`` becomes a
-        select of both paths, and even over parameters alone the blocked run measured 2× slower
-        (BENCHMARKS.md, item 10).  :func:`auto_block` picks it from a flight's masks.
+        estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU under
+        XLA's default is faster (with loop kernels, :func:`jaxnav.runtime.set_cpu_loop_kernels`,
+        the plain step loop is the faster one: BENCHMARKS.md, run J).  Batches keep ``None``:
+        under a ``vmap`` over flights the ``cond`` becomes a select of both paths, and even over
+        parameters alone the blocked run measured 2× slower (BENCHMARKS.md, item 10).  :func:`auto_block` picks it from a flight's masks.
+    products : how the covariance prediction's two small matrix products are written (static;
+        the same estimates to rounding, ≲ 1e-12 m): ``"fused"`` as multiply-reduces, which XLA
+        fuses with their neighbours, so that the step loop can be compiled into one kernel
+        (:func:`jaxnav.runtime.set_cpu_loop_kernels`): the fastest single run on a CPU;
+        ``"dots"`` as dot products, which win under ``vmap`` (a batched dot beats the
+        broadcast); ``"auto"`` (default) picks ``"dots"`` when it sees ``run`` called under a
+        ``vmap`` (its arguments are batching tracers) and ``"fused"`` otherwise.  A ``vmap`` of a
+        function already jitted around ``run`` hides the batch from it: pass ``"dots"`` there.
+        Models without structured prediction factors always use their dense product.
 
     Returns :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
     """
+    if products not in PRODUCTS:
+        raise ValueError(f"products must be one of {PRODUCTS} (got {products!r})")
+    if products == "auto":
+        products = "dots" if _batched(params, flight, x0, P0, since0, t_next) else "fused"
+    return _run(model, params, flight, x0, P0, full_cov=full_cov, store_predictions=store_predictions,
+                since0=since0, t_next=t_next, return_carry=return_carry, unroll=unroll, block=block,
+                fused=products == "fused")
+
+
+@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "block",
+                                   "fused"))
+def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, block,
+         fused):
+    """:func:`run`, jitted; ``fused`` (static) is its ``products == "fused"``."""
     if t_next is None:
         dt = step_lengths(flight.t).astype(x0.dtype)
     else:
@@ -417,12 +456,20 @@ def run(
 
     def make_step(red):
         correct = make_correct(red)
+        # fused products from the model's factors, where it has them (the reduced block or eskf's)
+        has_factors = (red.factors is not None) if red is not None else model.factors_ok()
+        factors = prediction_factors(model, params, red) if fused and has_factors else None
 
         def step(carry, inp):
             x, P, since = carry
             uk, dtk = inp[0], inp[1]
             x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, inp)
-            if red is None:
+            if factors is not None:
+                xp = model.transition(x, uk, dtk, params)
+                top, phi, gqg = factors(x, uk, dtk)
+                Pp = _sym(predict_split(top, phi, P, gqg, fused=True))
+                F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
+            elif red is None:
                 xp, Pp, F = predict(model, params, x, P, uk, dtk)
             else:  # the reduced block: the prediction on it, the outputs expanded to n_err
                 xp = model.transition(x, uk, dtk, params)

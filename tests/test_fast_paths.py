@@ -368,3 +368,47 @@ def test_auto_block(sim):
     seen = []
     jax.jit(lambda m: seen.append(kf.auto_block(flight._replace(range_mask=m))) or m)(flight.range_mask)
     assert seen == [None]
+
+
+@pytest.mark.parametrize("name", ["two_level", "eskf", "eskf+shared_bias", "basic"])
+def test_fused_products_run_equals_dots_run(sim, name):
+    """``products="fused"`` (multiply-reduces, what a single run uses) and ``"dots"`` (what the
+    batches use) give the same run to rounding: every output, the covariances, predictions and F,
+    with the height, rest and recovery paths live; ``"auto"`` is the fused one outside a vmap."""
+    flight, prep = sim
+    flight = _readings_flight(flight)
+    model = MODELS_ALL[name]
+    base = MODELS[name.split("+")[0]]
+    x0, P0 = sw.initial(base, base.dim, "none", prep.params, prep.start)
+    if model.dim > x0.shape[0]:
+        x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
+    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3), sigma_h=jnp.asarray(0.05))
+    kw = dict(full_cov=True, store_predictions=True, return_carry=True)
+    dots, cd = kf.run(model, p, flight, x0, P0, products="dots", **kw)
+    assert bool(jnp.any(dots.height_accepted)) and int(jnp.sum(dots.accepted)) > 0
+    for products in ("fused", "auto"):
+        est, c = kf.run(model, p, flight, x0, P0, products=products, **kw)
+        np.testing.assert_array_equal(est.accepted, dots.accepted)
+        for f in ("x", "P_diag", "P", "innovation", "innovation_var", "nis", "height_nis", "x_pred", "P_pred", "F"):
+            assert _rel(getattr(est, f), getattr(dots, f)) < 1e-11, (products, f)
+        for a, b in zip(c, cd):
+            assert _rel(a, b) < 1e-11, products
+
+
+def test_products_auto_sees_a_vmap(sim, monkeypatch):
+    """``"auto"`` gives dots under a ``vmap`` (over parameters or flights) and fused products
+    otherwise, also inside a ``jit``; an unknown value is refused."""
+    flight, prep = sim
+    model = MODELS["two_level"]
+    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
+    seen = []
+    real = kf._run
+    monkeypatch.setattr(kf, "_run", lambda *a, **k: seen.append(k["fused"]) or real(*a, **k))
+    kf.run(model, prep.params, flight, x0, P0)
+    jax.jit(lambda p: kf.run(model, p, flight, x0, P0).position)(prep.params)
+    jax.vmap(lambda s: kf.run(model, prep.params._replace(sigma_r=s), flight, x0, P0).position)(jnp.array([0.1, 0.2]))
+    two = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), flight)
+    jax.jit(jax.vmap(lambda f: kf.run(model, prep.params, f, x0, P0).position))(two)
+    assert seen == [True, True, False, False]
+    with pytest.raises(ValueError, match="products"):
+        kf.run(model, prep.params, flight, x0, P0, products="matmul")

@@ -172,7 +172,7 @@ def predict_factors(x: Array, u: Array, dt, params: FilterParams):
         jnp.concatenate([z(3, 3), eye, b["dv_dth"], b["dv_dba"], z(3, 3)], axis=1),
         jnp.concatenate([z(3, 6), b["dth_dth"], z(3, 3), b["dth_dbg"]], axis=1)])
     phi = jnp.concatenate([b["phi_a"], b["phi_g"]])
-    q = jnp.diagonal(process_cov(params, dt))
+    q = process_var(params, dt)
     g_pv = jnp.concatenate([0.5 * dt * b["dv_dba"], b["dv_dba"]])  # (6, 3) on the accel noise
     pv = rot.matmul_small(g_pv * q[0:3], g_pv.T)
     th = rot.matmul_small(b["dth_dbg"] * q[3:6], b["dth_dbg"].T)
@@ -191,11 +191,19 @@ def predict_cov(x: Array, u: Array, dt, params: FilterParams, P: Array, C: Array
     return predict_split(top, phi, P, GQG), FC
 
 
+def process_var(params: FilterParams, dt) -> Array:
+    """The diagonal of :func:`process_cov` (12,): (σ_w,a²/Δt, σ_w,g²/Δt, Δt σ_b,a², Δt σ_b,g²).
+
+    The structured prediction reads it directly: taking the diagonal of ``Q`` would put a
+    scatter-add in reverse mode, which keeps XLA from compiling the step loop into one kernel."""
+    n = params.noise
+    return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,
+                            dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+
+
 def process_cov(params: FilterParams, dt) -> Array:
     """``Q`` (12, 12) = diag(σ_w,a²/Δt, σ_w,g²/Δt, Δt σ_b,a², Δt σ_b,g²) (eqs 20 and 19)."""
-    n = params.noise
-    return jnp.diag(jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,
-                                     dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2]))
+    return jnp.diag(process_var(params, dt))
 
 
 def measure(x: Array, anchor: Array, lever: Array, col=0) -> Array:

@@ -336,15 +336,16 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             return T @ F, T @ G
         return F, G
 
-    def process_cov(params: FilterParams, dt):
+    def process_var(params: FilterParams, dt):  # the diagonal of Q (read directly: see eskf.process_var)
         n = params.noise
         if cfg.noise == "paper":  # eqs 78–79
-            var = jnp.concatenate([dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt,
-                                   dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt])
-        else:  # eqs 20 and 19, kept apart
-            var = jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,
-                                   dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
-        return jnp.diag(var)
+            return jnp.concatenate([dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt,
+                                    dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt])
+        return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,  # eqs 20 and 19, kept apart
+                                dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+
+    def process_cov(params: FilterParams, dt):
+        return jnp.diag(process_var(params, dt))
 
     def measure(x, anchor, lever, col=0):
         return range_and_jac(x[P], x[Q], anchor, lever)[0]
@@ -378,7 +379,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             x1 = _raw_transition(x, u, dt, params, cfg)
             Nq = normalize_jacobian(x1[Q] + x1[DQ])
             Phi, Gam = _reset_rows(F, Nq), _reset_rows(G, Nq)  # (16, 26), (16, m)
-            q = jnp.diagonal(process_cov(params, dt))
+            q = process_var(params, dt)
             core = Phi @ Pm @ Phi.T + (Gam * q) @ Gam.T
             FC = None if C is None else _scatter_keep(Phi @ C, C.shape[1])
             return _scatter_keep(core), FC
@@ -387,7 +388,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             """``(Φ_t (10, 16), φ (6,), Γ Q Γᵀ (16, 16))`` of :func:`_reduced_phi_gamma` at this step:
             the prediction of the block is ``predict_split`` of them (no dependence on P)."""
             x1 = _raw_transition(x, u, dt, params, cfg)
-            q = jnp.diagonal(process_cov(params, dt))
+            q = process_var(params, dt)
             return _reduced_phi_gamma(x, u, dt, params, cfg, normalize_jacobian(x1[Q] + x1[DQ]), q)
 
         def predict_core(x, u, dt, params: FilterParams, core):
