@@ -37,6 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="threads of XLA's CPU runtime (PJRT_NPROC; 0: one per core).  Default: 1, except "
                              "0 for tune and with several CPU devices; an explicit PJRT_NPROC in the "
                              "environment wins")
+    parser.add_argument("--loop-kernels", type=int, default=None, metavar="BYTES",
+                        help="let XLA's CPU compiler turn loops whose buffers total under BYTES into one "
+                             "kernel each (jaxnav.runtime.set_cpu_loop_kernels; 0: XLA's default of 1 kB).  "
+                             "Default: 1000000, about 3x faster single runs; a threshold already in "
+                             "XLA_FLAGS wins")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"jaxnav.commands.{name}").add_parser(sub)
@@ -46,12 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from jaxnav.runtime import set_cpu_threads
+    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels, set_cpu_threads
 
     threads = args.threads if args.threads is not None else default_threads(args.command)
     if threads < 0:
         parser.error(f"--threads must be >= 0 (got {threads})")
-    set_cpu_threads(threads, warn=args.threads is not None)  # before any sub-command starts JAX
+    loop_bytes = args.loop_kernels if args.loop_kernels is not None else LOOP_KERNEL_BYTES
+    if loop_bytes < 0:
+        parser.error(f"--loop-kernels must be >= 0 (got {loop_bytes})")
+    # both before any sub-command starts JAX
+    set_cpu_threads(threads, warn=args.threads is not None)
+    set_cpu_loop_kernels(loop_bytes, warn=args.loop_kernels is not None)
     try:
         return int(args.func(args) or 0)
     except JaxnavError as exc:

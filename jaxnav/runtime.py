@@ -12,6 +12,17 @@ XLA reads the pool size from the environment variable ``PJRT_NPROC`` once, when 
 CPU backend (the first computation or ``jax.devices()`` call), so it has to be chosen before that;
 :func:`set_cpu_threads` does it and says whether it was in time.  The ``jaxnav`` command line
 chooses per sub-command (``--threads``).
+
+**Loop kernels.**  Since jaxlib 0.4.32 XLA's CPU runtime runs every operation of a loop body as a
+separate "thunk", with a fixed cost each; a filter step is dozens of them.  XLA can instead compile
+a while loop into one kernel when its buffers are small (the option
+``xla_cpu_small_while_loop_byte_threshold``, 1 kB by default, far below a filter's step loop).
+:func:`set_cpu_loop_kernels` raises it for this process (``XLA_FLAGS``, read when the backend
+starts).  With the engine's fused products (``products`` of :func:`jaxnav.filter.run`) a single
+two-level run is then about 3× faster, and its gradient too; the estimates agree to rounding.
+Loops that hold operations XLA cannot put in such a kernel (dots handed to its YNNPACK library, as
+in the vmapped batches; scatters; sorts) run as before.  The ``jaxnav`` command line sets it
+(``--loop-kernels``).
 """
 from __future__ import annotations
 
@@ -19,6 +30,11 @@ import os
 import warnings
 
 ENV = "PJRT_NPROC"
+XLA_ENV = "XLA_FLAGS"
+LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+#: the loop-kernel threshold jaxnav asks for [bytes]: its single runs' step loops and their
+#: reverse passes fit (1e5 is enough for the forward run, not for the gradient)
+LOOP_KERNEL_BYTES = 1_000_000
 
 
 def backend_started() -> bool:
@@ -67,3 +83,51 @@ def cpu_threads() -> int | None:
         return int(v) if v is not None else None
     except ValueError:
         return None
+
+
+def cpu_loop_kernel_bytes() -> int | None:
+    """The loop-kernel threshold that ``XLA_FLAGS`` asks for [bytes] (None: XLA's default)."""
+    import re
+
+    m = re.search(LOOP_OPTION + r"=(\d+)", os.environ.get(XLA_ENV, ""))
+    return int(m.group(1)) if m else None
+
+
+def set_cpu_loop_kernels(max_bytes: int | None = LOOP_KERNEL_BYTES, warn: bool = True) -> bool:
+    """Let XLA's CPU compiler turn while loops whose buffers total under ``max_bytes`` into single
+    kernels, for this process (adds ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=N``
+    to ``XLA_FLAGS``, merged into any ``--xla_backend_extra_options`` already there).
+
+    Parameters
+    ----------
+    max_bytes : the threshold [bytes]; None or 0 leaves XLA's default (1 kB).
+    warn : warn when it comes too late (as :func:`set_cpu_threads`).
+
+    Returns True if the setting will take effect, False if JAX's backend had already started (a
+    warning then says so, and nothing changes).  A threshold already in ``XLA_FLAGS`` is never
+    overridden (True only if it is the same).  A jaxlib without the option ignores it.
+    """
+    if not max_bytes:
+        return True
+    if int(max_bytes) < 0:
+        raise ValueError(f"max_bytes must be >= 0 (got {max_bytes}); 0 or None leaves XLA's default")
+    n = int(max_bytes)
+    have = cpu_loop_kernel_bytes()
+    if have is not None:
+        return have == n
+    if backend_started():
+        if warn:
+            warnings.warn(f"jaxnav: JAX's backend has already started; the loop-kernel setting would take "
+                          f"effect only in a new process (set XLA_FLAGS=--xla_backend_extra_options="
+                          f"{LOOP_OPTION}={n} before running Python)", stacklevel=2)
+        return False
+    flags = os.environ.get(XLA_ENV, "").split()
+    opt = f"{LOOP_OPTION}={n}"
+    for i, f in enumerate(flags):
+        if f.startswith("--xla_backend_extra_options="):
+            flags[i] = f + ("," if f.split("=", 1)[1] else "") + opt
+            break
+    else:
+        flags.append(f"--xla_backend_extra_options={opt}")
+    os.environ[XLA_ENV] = " ".join(flags)
+    return True

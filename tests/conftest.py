@@ -6,6 +6,13 @@ import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
+# Pin XLA's loop-kernel threshold at its default (1 kB) for every worker: the in-process command-line
+# tests would otherwise raise it (jaxnav.runtime.set_cpu_loop_kernels) in whichever worker they
+# happen to start JAX in, and change that worker's compiler for the rest of the suite.  The
+# setting itself is tested in fresh interpreters (tests/test_runtime.py).
+from jaxnav import runtime as _runtime  # noqa: E402
+
+_runtime.set_cpu_loop_kernels(1024, warn=False)
 # Share compiled XLA programs between the xdist workers, the notebook kernel and later runs: the
 # suite compiles the same scans many times over, and compilation dominates its run time.
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "jaxnav-xla-cache"))

@@ -1,5 +1,6 @@
-"""The XLA CPU thread setting (jaxnav.runtime, ``jaxnav --threads``): applied only before JAX
-starts, never overriding the environment, and a speed knob only (the same estimates).
+"""The XLA CPU thread and loop-kernel settings (jaxnav.runtime, ``jaxnav --threads``,
+``--loop-kernels``): applied only before JAX starts, never overriding the environment, and speed
+knobs only (the same estimates).
 
 Each case runs in a fresh interpreter: the pool size is fixed once per process."""
 import json
@@ -22,6 +23,15 @@ m = MODELS["two_level"]
 x0, P0 = sw.initial(m, m.dim, "none", prep.params, prep.start)
 est = kf.run(m, prep.params, prep.flight, x0, P0)
 print(json.dumps({"env": os.environ.get("PJRT_NPROC"), "pos": est.position.tolist(), "P": est.P_diag.tolist()}))
+"""
+
+#: a loop whose buffers (a 64 × 64 float64 carry, 32 kB) exceed XLA's default of 1 kB (no dot:
+#: XLA hands dots to YNNPACK, which keeps a loop out of one kernel at any threshold)
+_LOOP = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+f = jax.jit(lambda a: jax.lax.fori_loop(0, 50, lambda i, c: 0.5 * jnp.sin(c) * c[::-1] + a, a))
+print("one kernel" if "xla_cpu_small_call" in f.lower(jnp.eye(64)).compile().as_text() else "thunks")
 """
 
 
@@ -87,6 +97,73 @@ cli.main(sys.argv[1:])
     assert env_seen("sweep", "demo", extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}) == "None"
     assert env_seen("check-jacobians", extra={"JAX_NUM_CPU_DEVICES": "2"}) == "None"
     assert env_seen("tune", "demo") == "None"  # the reverse pass gains from the pool
+
+
+def test_set_cpu_loop_kernels_merges_and_respects_the_environment():
+    code = """
+import os, warnings
+from jaxnav import runtime
+assert runtime.cpu_loop_kernel_bytes() is None
+assert runtime.set_cpu_loop_kernels(None) and runtime.set_cpu_loop_kernels(0)  # XLA's default: nothing
+assert "XLA_FLAGS" not in os.environ
+try:
+    runtime.set_cpu_loop_kernels(-1)
+    raise SystemExit("negative threshold accepted")
+except ValueError as e:
+    assert "max_bytes" in str(e)
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=1 --xla_backend_extra_options=xla_cpu_disable_new_fusion_emitter"
+assert runtime.set_cpu_loop_kernels(2000) and runtime.cpu_loop_kernel_bytes() == 2000
+assert os.environ["XLA_FLAGS"] == ("--xla_force_host_platform_device_count=1 --xla_backend_extra_options="
+                                   "xla_cpu_disable_new_fusion_emitter,xla_cpu_small_while_loop_byte_threshold=2000")
+assert runtime.set_cpu_loop_kernels(2000) and not runtime.set_cpu_loop_kernels(5000)  # the first one stays
+assert runtime.cpu_loop_kernel_bytes() == 2000
+del os.environ["XLA_FLAGS"]
+import jax
+jax.devices()
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    assert runtime.set_cpu_loop_kernels(10**6) is False  # too late: a warning, and nothing changes
+    assert runtime.set_cpu_loop_kernels(10**6, warn=False) is False
+assert len(w) == 1 and "new process" in str(w[0].message), [str(x.message) for x in w]
+assert "XLA_FLAGS" not in os.environ
+print("ok")
+"""
+    assert _python(code).strip().endswith("ok")
+
+
+def test_loop_kernels_take_effect_and_give_the_same_estimates():
+    """With the setting a 32 kB loop compiles into one kernel (without it, into thunks), and a
+    filter run gives the same estimates to rounding."""
+    setting = "from jaxnav import runtime; assert runtime.set_cpu_loop_kernels(10**6)\n"
+    assert _python(_LOOP).strip() == "thunks"
+    assert _python(setting + _LOOP).strip() == "one kernel"
+    assert _python(_LOOP, {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000"}
+                   ).strip() == "one kernel"
+    fused = json.loads(_python(setting + _RUN).strip().splitlines()[-1])
+    plain = json.loads(_python(_RUN).strip().splitlines()[-1])
+    np.testing.assert_allclose(fused["pos"], plain["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fused["P"], plain["P"], rtol=1e-10, atol=0)
+
+
+def test_command_line_sets_loop_kernels():
+    """``jaxnav`` asks for loop kernels of up to 1 MB by default; ``--loop-kernels N`` changes it,
+    0 leaves XLA's default, and a threshold already in ``XLA_FLAGS`` wins."""
+    code = """
+import os, sys
+import jaxnav.cli as cli
+import importlib
+for name in cli.COMMANDS:
+    importlib.import_module("jaxnav.commands." + name).run = lambda args: print("XLA_FLAGS", os.environ.get("XLA_FLAGS")) or 0
+cli.main(sys.argv[1:])
+"""
+    def flags_seen(*argv, extra=None):
+        return _python(code, extra, argv).strip().split(" ", 1)[-1]
+
+    opt = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
+    assert flags_seen("check-jacobians") == opt + "1000000"
+    assert flags_seen("--loop-kernels", "5000", "check-jacobians") == opt + "5000"
+    assert flags_seen("--loop-kernels", "0", "check-jacobians") == "None"
+    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": opt + "77"}) == opt + "77"
 
 
 def test_one_thread_gives_the_same_estimates():
