@@ -25,15 +25,16 @@ Implementations (every one runs the same model and the same numbers):
 * ``dense_jax``  — the textbook JAX EKF: one jitted ``lax.scan`` of a dense step with ``jax.jacfwd``
   Jacobians of the model's transition, noise input, range function and injection, a batch
   (4×4 ``S``, ``solve``) masked update in Joseph form;
-* ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) with ``block=auto_block(flight)``
-  (blocks of one UWB epoch: the prediction factors of the epoch's 10 steps at once, off the
-  serial chain), ``jaxnav_f64_stepwise`` the same run step by step (``block=None``, what the
-  gradient and the batches run), and batched through
-  :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around 0.1 m; B > 128 as a
-  ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
+* ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
+  step, its covariance products fused (``products="auto"`` outside a ``vmap``), so that XLA compiles
+  the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_blocked`` with
+  ``block=auto_block(flight)`` (blocks of one UWB epoch, the prediction factors of its 10 steps
+  at once), ``jaxnav_f64_dots`` step by step with ``products="dots"`` (the form the batches run);
+  and batched through :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around
+  0.1 m; B > 128 as a ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
-  blocks), against the stepwise forward run (``grad_over_forward``, the same engine path) and the
+  blocks), against the forward run ``jaxnav_f64`` (``grad_over_forward``, the same engine path) and the
   blocked one (``grad_over_blocked_forward``); ``grad_temp_mb`` is XLA's temporary buffer size of that
   compiled function (and, for comparison, of the plain un-checkpointed gradient);
   ``grad_temp_mb_1h`` the same two for a 1 h, 100 Hz flight (compiled, not run).
@@ -43,12 +44,16 @@ Timings exclude compilation (each jitted function is run once first) and are the
 
 Usage::
 
-    python benchmarks/throughput.py [--json] [--quick] [--repeat 3] [--threads 1]
+    python benchmarks/throughput.py [--json] [--quick] [--repeat 3] [--threads 1] [--loop-kernels 1000000]
 
 ``--threads N`` sizes XLA's CPU thread pool for the whole process (``PJRT_NPROC``, see
 :mod:`jaxnav.runtime`), so every JAX implementation (jaxnav, dynamax, the dense EKF) runs with the
 same pool; 1 (the default, what the ``jaxnav`` command line uses) or 0 for XLA's default of one
-thread per core.  An explicit ``PJRT_NPROC`` in the environment wins.
+thread per core.  An explicit ``PJRT_NPROC`` in the environment wins.  ``--loop-kernels BYTES``
+likewise sets XLA's loop-kernel threshold for the whole process
+(:func:`jaxnav.runtime.set_cpu_loop_kernels`, the ``jaxnav`` command line's default of 1 000 000;
+0 leaves XLA's 1 kB): every JAX peer runs under the same setting.  A threshold already in
+``XLA_FLAGS`` wins.
 
 ``--quick`` (a smoke run): a 5 s flight for the single runs, 10-step runs for the batches, batch
 sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
@@ -63,12 +68,16 @@ import platform
 import sys
 import time
 
-if __name__ == "__main__":  # the pool size is read once, when JAX starts its backend: before the imports
+if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX starts its backend: first
+    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels
+
     _pre = argparse.ArgumentParser(add_help=False)
     _pre.add_argument("--threads", type=int, default=1)
-    _n = _pre.parse_known_args()[0].threads
-    if _n > 0:
-        os.environ.setdefault("PJRT_NPROC", str(_n))
+    _pre.add_argument("--loop-kernels", type=int, default=LOOP_KERNEL_BYTES)
+    _pa = _pre.parse_known_args()[0]
+    if _pa.threads > 0:
+        os.environ.setdefault("PJRT_NPROC", str(_pa.threads))
+    set_cpu_loop_kernels(_pa.loop_kernels)
 
 import jax  # noqa: E402
 
@@ -490,7 +499,8 @@ def machine_info():
         load = None
     return {"cpu": cpu, "cores": os.cpu_count(), "load_avg_1_5_15min": load, "platform": platform.platform(), "python": platform.python_version(),
             "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(), "versions": vers,
-            "xla_cpu_threads": os.environ.get("PJRT_NPROC", "default (one per core)")}
+            "xla_cpu_threads": os.environ.get("PJRT_NPROC", "default (one per core)"),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def main(argv=None):
@@ -500,6 +510,9 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
     ap.add_argument("--threads", type=int, default=1,
                     help="XLA CPU threads for every JAX implementation (PJRT_NPROC; 0: one per core; default 1)")
+    ap.add_argument("--loop-kernels", type=int, default=None, metavar="BYTES",
+                    help="XLA's loop-kernel threshold for every JAX implementation (jaxnav.runtime."
+                         "set_cpu_loop_kernels; 0: XLA's default of 1 kB; default 1000000)")
     ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 10)")
     ap.add_argument("--batch-steps", type=int, default=None,
                     help="steps per run in the batched timings (default 1000, quick 100)")
@@ -541,20 +554,24 @@ def main(argv=None):
         single["filterpy"] = None
 
     log("jaxnav f64 / f32 ...")
-    block = kf.auto_block(flight)  # (10, 0): one UWB epoch per block
-    res["problem"]["block"] = block
-    run64 = lambda: kf.run(model, params, flight, x0, P0, block=block).position  # noqa: E731
+    run64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
     warm("jaxnav_f64", run64)
     t, pos["jaxnav_f64"] = best_time(run64, repeat)
     single["jaxnav_f64"] = T / t
-    step64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
-    warm("jaxnav_f64_stepwise", step64)
-    t, pos["jaxnav_f64_stepwise"] = best_time(step64, repeat)
-    single["jaxnav_f64_stepwise"] = T / t
+    block = kf.auto_block(flight)  # (10, 0): one UWB epoch per block
+    res["problem"]["block"] = block
+    blk64 = lambda: kf.run(model, params, flight, x0, P0, block=block).position  # noqa: E731
+    warm("jaxnav_f64_blocked", blk64)
+    t, pos["jaxnav_f64_blocked"] = best_time(blk64, repeat)
+    single["jaxnav_f64_blocked"] = T / t
+    dots64 = lambda: kf.run(model, params, flight, x0, P0, products="dots").position  # noqa: E731
+    warm("jaxnav_f64_dots", dots64)
+    t, pos["jaxnav_f64_dots"] = best_time(dots64, repeat)
+    single["jaxnav_f64_dots"] = T / t
     f32 = with_dtype(flight, jnp.float32)
     p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
     x32, P32 = x0.astype(jnp.float32), P0.astype(jnp.float32)
-    run32 = lambda: kf.run(model, p32, f32, x32, P32, block=block).position  # noqa: E731
+    run32 = lambda: kf.run(model, p32, f32, x32, P32).position  # noqa: E731
     warm("jaxnav_f32", run32)
     t, pos["jaxnav_f32"] = best_time(run32, repeat)
     single["jaxnav_f32"] = T / t
@@ -639,10 +656,9 @@ def main(argv=None):
     mem = vg_c.memory_analysis()
     t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat)
     # the gradient runs the step-by-step engine (tune's checkpointed pieces are traced: no block),
-    # so its forward is the stepwise run; against the blocked forward it is the second ratio
-    t_f = T / single["jaxnav_f64_stepwise"]
-    res["grad_over_forward"] = t_g / t_f
-    res["grad_over_blocked_forward"] = t_g * single["jaxnav_f64"] / T
+    # so its forward is the default run; against the blocked forward it is the second ratio
+    res["grad_over_forward"] = t_g * single["jaxnav_f64"] / T
+    res["grad_over_blocked_forward"] = t_g * single["jaxnav_f64_blocked"] / T
     res["grad_seconds"] = t_g
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
@@ -676,7 +692,7 @@ def main(argv=None):
     print("batched (total steps/s):")
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
-    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f} (stepwise), "
+    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f}, "
           f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
           + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else ""))
     if "grad_temp_mb_1h" in res:
