@@ -306,12 +306,10 @@ def _readings_flight(flight):
                            height_mask=jnp.asarray(hm), stationary=jnp.asarray(t < 0.3))
 
 
-@pytest.mark.parametrize("name,blocks", [("two_level", ((10, 0), (10, 3), (7, 1))), ("eskf", ((10, 0),)),
-                                         ("eskf+shared_bias", ((10, 0),)), ("basic", ((10, 0),))])
-def test_blocked_run_equals_step_run(sim, name, blocks):
-    """``run(block=…)`` gives the step-by-step run's estimates, covariances, predictions, F and
-    carry (to rounding): aligned blocks (mostly fast), misaligned ones (every block slow, the
-    steps one by one), another length with a tail; the height, rest and recovery paths live."""
+
+def _readings_run(sim, name):
+    """``(model, params, flight, x0, P0)`` for a run with every reading path live (ranges with
+    gaps, height, rest steps; a gate and a short recovery time)."""
     flight, prep = sim
     flight = _readings_flight(flight)
     model = MODELS_ALL[name]
@@ -320,6 +318,16 @@ def test_blocked_run_equals_step_run(sim, name, blocks):
     if model.dim > x0.shape[0]:
         x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
     p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3), sigma_h=jnp.asarray(0.05))
+    return model, p, flight, x0, P0
+
+
+@pytest.mark.parametrize("name,blocks", [("two_level", ((10, 0), (10, 3), (7, 1))), ("eskf", ((10, 0),)),
+                                         ("eskf+shared_bias", ((10, 0),)), ("basic", ((10, 0),))])
+def test_blocked_run_equals_step_run(sim, name, blocks):
+    """``run(block=…)`` gives the step-by-step run's estimates, covariances, predictions, F and
+    carry (to rounding): aligned blocks (mostly fast), misaligned ones (every block slow, the
+    steps one by one), another length with a tail; the height, rest and recovery paths live."""
+    model, p, flight, x0, P0 = _readings_run(sim, name)
     kw = dict(full_cov=True, store_predictions=True, return_carry=True)
     ref, cref = kf.run(model, p, flight, x0, P0, **kw)
     assert bool(jnp.any(ref.height_accepted)) and int(jnp.sum(ref.accepted)) > 0
@@ -375,14 +383,7 @@ def test_fused_products_run_equals_dots_run(sim, name):
     """``products="fused"`` (multiply-reduces, what a single run uses) and ``"dots"`` (what the
     batches use) give the same run to rounding: every output, the covariances, predictions and F,
     with the height, rest and recovery paths live; ``"auto"`` is the fused one outside a vmap."""
-    flight, prep = sim
-    flight = _readings_flight(flight)
-    model = MODELS_ALL[name]
-    base = MODELS[name.split("+")[0]]
-    x0, P0 = sw.initial(base, base.dim, "none", prep.params, prep.start)
-    if model.dim > x0.shape[0]:
-        x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
-    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3), sigma_h=jnp.asarray(0.05))
+    model, p, flight, x0, P0 = _readings_run(sim, name)
     kw = dict(full_cov=True, store_predictions=True, return_carry=True)
     dots, cd = kf.run(model, p, flight, x0, P0, products="dots", **kw)
     assert bool(jnp.any(dots.height_accepted)) and int(jnp.sum(dots.accepted)) > 0
