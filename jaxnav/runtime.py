@@ -24,7 +24,7 @@ Loops that hold operations XLA cannot put in such a kernel (dots handed to its Y
 in the vmapped batches; scatters; sorts) run as before.  The ``jaxnav`` command line sets it
 (``--loop-kernels``).
 
-Caveat (2026-12-14, jaxlib 0.10.2): in three of five test-suite runs of the change that added
+Caveat (2026-12-14, jaxlib 0.10.2): in three of six test-suite runs of the change that added
 this setting and the fused products, a long-lived worker process died with a segmentation fault
 inside XLA's compiler on the Crazyflie eskf run, once with this setting off (pinned at XLA's
 default); the same run in fresh processes compiled and passed every time, with or without it.  The

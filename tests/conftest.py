@@ -29,7 +29,7 @@ matplotlib.use("Agg")
 def _free_compiled_programs():
     """Drop JAX's in-memory caches of compiled programs after each test module (the persistent
     cache on disk keeps them).  A worker otherwise keeps every program it compiled loaded for the
-    whole suite (a resident size of 3.7 GB was seen).  In three of five suite runs of the change
+    whole suite (a resident size of 3.7 GB was seen).  In three of six suite runs of the change
     that added the fused-products tests, one worker died with a segmentation fault inside XLA's
     compiler, at the same test each time; the test passes in fresh processes (BENCHMARKS.md, run J)."""
     yield
