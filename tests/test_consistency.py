@@ -76,10 +76,18 @@ def test_two_level_is_consistent_on_its_own_model():
 @pytest.mark.parametrize("trajectory", ["circle", "figure8"])
 def test_two_level_beats_basic_as_in_figure_9(trajectory):
     """With IMU biases (turn-on + Gauss–Markov), the two-level model beats the basic EKF by far
-    and beats UWB-only multilateration; both filters see the same flights."""
-    from jaxnav.multilateration import multilaterate
+    and beats UWB-only multilateration; both filters see the same flights.
 
-    sp = default_sim_params()
+    The anchors are at heights of 0.30–2.40 m (flatness 0.34).  The simulator's default set lies
+    nearly in one plane (flatness 0.025), where a position mirrored through it fits the ranges as
+    well: 1 in 32 such figure-8 flights settles there (docs/reliability.md §4, and
+    ``test_eskf.py::test_anchor_plane_mirror_fits_the_ranges_and_height_aiding_removes_it``), a
+    separate failure mode that would decide this comparison by the seed."""
+    from jaxnav.multilateration import anchor_flatness, multilaterate
+
+    anchors = jnp.array([[-3.0, -3.0, 0.30], [3.0, -3.0, 2.40], [3.0, 3.0, 0.35], [-3.0, 3.0, 2.35]])
+    assert float(anchor_flatness(anchors)) > 0.3
+    sp = default_sim_params(anchors=anchors)
     keys = jax.random.split(jax.random.PRNGKey(7), 8)
     cfg = SimConfig(trajectory=trajectory, duration=60.0)
     flights, truth = jax.vmap(lambda k: simulate(k, cfg, sp))(keys)
