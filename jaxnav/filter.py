@@ -268,14 +268,6 @@ def prediction_factors(model: Model, params: FilterParams, red=None):
     return dense
 
 
-def factors_pattern(model: Model, red=None):
-    """The static block structure of the ``top`` factor that :func:`prediction_factors` gives
-    (a :class:`~jaxnav.models.base.BlockPattern`; None for dense factors or a model without one)."""
-    if red is not None:
-        return red.pattern
-    return model.factors_pattern if model.factors_ok() else None
-
-
 def predict(model: Model, params: FilterParams, x, P, u, dt):
     """EKF prediction (eqs 58–59): ``x ← f(x, u)``, ``P ← F P Fᵀ + G Q Gᵀ``.  Returns (x, P, F).
 
@@ -343,18 +335,16 @@ def run(
         instead of single steps.  A block whose readings (ranges, height, rest) are all at its
         first step — every block, when UWB epochs are L IMU steps apart and ``first`` is one of
         them — runs the update, then the L nominal steps, the L steps' prediction factors at once
-        (a ``vmap``, off the serial covariance chain) and the L covariance products fused (see
-        ``products``); any other block runs its steps one by one (``lax.cond``).  The same
+        (a ``vmap``, off the serial covariance chain) and the L covariance products as fused
+        multiply-reduces; any other block runs its steps one by one (``lax.cond``).  The same
         estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU under
         XLA's default is faster (with loop kernels, :func:`jaxnav.runtime.set_cpu_loop_kernels`,
         the plain step loop is the faster one: BENCHMARKS.md, run J).  Batches keep ``None``:
         under a ``vmap`` over flights the ``cond`` becomes a select of both paths, and even over
         parameters alone the blocked run measured 2× slower (BENCHMARKS.md, item 10).  :func:`auto_block` picks it from a flight's masks.
     products : how the covariance prediction's two small matrix products are written (static;
-        the same estimates to rounding, ≲ 1e-12 m): ``"fused"`` without dots, which XLA fuses with
-        their neighbours (for a model with a :class:`~jaxnav.models.base.BlockPattern` of its
-        factors, as sums of rows and outer products that skip Φ_t's zero and identity blocks,
-        else as multiply-reduces), so that the step loop can be compiled into one kernel
+        the same estimates to rounding, ≲ 1e-12 m): ``"fused"`` as multiply-reduces, which XLA
+        fuses with their neighbours, so that the step loop can be compiled into one kernel
         (:func:`jaxnav.runtime.set_cpu_loop_kernels`): the fastest single run on a CPU;
         ``"dots"`` as dot products, which win under ``vmap`` (a batched dot beats the
         broadcast); ``"auto"`` (default) picks ``"dots"`` when it sees ``run`` called under a
@@ -469,7 +459,6 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         # fused products from the model's factors, where it has them (the reduced block or eskf's)
         has_factors = (red.factors is not None) if red is not None else model.factors_ok()
         factors = prediction_factors(model, params, red) if fused and has_factors else None
-        pattern = factors_pattern(model, red)
 
         def step(carry, inp):
             x, P, since = carry
@@ -478,7 +467,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
             if factors is not None:
                 xp = model.transition(x, uk, dtk, params)
                 top, phi, gqg = factors(x, uk, dtk)
-                Pp = _sym(predict_split(top, phi, P, gqg, fused=True, pattern=pattern))
+                Pp = _sym(predict_split(top, phi, P, gqg, fused=True))
                 F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
             elif red is None:
                 xp, Pp, F = predict(model, params, x, P, uk, dtk)
@@ -498,7 +487,6 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         steps at once (``vmap``, off the serial chain), then the covariance chain on them."""
         correct, step = make_correct(red), make_step(red)
         factors = prediction_factors(model, params, red)
-        pattern = factors_pattern(model, red)
 
         def fast(carry, inp):
             x, P, since = carry
@@ -507,7 +495,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
             since = since + jnp.sum(dtb[1:])  # the quiet steps' clock
             xL, xb = jax.lax.scan(lambda xk, i: (model.transition(xk, i[0], i[1], params), xk), x, (ub, dtb))
             fac = jax.vmap(factors)(xb, ub, dtb)
-            PL, Pb = jax.lax.scan(lambda Pk, f: (_sym(predict_split(f[0], f[1], Pk, f[2], fused=True, pattern=pattern)), Pk), P, fac)
+            PL, Pb = jax.lax.scan(lambda Pk, f: (_sym(predict_split(f[0], f[1], Pk, f[2], fused=True)), Pk), P, fac)
             L = dtb.shape[0]
 
             def first_row(v):  # step 0's reading, zeros at the quiet steps

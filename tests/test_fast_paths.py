@@ -278,52 +278,13 @@ def test_prediction_factors_give_the_prediction(name):
     P = _rand_cov(rng, model.n_err)
     ref, _ = kf.predict_cov_dense(model, params, x, P, u, 0.01)
     top, phi, GQG = kf.prediction_factors(model, params)(x, u, 0.01)
-    pattern = kf.factors_pattern(model)
-    for fused, pat in ((False, None), (True, None), (True, pattern)):
-        assert _rel(predict_split(top, phi, P, GQG, fused=fused, pattern=pat), ref) < 1e-12, (fused, pat)
+    for fused in (False, True):
+        assert _rel(predict_split(top, phi, P, GQG, fused=fused), ref) < 1e-12, fused
     if model.reduced_ok():
         red = model.reduced
         core = _rand_cov(rng, red.dim)
         t, ph, g = kf.prediction_factors(model, params, red)(x, u, 0.01)
-        want = red.predict_cov(x, u, 0.01, params, core)
-        for pat in (None, red.pattern):
-            assert _rel(predict_split(t, ph, core, g, fused=True, pattern=pat), want) < 1e-13, pat
-
-
-@pytest.mark.parametrize("name", ["two_level", "two_level_paper", "eskf"])
-def test_factor_patterns_hold_exactly(name):
-    """Where a model's :class:`~jaxnav.models.base.BlockPattern` says that ``Φ_t`` is zero or one,
-    its factors are exactly that, at random states, inputs and step lengths (the block product
-    then skips those entries without changing the result)."""
-    model = MODELS[name]
-    red = model.reduced if model.reduced_ok() else None
-    pattern = kf.factors_pattern(model, red)
-    mask = pattern.mask()
-    assert (mask == 0).sum() > 0 and (mask == 1).sum() == 6  # the p and v identity blocks
-    rng = np.random.default_rng(11)
-    for dt in (0.002, 0.01, 0.05):
-        x, params = _state(model, rng)
-        u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 2.0 * rng.normal(size=3)]))
-        top = np.asarray(kf.prediction_factors(model, params, red)(x, u, dt)[0])
-        assert top.shape == mask.shape
-        assert np.all(top[mask == 0] == 0.0) and np.all(top[mask == 1] == 1.0), dt
-        assert np.count_nonzero(top[mask == 2]) == (mask == 2).sum(), dt  # and no looser than it
-
-
-def test_block_products_equal_matrix_products():
-    """:func:`~jaxnav.models.base.block_matmul` and ``block_matmul_t`` against ``@`` for random
-    factors with the INS patterns (3- and 4-vector attitude)."""
-    from jaxnav.models.base import block_matmul, block_matmul_t, ins_top_pattern
-
-    rng = np.random.default_rng(12)
-    for att in (3, 4):
-        pattern = ins_top_pattern(att)
-        mask = pattern.mask()
-        top = np.where(mask == 2, rng.normal(size=mask.shape), mask.astype(float))
-        P = np.asarray(_rand_cov(rng, mask.shape[1]))
-        A = np.asarray(block_matmul(jnp.asarray(top), jnp.asarray(P), pattern))
-        assert _rel(A, top @ P) < 1e-15
-        assert _rel(block_matmul_t(jnp.asarray(A), jnp.asarray(top), pattern), A @ top.T) < 1e-15
+        assert _rel(predict_split(t, ph, core, g, fused=True), red.predict_cov(x, u, 0.01, params, core)) < 1e-13
 
 
 def _readings_flight(flight):

@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 
 from jaxnav import rotation as rot
@@ -135,8 +134,7 @@ class Model(NamedTuple):
     ``predict_factors(x, u, dt, params) -> (top, phi, GQG)`` with ``predict_cov(..., P)[0] ==
     predict_split(top, phi, P, GQG)``: the prediction's factors, independent of P, which the
     blocked engine path computes for a whole block of steps at once (used only while
-    :meth:`factors_ok`; ``factors_for = (dim, n_err, predict_cov)``), with ``factors_pattern``
-    the static :class:`BlockPattern` of its ``top`` (or None) for the fused product.
+    :meth:`factors_ok`; ``factors_for = (dim, n_err, predict_cov)``).
     ``reduced``: a :class:`ReducedCov` for models whose covariance, after any prediction, lives on
     a fixed subset of its rows and columns (zero elsewhere); the engine then carries only that
     block (used only while :meth:`reduced_ok`).
@@ -172,7 +170,6 @@ class Model(NamedTuple):
     reduced: "ReducedCov" = None
     predict_factors: Callable = None
     factors_for: tuple = None
-    factors_pattern: BlockPattern = None
 
     def factors_ok(self) -> bool:
         """Whether ``predict_factors`` was written for exactly this model (same dimensions and the
@@ -221,7 +218,6 @@ class ReducedCov(NamedTuple):
     factors(x, u, dt, params) -> (top, phi, GQG) : optional, the prediction's factors, with
     ``predict_cov(x, u, dt, params, core) == predict_split(top, phi, core, GQG)`` (for the blocked
     engine path, which computes them for many steps at once).
-    pattern : optional, the static :class:`BlockPattern` of those factors' ``top``.
     """
 
     dim: int
@@ -233,110 +229,20 @@ class ReducedCov(NamedTuple):
     inject: Callable
     of: tuple
     factors: Callable = None
-    pattern: "BlockPattern" = None
 
 
-class BlockPattern(NamedTuple):
-    """The static block structure of a prediction factor ``Φ_t`` (r, n): row blocks of sizes
-    ``rows``, column blocks of sizes ``cols``, and for each pair a kind: ``"0"`` structurally zero,
-    ``"I"`` the identity, ``"D"`` diagonal, ``"*"`` anything (``kinds[i][j]`` for row block i,
-    column block j).  Hashable, so it can sit in a :class:`Model` (a static argument of ``jit``)."""
-
-    rows: tuple
-    cols: tuple
-    kinds: tuple
-
-    def mask(self):
-        """(r, n) int array: 0 where Φ_t is structurally zero, 1 where it is exactly one, 2 elsewhere."""
-        r0, c0 = np.cumsum((0,) + self.rows), np.cumsum((0,) + self.cols)
-        m = np.zeros((r0[-1], c0[-1]), int)
-        for i, row in enumerate(self.kinds):
-            for j, kind in enumerate(row):
-                blk = m[r0[i]:r0[i + 1], c0[j]:c0[j + 1]]
-                if kind == "*":
-                    blk[:] = 2
-                elif kind in ("I", "D"):
-                    np.fill_diagonal(blk, 1 if kind == "I" else 2)
-        return m
-
-
-def ins_top_pattern(att_dim: int) -> BlockPattern:
-    """The :class:`BlockPattern` of ``Φ_t`` for an INS error model whose covariance is ordered p,
-    v, attitude (``att_dim`` = 3 for an angle error, 4 for a quaternion), accelerometer and gyro
-    biases (3 each), with rows p, v, attitude: ``[[I, Δt I, *, *, 0], [0, I, *, *, 0],
-    [0, 0, *, 0, *]]`` (eqs 70–75 after the reset; the error-state model's the same)."""
-    return BlockPattern(rows=(3, 3, att_dim), cols=(3, 3, att_dim, 3, 3),
-                        kinds=(("I", "D", "*", "*", "0"), ("0", "I", "*", "*", "0"), ("0", "0", "*", "0", "*")))
-
-
-def _block_diag(top, ri, cj):
-    """The diagonal of the square block ``top[ri, cj]`` by indexing (``jnp.diagonal`` is a gather)."""
-    return jnp.stack([top[ri.start + g, cj.start + g] for g in range(ri.stop - ri.start)])
-
-
-def _block_terms(top, ri, row, c0, scaled, whole, outer):
-    """The terms of one row block of a product with Φ_t (see :func:`block_matmul`)."""
-    terms = []
-    for j, kind in enumerate(row):
-        cj = slice(c0[j], c0[j + 1])
-        if kind == "I":
-            terms.append(whole(cj))
-        elif kind == "D":
-            terms.append(scaled(cj, _block_diag(top, ri, cj)))
-        elif kind == "*":
-            terms += [outer(k) for k in range(c0[j], c0[j + 1])]
-    acc = terms[0]
-    for t in terms[1:]:
-        acc = acc + t
-    return acc
-
-
-def block_matmul(top: Array, P: Array, pat: BlockPattern) -> Array:
-    """``top @ P`` (r, n) for ``top`` (r, k) with the static block structure ``pat``: each row
-    block is a sum of P's row blocks (identity), scaled rows (diagonal) and outer products of a
-    column of ``top`` with a row of P (dense); structural zeros cost nothing.  Written without a
-    reduction, which would end a fusion inside the compiled step loop."""
-    r0, c0 = np.cumsum((0,) + pat.rows), np.cumsum((0,) + pat.cols)
-    out = []
-    for i, row in enumerate(pat.kinds):
-        ri = slice(r0[i], r0[i + 1])
-        out.append(_block_terms(top, ri, row, c0, lambda cj, d: d[:, None] * P[cj], lambda cj: P[cj],
-                                lambda k: top[ri, k, None] * P[k][None, :]))
-    return jnp.concatenate(out)
-
-
-def block_matmul_t(A: Array, top: Array, pat: BlockPattern) -> Array:
-    """``A @ top.T`` (m, r) for ``top`` (r, k) with the static block structure ``pat``, column
-    block by column block (see :func:`block_matmul`)."""
-    r0, c0 = np.cumsum((0,) + pat.rows), np.cumsum((0,) + pat.cols)
-    out = []
-    for i, row in enumerate(pat.kinds):
-        ri = slice(r0[i], r0[i + 1])
-        out.append(_block_terms(top, ri, row, c0, lambda cj, d: A[:, cj] * d[None, :], lambda cj: A[:, cj],
-                                lambda k: A[:, k, None] * top[ri, k][None, :]))
-    return jnp.concatenate(out, axis=1)
-
-
-def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = False,
-                  pattern: BlockPattern | None = None) -> Array:
+def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = False) -> Array:
     """``Φ P Φᵀ + Γ Q Γᵀ`` for ``Φ = [[Φ_t], [0, diag(φ)]]`` (eq 59): the first r rows ``Φ_t``
     (r, n) couple the states, the last n − r rows (the Gauss–Markov biases, eqs 76–77) only scale
     their own state by ``φ`` (n − r,).  Two (r, n) products instead of two (n, n) ones; ``GQG``
     (n, n) is the noise term, given.  A dense ``F P Fᵀ + G Q Gᵀ`` is the case r = n (φ empty).
 
-    ``fused`` writes the two products without dots, which XLA fuses with their neighbours: faster
-    for one run on a CPU (a dot's fixed cost outweighs its flops at n ≤ 26), slower under ``vmap``
-    (a batched dot beats the broadcast), see :func:`jaxnav.filter.run`.  With ``pattern`` (static,
-    the model's :class:`BlockPattern` of ``Φ_t``) they skip Φ_t's structural zeros and identity
-    blocks (:func:`block_matmul`), else they are multiply-reduces."""
+    ``fused`` writes the two products as multiply-reduces, which XLA fuses with their neighbours:
+    faster for one run on a CPU (a dot's fixed cost outweighs its flops at n ≤ 26), slower under
+    ``vmap`` (a batched dot beats the broadcast); the blocked engine path uses it, see
+    :func:`jaxnav.filter.run`."""
     r = top.shape[0]
-    if fused and pattern is not None:
-        if top.shape != (sum(pattern.rows), sum(pattern.cols)):
-            raise ValueError(f"predict_split: the factor top has shape {top.shape}, its BlockPattern describes "
-                             f"{(sum(pattern.rows), sum(pattern.cols))}; give the model's own pattern or None")
-        A = block_matmul(top, P, pattern)
-        AT = block_matmul_t(A, top, pattern)
-    elif fused:
+    if fused:
         A = jnp.sum(top[:, :, None] * P[None, :, :], axis=1)
         AT = jnp.sum(A[:, None, :] * top[None, :, :], axis=2)
     else:

@@ -58,8 +58,7 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_step
-from jaxnav.models.base import (FilterParams, Model, height_and_jac, ins_top_pattern, predict_split,
-                                range_and_jac)
+from jaxnav.models.base import FilterParams, Model, height_and_jac, predict_split, range_and_jac
 from jaxnav.noise_model import gm_phi
 
 # nominal-state slices (16,)
@@ -298,7 +297,6 @@ def make_model(name: str = "eskf") -> Model:
         structured_for=(N, NE),
         predict_factors=predict_factors,
         factors_for=(N, NE, predict_cov),
-        factors_pattern=ins_top_pattern(3),
     )
 
 

@@ -54,7 +54,7 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, ins_top_pattern, predict_split,
+from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, predict_split,
                                 quat_cov_from_att, range_and_jac)
 from jaxnav.noise_model import gm_phi
 
@@ -424,8 +424,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         # zero outside KEEP × KEEP, and the engine carries the (16, 16) block alone
         reduced = ReducedCov(dim=len(KEEP), take=_take_keep, expand=lambda v: _scatter_keep(v[:, None], 1)[:, 0],
                              take_cov=_take_keep_cov, expand_cov=_scatter_keep, predict_cov=predict_core,
-                             inject=inject_core, of=(N, N, predict_cov, inject), factors=core_factors,
-                             pattern=ins_top_pattern(4))
+                             inject=inject_core, of=(N, N, predict_cov, inject), factors=core_factors)
     return Model(
         name=name or ("two_level" if cfg == TwoLevelConfig.sound() else f"two_level[{cfg}]"),
         dim=N,
