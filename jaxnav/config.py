@@ -67,6 +67,10 @@ class RunConfig(NamedTuple):
         position errors by a yaw drift (MILUV, docs/real_data.md).
     nlos_prob, nlos_mean, nlos_sd : the LOS / NLOS mixture range update (see FilterParams; the
         probability, mean [m] and 1-σ [m] of the NLOS excess length); ``nlos_prob = 0``: off.
+    screen_floor_m, screen_v_max : gross-outlier screening of the ranges before every method
+        (:func:`jaxnav.screening.screen_ranges`): a range farther than ``screen_floor_m +
+        screen_v_max · span`` from the median of its column's neighbours is dropped and reported;
+        ``screen_floor_m = inf``: no screening.
     """
 
     kind: str
@@ -97,6 +101,8 @@ class RunConfig(NamedTuple):
     nlos_prob: float = 0.0
     nlos_mean: float = 0.8
     nlos_sd: float = 0.5
+    screen_floor_m: float = 3.0
+    screen_v_max: float = 5.0
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:

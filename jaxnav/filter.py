@@ -106,6 +106,18 @@ def _recover(params: FilterParams, P, since, present, accepted, dt):
     return P, since
 
 
+def held_params(params: FilterParams, held) -> FilterParams:
+    """The parameters of one prediction step whose IMU sample is held (``held``: scalar, the
+    step's ``Flight.imu_held`` acceleration density [m/s²/√Hz], 0 on a measured step): the white
+    accelerometer density raised to it and the gyro's to ``held × HOLD_GYRO_PER_ACCEL``."""
+    from jaxnav.flight import HOLD_GYRO_PER_ACCEL
+
+    n = params.noise
+    h = jnp.asarray(held, n.sigma_w_acc.dtype)
+    return params._replace(noise=n._replace(sigma_w_acc=jnp.maximum(n.sigma_w_acc, h),
+                                            sigma_w_gyr=jnp.maximum(n.sigma_w_gyr, h * HOLD_GYRO_PER_ACCEL)))
+
+
 def joseph(P, K, b, S):
     """Joseph-form covariance update (eq 62) in O(n²).
 
@@ -388,6 +400,8 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
     rsd = flight.range_sd if use_sd else jnp.zeros((T, 0), x0.dtype)
     moving = flight.anchor_track is not None  # static switch: per-step anchor positions
     trk = flight.anchor_track.astype(x0.dtype) if moving else jnp.zeros((T, 0), x0.dtype)
+    held = flight.imu_held is not None  # static switch: steps bridging an IMU gap
+    hq = flight.imu_held.astype(x0.dtype) if held else jnp.zeros((T, 0), x0.dtype)
     # the zero-velocity update is a known state, not a sensor: never gated or reweighted
     zparams = params._replace(gate=jnp.asarray(jnp.inf, x0.dtype), huber_k=jnp.asarray(jnp.inf, x0.dtype))
 
@@ -402,7 +416,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
     def make_correct(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def correct(x, P, since, inp):
             """Steps 1–2 at one IMU step: ``(x, P, since, y, S, nis, ok, h_nis, h_ok)``."""
-            uk, dtk, zk, mk, hk, hmk, sk, sdk, ak = inp
+            uk, dtk, zk, mk, hk, hmk, sk, sdk, ak = inp[:9]
 
             def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
                 x, P, since = xPs
@@ -458,12 +472,18 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         correct = make_correct(red)
         # fused products from the model's factors, where it has them (the reduced block or eskf's)
         has_factors = (red.factors is not None) if red is not None else model.factors_ok()
-        factors = prediction_factors(model, params, red) if fused and has_factors else None
 
         def step(carry, inp):
             x, P, since = carry
             uk, dtk = inp[0], inp[1]
             x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, inp)
+            # a held IMU sample (a step bridging a gap in the log) is no measurement: its white
+            # noise densities are raised to those of the unknown motion (Flight.imu_held)
+            xp, Pp, F = predict_step(x, P, uk, dtk, held_params(params, inp[9]) if held else params)
+            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F)
+
+        def predict_step(x, P, uk, dtk, params):
+            factors = prediction_factors(model, params, red) if fused and has_factors else None
             if factors is not None:
                 xp = model.transition(x, uk, dtk, params)
                 top, phi, gqg = factors(x, uk, dtk)
@@ -475,7 +495,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
                 xp = model.transition(x, uk, dtk, params)
                 Pp = _sym(red.predict_cov(x, uk, dtk, params, P))
                 F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
-            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F)
+            return xp, Pp, F
         # reverse mode: rematerialise each step's intermediates from its carry (saving only the
         # small dots) instead of stacking them for the whole scan.  No effect on a forward run;
         # the gradient is the same and ~30 % faster on a CPU, the residuals staying in cache
@@ -520,8 +540,10 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         return blk
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
-    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st, rsd, trk)
+    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st, rsd, trk, hq)
     red = model.reduced if model.reduced_ok() else None
+    if held:
+        block = None  # the blocked path's covariance chain has no held steps
     tm = jax.tree_util.tree_map
     pieces = []  # per-step outputs of consecutive pieces of the flight, concatenated at the end
     carry, k = (x0, P0, since0), 0

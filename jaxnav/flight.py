@@ -28,6 +28,11 @@ Conventions
 * ``anchor_track``: optional ``(T, M, 3)`` anchor positions per step [m], for columns whose
   "anchor" moves (another robot's tag, :mod:`jaxnav.cooperative`); where given, the filters use it
   instead of ``anchors`` (which then holds a representative position, e.g. the mean).
+* ``imu_held``: optional ``(T,)`` accelerometer white-noise density [m/s²/√Hz] of the unknown
+  motion, non-zero on the steps that bridge a gap in the IMU log (:func:`bridge_imu_gaps`): their
+  IMU sample is a hold, not a measurement, so the filters predict them with the accelerometer and
+  gyro densities raised to it (:func:`jaxnav.filter.held_params`) and follow the ranges across the
+  gap.  None: every step is measured.
 """
 from __future__ import annotations
 
@@ -55,6 +60,7 @@ class Flight(NamedTuple):
     stationary: Optional[Array] = None  # (T,) bool, vehicle at rest (zero-velocity update)
     range_sd: Optional[Array] = None  # (T, M) m, per-range 1-σ replacing sigma_r where finite and > 0
     anchor_track: Optional[Array] = None  # (T, M, 3) m, per-step anchor positions (moving anchors)
+    imu_held: Optional[Array] = None  # (T,) m/s²/√Hz, noise of the held steps bridging an IMU gap
 
     @property
     def n_steps(self) -> int:
@@ -74,6 +80,63 @@ def step_lengths(t: Array) -> Array:
     """Step lengths of an IMU time grid, shape ``(T,)``; the last entry repeats the median step."""
     d = jnp.diff(t)
     return jnp.concatenate([d, jnp.median(d)[None]])
+
+
+#: the unknown acceleration across an IMU gap, as a white-noise density [m/s²/√Hz]: after 1 s without
+#: IMU the velocity 1-σ has grown by 3 m/s, as much as a small multirotor changes in a second
+HOLD_ACCEL_SD = 3.0
+#: the unknown rotation rate across a gap per unit of ``HOLD_ACCEL_SD`` [rad/s/√Hz per m/s²/√Hz]:
+#: 0.5 rad/s/√Hz, an attitude 1-σ of about 30° after a second without gyro
+HOLD_GYRO_PER_ACCEL = 0.5 / 3.0
+
+
+def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_s: float = 0.25,
+                    min_gap_steps: float = 20.0, side_s: float = 0.1, accel_sd: float = HOLD_ACCEL_SD):
+    """Fill the gaps of an IMU log with held steps at its median rate.
+
+    A gap longer than ``max(min_gap_s, min_gap_steps × median step)`` gets grid steps at the
+    median step, so that the readings taken during it (ranges, heights) keep their own times
+    instead of piling onto the two samples beside it.  The held IMU values are interpolated
+    between the means of the samples within ``side_s`` [s] on either side; the steps (and the last
+    sample before the gap, whose interval is unmeasured too) are flagged with the density
+    ``accel_sd`` (``Flight.imu_held``), since the motion across the gap is unknown.
+
+    Returns ``(t, accel, gyro, imu_held (T',) [m/s²/√Hz], messages)``; ``imu_held`` is None and the
+    inputs are returned unchanged when there is no such gap.
+    """
+    t = np.asarray(t, float)
+    if t.shape[0] < 3:
+        return t, accel, gyro, None, []
+    d = np.diff(t)
+    step = float(np.median(d))
+    limit = max(min_gap_s, min_gap_steps * step)
+    gaps = np.flatnonzero(d > limit)
+    if gaps.size == 0:
+        return t, accel, gyro, None, []
+    accel, gyro = np.asarray(accel, float), np.asarray(gyro, float)
+    ts, As, Gs, Hs = [], [], [], []
+    start = 0
+    msgs = []
+    for g in gaps:
+        ts.append(t[start:g + 1]); As.append(accel[start:g + 1]); Gs.append(gyro[start:g + 1])
+        Hs.append(np.zeros(g + 1 - start))
+        n = int(np.ceil((t[g + 1] - t[g]) / step)) - 1
+        tf = t[g] + (t[g + 1] - t[g]) * np.arange(1, n + 1) / (n + 1)
+        before = (t >= t[g] - side_s) & (t <= t[g])
+        after = (t >= t[g + 1]) & (t <= t[g + 1] + side_s)
+        w = ((tf - t[g]) / (t[g + 1] - t[g]))[:, None]
+        a0, a1 = accel[before].mean(0), accel[after].mean(0)
+        g0, g1 = gyro[before].mean(0), gyro[after].mean(0)
+        ts.append(tf); As.append((1 - w) * a0 + w * a1); Gs.append((1 - w) * g0 + w * g1)
+        Hs.append(np.full(n, accel_sd))
+        # the sample before the gap predicts into the first held step: its interval is unmeasured too
+        Hs[-2][-1] = accel_sd
+        msgs.append(f"IMU gap of {t[g + 1] - t[g]:.3g} s after t = {t[g]:.3f} s bridged with {n} held step(s) at "
+                    f"{1 / step:.3g} Hz (IMU interpolated between its two sides; motion unknown there, "
+                    f"acceleration noise {accel_sd:g} m/s²/√Hz): the readings inside keep their own times")
+        start = g + 1
+    ts.append(t[start:]); As.append(accel[start:]); Gs.append(gyro[start:]); Hs.append(np.zeros(t.shape[0] - start))
+    return np.concatenate(ts), np.concatenate(As), np.concatenate(Gs), np.concatenate(Hs), msgs
 
 
 def place_ranges(

@@ -35,6 +35,7 @@ from jaxnav.models import MODELS
 from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
 from jaxnav.models.base import FilterParams, Model, default_params, height_transform
 from jaxnav.multilateration import multilaterate
+from jaxnav.screening import screen_ranges
 
 METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper", "eskf", "eskf_smoothed")
 PAPER_METHODS = ("uwb_only", "basic", "denoised", "two_level", "two_level_paper")
@@ -78,6 +79,20 @@ class RunInfo(NamedTuple):
     latency_s: float
     latency_profile: dict
     delays: dict = {}
+    repairs: tuple = ()
+
+
+class Prepared(NamedTuple):
+    """What :func:`prepare_flight` gives the filters: the prepared flight, the start-up
+    calibration, the filter parameters, the UWB latency [s] and its NLL profile, and ``repairs``,
+    one line per change made to the data (screened ranges), for the run's report."""
+
+    flight: Flight
+    calibration: Calibration
+    params: FilterParams
+    latency_s: float
+    latency_profile: dict
+    repairs: tuple = ()
 
 
 def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Flight:
@@ -181,20 +196,25 @@ def initial_state(model: Model, base_dim: int, params: FilterParams, cal: Calibr
     return x0, P0
 
 
-def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
+def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
     """Everything a run does to a flight before its filters, shared by :func:`run_methods` and
-    :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data: drop the heights
-    when the configuration does not use them, start-up calibration (:func:`jaxnav.calibrate.calibrate`,
+    :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data, as one list of
+    stages: drop the heights when the configuration does not use them, gross-outlier screening of
+    the ranges (:func:`jaxnav.screening.screen_ranges`), start-up calibration (:func:`jaxnav.calibrate.calibrate`,
     on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the
     static gyro bias removed (``cfg.static_gyro_bias_sd``), the profile-likelihood UWB latency and
     range shift (when the preset searches one), the height transform (:func:`prepare_heights`)
     and the zero-velocity steps (:func:`mark_stationary`, ``cfg.zupt``).
 
-    Returns ``(flight, calibration, params, latency [s], latency NLL profile)``.
+    Returns a :class:`Prepared`.
     """
     dtype = flight.accel.dtype
+    repairs: list[str] = []
     if not cfg.use_height:
         flight = flight._replace(height=None, height_mask=None)
+    if np.isfinite(cfg.screen_floor_m):
+        flight, scr = screen_ranges(flight, floor_m=cfg.screen_floor_m, v_max=cfg.screen_v_max)
+        repairs += scr.messages
     cal = calibrate(flight, cfg)
     flight = clip_impacts(flight, cfg.accel_limit)
     params = build_params(cfg, cal, dtype)
@@ -213,7 +233,7 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
         flight = shift_ranges(flight, int(round(latency / dt)))
     flight = prepare_heights(flight, cfg)
     flight = mark_stationary(flight, cal.static_s if cfg.zupt else 0.0)
-    return flight, cal, params, latency, profile
+    return Prepared(flight, cal, params, latency, profile, tuple(repairs))
 
 
 def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
@@ -234,7 +254,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         raise InputError(f"unknown method(s) {unknown}; choose from {list(ALL_METHODS)}", field="--methods")
     dtype = flight.accel.dtype
     M = int(flight.anchors.shape[0])
-    flight, cal, params, latency, profile = prepare_flight(flight, cfg, progress)
+    flight, cal, params, latency, profile, repairs = prepare_flight(flight, cfg, progress)
     denoised = None
     delays: dict = {}
     out = {}
@@ -261,7 +281,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
             delays = _delay_estimates(model, est, name) or delays
     if "latency_r" in delays:
         latency = delays["latency_r"]["s"]
-    return out, RunInfo(cfg, cal, latency, profile, delays)
+    return out, RunInfo(cfg, cal, latency, profile, delays, repairs)
 
 
 def summarize(flight: Flight, results: dict[str, MethodResult]) -> dict:

@@ -131,6 +131,22 @@ def _delay_lines(info) -> list[str]:
             f"(final estimate of `{d['method']}`)" for k, d in getattr(info, "delays", {}).items()]
 
 
+def repairs(reader: list | None, info=None, results: dict | None = None) -> list[str]:
+    """Every change made to the data or to a filter run, one line each, in the order they were
+    made: the reader's (``Dataset.report``: dropped and converted rows, placements), the run's
+    preparation (:attr:`jaxnav.pipeline.RunInfo.repairs`: screened ranges) and each method's
+    health repairs (covariance resets, :func:`jaxnav.health.run_checked`).  The command line
+    prints them on stderr, puts them in ``--json`` as ``"repairs"`` and in report.md."""
+    out = list(reader or [])
+    if info is not None:
+        out += list(getattr(info, "repairs", ()))
+    for name, r in (results or {}).items():
+        for rep in ((r.health or {}).get("repairs") or []):
+            out.append(f"{name}: covariance reset at step {rep.get('step')} (t = {float(rep.get('time_s', 0.0)):.3f} s): "
+                       f"{rep.get('problem')}; {rep.get('restart')}")
+    return out
+
+
 def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict, figures) -> Path:
     """``report.md``: the table of every method, what the run decided from the data, and the
     figures; it states that the metrics use no alignment (no time shift, no transform)."""
@@ -173,7 +189,8 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
                   "reproduces the table above up to evo's timestamp association (nearest pose within 10 ms).",
                   "", ", ".join(f"`{Path(v).name}`" for v in tum.values())]
     lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
-    if ds.report:
-        lines += ["", "## What the reader repaired", ""] + [f"- {m}" for m in ds.report]
+    fixes = obj.get("repairs", ds.report)
+    if fixes:
+        lines += ["", "## What was repaired", ""] + [f"- {m}" for m in fixes]
     path.write_text("\n".join(lines) + "\n")
     return path

@@ -280,7 +280,7 @@ def prepare(flight: Flight, method: str = "two_level", cfg: RunConfig | None = N
     if dtype is not None:
         flight = with_dtype(flight, dtype)
     dtype = flight.accel.dtype
-    flight, cal, params, latency, _ = prepare_flight(flight, cfg)
+    flight, cal, params, latency, *_ = prepare_flight(flight, cfg)
     if denoised:
         flight = denoise_flight(flight)
     start = Start(jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype),

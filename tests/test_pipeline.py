@@ -191,7 +191,7 @@ def test_sweep_and_tune_see_the_flight_the_run_filters(aer_dirs):
     flight = to_flight(read_dataset(aer_dirs["sine_xyz_fast_log30hz"]))
     raw = np.linalg.norm(np.asarray(flight.accel), axis=1)
     assert raw.max() > cfg.accel_limit  # the shock is there
-    fl, cal, params, _, _ = prepare_flight(flight, cfg)
+    fl, cal, params, *_ = prepare_flight(flight, cfg)
     prep = prepare(flight, "eskf", cfg)
     acc = np.asarray(prep.flight.accel)
     assert np.linalg.norm(acc, axis=1).max() <= cfg.accel_limit * (1 + 1e-12)

@@ -49,7 +49,10 @@ def run(args) -> int:
         cfg = cfg._replace(noise=load_noise_json(args.noise))  # eqs 76–79 from the Allan fit
     from jaxnav.multilateration import mirror_note
 
-    results, _ = run_methods(flight, methods, cfg, progress=log)
+    results, info = run_methods(flight, methods, cfg, progress=log)
+    from jaxnav.report import repairs
+
+    fixes = repairs(None, info, results)
     summary = summarize(flight, results)
     name = f"sim:{args.trajectory}:{args.duration:g}s:seed{args.seed}"
     if args.out:
@@ -61,10 +64,13 @@ def run(args) -> int:
     if args.json:
         obj = result_json(name, flight, summary)
         obj["notes"] = [note] if note else []
+        obj["repairs"] = fixes
         print(json.dumps(obj))
     else:
         print(f"dataset {name}: {flight.t.shape[0]} IMU steps at 100 Hz, 4 anchors, ranges at 10 Hz")
         print(table(summary))
+        for line in fixes:
+            print(f"repair: {line}", file=sys.stderr)
         if note:
             print(note)
         if args.out:

@@ -51,7 +51,7 @@ def run(args) -> int:
     from jaxnav.config import kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import METHODS, run_methods, summarize
-    from jaxnav.report import result_json, table, time_offset, write_figures, write_report, write_trajectories
+    from jaxnav.report import repairs, result_json, table, time_offset, write_figures, write_report, write_trajectories
 
     ds = read_dataset(args.dir)
     flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None)
@@ -96,6 +96,10 @@ def run(args) -> int:
     obj["static_gyro_bias_rad_s"] = [float(v) for v in info.calibration.gyro_bias0]
     note = mirror_note(flight, uses_height=cfg.use_height and flight.height is not None)
     obj["notes"] = [note] if note else []
+    obj["repairs"] = repairs(ds.report, info, results)
+    if not args.json:  # where the user looks: one line per repair on stderr
+        for line in obj["repairs"]:
+            print(f"repair: {line}", file=sys.stderr)
     if flight.truth_pos is not None:
         obj["truth_time_offset_s"] = time_offset(flight, results)
     if args.out:

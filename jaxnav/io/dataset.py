@@ -1091,7 +1091,9 @@ def _range_columns(ds: Dataset, msgs: list, labels: bool = False):
 def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
     """Put a dataset on its IMU grid as a :class:`jaxnav.flight.Flight`.
 
-    Ranges go to the nearest IMU step with :func:`jaxnav.flight.place_ranges`; truth positions are
+    Gaps in the IMU log are bridged with held steps at its median rate
+    (:func:`jaxnav.flight.bridge_imu_gaps`, ``Flight.imu_held``), so the ranges inside a gap keep
+    their times.  Ranges go to the nearest IMU step with :func:`jaxnav.flight.place_ranges`; truth positions are
     interpolated with :func:`jaxnav.flight.interpolate_truth` and additionally marked invalid at
     steps farther than ``max(0.1 s, 5 × median truth step)`` from any truth sample (gaps).  With one
     tag the Flight has one range column per anchor and the lever arm :attr:`Dataset.lever_arm`; with
@@ -1116,12 +1118,13 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
     """
     import jax.numpy as jnp
 
-    from jaxnav.flight import Flight, interpolate_truth, place_ranges, with_dtype
+    from jaxnav.flight import Flight, bridge_imu_gaps, interpolate_truth, place_ranges, with_dtype
 
     if not ds.has_imu:
         raise _no_imu_error(Path(str((ds.meta or {}).get("name", "dataset"))), ds.meta or {})
     msgs: list[str] = []
-    t = ds.imu_t
+    t, accel, gyro, held, bridged = bridge_imu_gaps(ds.imu_t, ds.accel, ds.gyro)
+    msgs += [f"to_flight: {m}" for m in bridged]
     t_flight = t
     if dtype is not None and np.dtype(dtype).kind == "f" and t.shape[0] > 1:
         # a low-precision Flight cannot hold absolute stamps: re-base them to the first IMU stamp
@@ -1170,8 +1173,8 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
                         "(the later one was kept)")
     flight = Flight(
         t=jnp.asarray(t_flight),
-        accel=jnp.asarray(ds.accel),
-        gyro=jnp.asarray(ds.gyro),
+        accel=jnp.asarray(accel),
+        gyro=jnp.asarray(gyro),
         ranges=jnp.asarray(ranges),
         range_mask=jnp.asarray(mask),
         anchors=jnp.asarray(anchors),
@@ -1180,6 +1183,7 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         lever_arm=jnp.asarray(lever),
         height=height,
         height_mask=height_mask,
+        imu_held=None if held is None else jnp.asarray(held),
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)

@@ -171,7 +171,7 @@ def clock_problems(t: np.ndarray) -> tuple[Optional[tuple[str, int]], list[tuple
     if gaps.size:
         j = int(gaps[np.argmax(d[gaps])])
         notes.append((f"warning: {gaps.size} IMU gap(s) longer than {thr:.3g} s (largest {d[j]:.4g} s, "
-                      f"after t={float(t[j])!r}); the filter dead-reckons across each on one IMU sample", j + 1))
+                      f"after t={float(t[j])!r}); to_flight bridges each with held steps at the IMU rate", j + 1))
     return None, notes
 
 

@@ -1,0 +1,140 @@
+"""Runs that survive faults: gross range outliers, a gap in the IMU log; every repair reported.
+
+The flights are simulated (100 Hz IMU with Table 1 noise, 4 anchors at 10 Hz, σ_r = 0.1 m) and go
+through the canonical layout (:func:`jaxnav.io.dataset.make_dataset` → ``to_flight``), the path a
+recording takes.  The physical expectation: a fault that the preparation detects costs little —
+the faulty run's mean error stays within 1.5× the clean run's.
+"""
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxnav.cli import main
+from jaxnav.config import preset
+from jaxnav.io.dataset import make_dataset, to_flight, write_dataset
+from jaxnav.metrics import position_errors
+from jaxnav.pipeline import run_methods
+from jaxnav.screening import gross_outliers
+from jaxnav.sim import SimConfig, simulate
+
+DURATION = 60.0  # s, a typical indoor flight; the 5 s gap is a twelfth of it
+
+
+def _brute_force(t, r, k, min_nb, floor_m, v_max, passes=3):
+    """The screen's rule, one reading at a time (independent of the vectorised version)."""
+    bad = np.zeros(r.size, bool)
+    for _ in range(passes):
+        new = np.zeros(r.size, bool)
+        for i in range(r.size):
+            nb = [j for j in range(i - k, i + k + 1) if j != i and 0 <= j < r.size and not bad[j]]
+            if len(nb) < min_nb:
+                continue
+            med = np.median(r[nb])
+            span = max(abs(t[j] - t[i]) for j in nb)
+            new[i] = abs(r[i] - med) > floor_m + v_max * span
+        if (new == bad).all():
+            break
+        bad = new
+    return bad
+
+
+def test_gross_outlier_rule_equals_brute_force():
+    rng = np.random.default_rng(0)
+    t = np.cumsum(rng.uniform(0.01, 0.3, 300))
+    r = 5.0 + np.sin(t) + 0.1 * rng.standard_normal(t.size)
+    hit = rng.random(t.size) < 0.2
+    r[hit] += rng.choice([-1.0, 1.0], hit.sum()) * rng.uniform(10, 50, hit.sum())
+    for k, mn in ((4, 4), (2, 3), (6, 8)):
+        bad, tested, _, _ = gross_outliers(t, r, k, mn, 3.0, 5.0)
+        np.testing.assert_array_equal(bad, _brute_force(t, r, k, mn, 3.0, 5.0))
+    bad, tested, _, _ = gross_outliers(t, r)
+    # every gross range whose neighbours span < 1 s (bound 3 + 5 m < 10 m) is caught, nothing else is
+    span_ok = tested & np.array([t[min(i + 4, t.size - 1)] - t[max(i - 4, 0)] < 1.0 for i in range(t.size)])
+    assert bad[hit & span_ok].all()
+    assert not bad[~hit].any()
+
+
+@pytest.fixture(scope="module")
+def sim():
+    flight, truth = simulate(jax.random.PRNGKey(5), SimConfig(duration=DURATION))
+    t = np.asarray(flight.t, float)
+    k, j = np.nonzero(np.asarray(flight.range_mask))
+    return dict(t=t, accel=np.asarray(flight.accel, float), gyro=np.asarray(flight.gyro, float),
+                range_t=t[k], range_anchor=j, range_m=np.asarray(flight.ranges, float)[k, j],
+                anchors=np.asarray(flight.anchors, float), pos=np.asarray(truth.pos, float))
+
+
+def _dataset(s, imu_keep=None, ranges=None):
+    keep = np.ones(s["t"].size, bool) if imu_keep is None else imu_keep
+    return make_dataset(list(range(s["anchors"].shape[0])), s["anchors"], s["t"][keep], s["accel"][keep],
+                        s["gyro"][keep], s["range_t"], s["range_anchor"],
+                        s["range_m"] if ranges is None else ranges, truth_t=s["t"], truth_pos=s["pos"],
+                        meta={"name": "faults", "source": "simulated"}, report=[])
+
+
+def _eskf_error(ds):
+    flight = to_flight(ds)
+    res, info = run_methods(flight, ("eskf",), preset("sim"))
+    r = res["eskf"]
+    assert r.first_bad < 0 and np.isfinite(r.position).all()
+    err = position_errors(r.position, np.asarray(flight.truth_pos), np.asarray(flight.truth_valid))
+    return err["mean_error_m"], info, flight, r.position
+
+
+@pytest.fixture(scope="module")
+def clean(sim):
+    return _eskf_error(_dataset(sim))[0]
+
+
+def _outliers(s, frac=0.2, seed=1):
+    rng = np.random.default_rng(seed)
+    r = s["range_m"].copy()
+    hit = rng.random(r.size) < frac
+    r[hit] += rng.choice([-1.0, 1.0], hit.sum()) * rng.uniform(10.0, 50.0, hit.sum())
+    return r, hit
+
+
+def test_twenty_percent_gross_outliers_cost_little_and_are_reported(sim, clean):
+    r, hit = _outliers(sim)
+    ds = _dataset(sim, ranges=r)
+    err, info, *_ = _eskf_error(ds)
+    assert err <= 1.5 * clean, (err, clean)
+    # the negative ones are dropped by the reader, the long ones by the screen; each says so
+    negative = int((r < 0).sum())
+    assert any(f"dropped {negative} implausible range(s) < 0" in m for m in ds.report)
+    screened = sum(int(m.split("dropped ")[1].split(" ")[0]) for m in info.repairs if m.startswith("screen_ranges"))
+    gross = int(hit.sum()) - negative
+    # at least 95 % of the gross ones; at most 1 % of the good ones as well
+    assert 0.95 * gross <= screened <= gross + 0.01 * (r.size - hit.sum())
+
+
+def test_imu_gap_of_five_seconds_is_bridged_and_reported(sim, clean):
+    """Inside the gap the held steps leave the position to the ranges (4 anchors, σ_r = 0.1 m, 10 Hz):
+    decimetres, not the metres of dead-reckoning on one held sample; after it the filter is back."""
+    t = sim["t"]
+    keep = ~((t > 20.0) & (t < 25.0))
+    ds = _dataset(sim, imu_keep=keep)
+    err, info, flight, pos = _eskf_error(ds)
+    assert flight.imu_held is not None and int((np.asarray(flight.imu_held) > 0).sum()) >= 490
+    # every range of the gap kept at its own step: no range lost to a crowded step
+    assert int(np.asarray(flight.range_mask).sum()) == sim["range_t"].size
+    assert err <= 1.5 * clean, (err, clean)
+    assert any("IMU gap of 5" in m and "bridged" in m for m in ds.report)
+    tt = np.asarray(flight.t)
+    e = np.linalg.norm(pos - np.asarray(flight.truth_pos), axis=1)
+    assert e[(tt > 20.0) & (tt < 25.0)].mean() < 5 * 0.1
+
+
+def test_cli_prints_each_repair_on_stderr_and_in_json(sim, tmp_path, capsys):
+    r, _ = _outliers(sim)
+    d = write_dataset(_dataset(sim, ranges=r), tmp_path / "faulty")
+    assert main(["run", str(d), "--methods", "uwb_only", "--kind", "sim"]) == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("repair: screen_ranges")]
+    assert len(lines) == sim["anchors"].shape[0]  # one per range column
+    assert main(["run", str(d), "--methods", "uwb_only", "--kind", "sim", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert [f"repair: {m}" for m in obj["repairs"] if m.startswith("screen_ranges")] == lines
+    assert obj["methods"]["uwb_only"]["mean_error_m"] < 0.5
