@@ -321,11 +321,12 @@ def time_leaves(flight: Flight) -> tuple:
 
 
 def _filled(flight: Flight, height: bool = False, stationary: bool = False, range_sd: bool = False,
-            anchor_track: bool = False) -> Flight:
+            anchor_track: bool = False, held: bool = False) -> Flight:
     """The flight with its optional leaves present (no truth → zeros, invalid; no lever → 0;
     with ``height``, no height → zeros with the mask False; with ``stationary``, no stationary
     mask → all False; with ``range_sd``, none → zeros, i.e. ``sigma_r`` everywhere; with
-    ``anchor_track``, none → the fixed anchors at every step)."""
+    ``anchor_track``, none → the fixed anchors at every step; with ``held``, no held IMU steps →
+    zeros, every step measured)."""
     T = flight.t.shape[0]
     dt = flight.accel.dtype
     tp = jnp.zeros((T, 3), dt) if flight.truth_pos is None else jnp.asarray(flight.truth_pos, dt)
@@ -347,18 +348,22 @@ def _filled(flight: Flight, height: bool = False, stationary: bool = False, rang
         fl = fl._replace(range_sd=jnp.zeros(fl.ranges.shape, dt))
     if anchor_track and fl.anchor_track is None:
         fl = fl._replace(anchor_track=jnp.broadcast_to(jnp.asarray(fl.anchors, dt), (T,) + fl.anchors.shape))
+    if held and fl.imu_held is None:
+        fl = fl._replace(imu_held=jnp.zeros(T, dt))
     return fl
 
 
 def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: bool = False,
-               stationary: bool = False, range_sd: bool = False, anchor_track: bool = False) -> Flight:
+               stationary: bool = False, range_sd: bool = False, anchor_track: bool = False,
+               held: bool = False) -> Flight:
     """Pad a flight to ``n_steps`` IMU steps (and ``n_cols`` range columns) with steps that change
     nothing (see the module docstring).  Optional leaves are filled in (truth invalid, lever 0;
     with ``height``, an absent height sensor becomes one that never reads; with ``stationary``, an
     absent stationary mask becomes all False; padded steps are never stationary; with ``range_sd``,
     an absent per-range 1-σ becomes zeros, i.e. ``sigma_r``; with ``anchor_track``, an absent track
-    becomes the fixed anchors; padded steps and columns of a track hold zeros, never read).  Traceable."""
-    fl = _filled(flight, height, stationary, range_sd, anchor_track)
+    becomes the fixed anchors; padded steps and columns of a track hold zeros, never read; with
+    ``held``, absent held-IMU flags become zeros, and padded steps are measured).  Traceable."""
+    fl = _filled(flight, height, stationary, range_sd, anchor_track, held)
     T, M = fl.t.shape[0], fl.anchors.shape[0]
     n_cols = M if n_cols is None else n_cols
     if n_steps < T or n_cols < M:
@@ -436,7 +441,8 @@ def make_batch(prepared: Sequence[Prepared]) -> Batch:
     still = any(getattr(p.flight, "stationary", None) is not None for p in prepared)
     rsd = any(getattr(p.flight, "range_sd", None) is not None for p in prepared)
     trk = any(getattr(p.flight, "anchor_track", None) is not None for p in prepared)
-    flights = stack([pad_flight(p.flight, T, M, height, still, rsd, trk) for p in prepared])
+    held = any(getattr(p.flight, "imu_held", None) is not None for p in prepared)
+    flights = stack([pad_flight(p.flight, T, M, height, still, rsd, trk, held) for p in prepared])
     params = stack([_pad_params(p.params, M, cfg.sigma_r) for p in prepared])
     starts = stack([p.start for p in prepared])
     return Batch(tuple(p.name for p in prepared), model, MODELS[prepared[0].model_name].dim, cfg.bias,
