@@ -242,3 +242,54 @@ def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[flo
     nll = np.asarray(jax.jit(jax.vmap(one))(stacked))
     table = {round(s * dt, 4): float(v) for s, v in zip(steps, nll)}
     return steps[int(np.argmin(nll))] * dt, table
+
+
+#: gyro rate statistics [rad/s] beyond which the units are checked against the ranges: a median
+#: |ω| above 1 rad/s (57°/s all flight long) or a 95th percentile above 3 rad/s is rare for a
+#: vehicle and common for a gyro logged in deg/s that is read as rad/s
+GYRO_SUSPECT_MEDIAN = 1.0
+GYRO_SUSPECT_P95 = 3.0
+
+
+def head(flight: Flight, n: int) -> Flight:
+    """The first ``n`` IMU steps of a flight (every per-step leaf cut, anchors and lever kept)."""
+    keep = ("anchors", "lever_arm")
+    return flight._replace(**{k: (v if k in keep or v is None else v[:n])
+                              for k, v in zip(flight._fields, flight)})
+
+
+def gyro_unit_likelihoods(model, params, flight: Flight, x0, P0, window_s: float = 60.0,
+                          gate: float = 16.0) -> dict:
+    """Which gyro unit the ranges support: the robust innovation NLL per range
+    (:func:`innovation_nll`) of ``model`` over the first ``window_s`` of the flight with the gyro
+    as logged (``"rad/s"``) and multiplied by π/180 (``"deg/s"``).  A gyro in deg/s read as rad/s
+    turns the attitude 57× too fast, which the ranges contradict within seconds; a gyro in rad/s
+    scaled down loses the attitude changes the flight had.  Returns ``{unit: NLL per range}``."""
+    t = np.asarray(flight.t)
+    n = max(2, int(np.searchsorted(t, t[0] + window_s)))
+    fl = head(flight, n)
+    count = max(int(np.asarray(fl.range_mask).sum()), 1)
+    out = {}
+    for unit, f in (("rad/s", 1.0), ("deg/s", np.pi / 180.0)):
+        est = kf.run(model, params, fl._replace(gyro=fl.gyro * f), x0, P0)
+        out[unit] = float(innovation_nll(est, fl.range_mask, gate)) / count
+    return out
+
+
+def gyro_unit_error(gyro: np.ndarray, likelihoods, margin: float = 0.5) -> str | None:
+    """The message of a gyro that reads like deg/s, or None: the rate statistics are suspicious
+    (:data:`GYRO_SUSPECT_MEDIAN`, :data:`GYRO_SUSPECT_P95`) and the ranges prefer the deg/s reading
+    by more than ``margin`` nats per range.  ``likelihoods`` is called only for suspicious rates
+    (it returns :func:`gyro_unit_likelihoods`' dict), so an ordinary recording costs nothing."""
+    w = np.linalg.norm(np.asarray(gyro, float), axis=1)
+    med, p95 = float(np.median(w)), float(np.percentile(w, 95))
+    if not (med > GYRO_SUSPECT_MEDIAN or p95 > GYRO_SUSPECT_P95):
+        return None
+    nll = likelihoods()
+    if not nll["deg/s"] < nll["rad/s"] - margin:
+        return None
+    return (f"the gyro reads like deg/s: |gyro| median {med:.3g}, 95th percentile {p95:.3g} would be rad/s rates "
+            f"few vehicles reach, and the ranges agree far better with gx,gy,gz x pi/180 (innovation NLL "
+            f"{nll['deg/s']:.2f} against {nll['rad/s']:.2f} nats per range); gyro must be rad/s: multiply "
+            'gx,gy,gz by pi/180 = 0.0174533, or declare {"units": {"gyro": "deg/s"}} in meta.json')
+

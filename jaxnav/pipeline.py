@@ -26,7 +26,8 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav import health as _health
-from jaxnav.calibrate import REST_MARGIN_S, Calibration, calibrate, estimate_latency, shift_ranges
+from jaxnav.calibrate import (REST_MARGIN_S, Calibration, calibrate, estimate_latency, gyro_unit_error,
+                              gyro_unit_likelihoods, shift_ranges)
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
@@ -196,12 +197,28 @@ def initial_state(model: Model, base_dim: int, params: FilterParams, cal: Calibr
     return x0, P0
 
 
+def check_gyro_units(flight: Flight, cfg: RunConfig, cal: Calibration, params: FilterParams) -> None:
+    """Raise an :class:`~jaxnav.errors.InputError` (exit 2) when the gyro reads like deg/s: rates few
+    vehicles reach, which the ranges contradict (:func:`jaxnav.calibrate.gyro_unit_error`, an
+    ``eskf`` run of the first minute under both units, only for such rates)."""
+    def likelihoods():
+        model = MODELS["eskf"]
+        dtype = flight.accel.dtype
+        x0, P0 = model.init(params, jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype))
+        return gyro_unit_likelihoods(model, params, flight, x0, P0)
+
+    msg = gyro_unit_error(np.asarray(flight.gyro), likelihoods)
+    if msg is not None:
+        raise InputError(msg, field="imu.csv columns gx,gy,gz")
+
+
 def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
     """Everything a run does to a flight before its filters, shared by :func:`run_methods` and
     :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data, as one list of
     stages: drop the heights when the configuration does not use them, gross-outlier screening of
     the ranges (:func:`jaxnav.screening.screen_ranges`), start-up calibration (:func:`jaxnav.calibrate.calibrate`,
-    on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the
+    on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the gyro
+    unit check (:func:`check_gyro_units`), the
     static gyro bias removed (``cfg.static_gyro_bias_sd``), the profile-likelihood UWB latency and
     range shift (when the preset searches one), the height transform (:func:`prepare_heights`)
     and the zero-velocity steps (:func:`mark_stationary`, ``cfg.zupt``).
@@ -218,6 +235,7 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
     cal = calibrate(flight, cfg)
     flight = clip_impacts(flight, cfg.accel_limit)
     params = build_params(cfg, cal, dtype)
+    check_gyro_units(flight, cfg, cal, params)
     if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found:
         flight = flight._replace(gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype))
         sd = np.sqrt(cal.gyro_bias_sem**2 + cfg.static_gyro_bias_sd**2)

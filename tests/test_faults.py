@@ -138,3 +138,31 @@ def test_cli_prints_each_repair_on_stderr_and_in_json(sim, tmp_path, capsys):
     obj = json.loads(capsys.readouterr().out)
     assert [f"repair: {m}" for m in obj["repairs"] if m.startswith("screen_ranges")] == lines
     assert obj["methods"]["uwb_only"]["mean_error_m"] < 0.5
+
+
+def test_gyro_in_deg_s_is_an_exit_2_error_naming_the_file(sim, tmp_path, capsys):
+    """A gyro logged in deg/s whose rates alone look possible in rad/s (the simulated flight's
+    |ω| of a few tenths of a rad/s becomes a few "rad/s"): the ranges contradict the attitude it
+    implies, and the run stops with one line naming imu.csv and the fix."""
+    s = dict(sim, gyro=sim["gyro"] * 180.0 / np.pi)
+    d = write_dataset(_dataset(s), tmp_path / "degs")
+    assert main(["run", str(d), "--methods", "eskf", "--kind", "sim", "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "imu.csv" in err[0] and "deg/s" in err[0] and "pi/180" in err[0], err
+
+
+def test_gyro_unit_likelihood_prefers_the_true_unit(sim):
+    """The same check on the correct flight: the ranges support rad/s by a wide margin."""
+    from jaxnav.calibrate import calibrate, gyro_unit_likelihoods
+    from jaxnav.models import MODELS
+    from jaxnav.pipeline import build_params
+
+    flight = to_flight(_dataset(sim))
+    cfg = preset("sim")
+    cal = calibrate(flight, cfg)
+    params = build_params(cfg, cal, flight.accel.dtype)
+    model = MODELS["eskf"]
+    x0, P0 = model.init(params, cal.p0, cal.v0, cal.q0)
+    nll = gyro_unit_likelihoods(model, params, flight, x0, P0, window_s=30.0)
+    assert nll["rad/s"] < nll["deg/s"] - 0.5, nll
+

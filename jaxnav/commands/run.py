@@ -82,7 +82,15 @@ def run(args) -> int:
 
     from jaxnav.multilateration import mirror_note
 
-    results, info = run_methods(flight, methods, cfg, progress=progress)
+    from jaxnav.errors import InputError
+
+    try:
+        results, info = run_methods(flight, methods, cfg, progress=progress)
+    except InputError as e:  # a check of the preparation that names a canonical file: name its path
+        if e.path is None and e.field and e.field.split(" ")[0] in ("imu.csv", "ranges.csv"):
+            name, _, rest = e.field.partition(" ")
+            raise InputError(str(e).split("] ", 1)[-1], Path(args.dir) / name, rest or None) from None
+        raise
     if bar is not None:
         bar.update(bar.total - bar.n)
         bar.close()
