@@ -528,6 +528,8 @@ _SCALAR_PATHS = {"std_msgs/msg/Float64": "data", "std_msgs/msg/Float32": "data",
                  "std_msgs/msg/Int32": "data", "std_msgs/msg/UInt16": "data", "std_msgs/msg/Int64": "data",
                  "std_msgs/msg/UInt32": "data"}
 TF_TYPE = "tf2_msgs/msg/TFMessage"
+#: Message types holding a list of TransformStamped (``/tf``; ``tf/tfMessage`` in older ROS1 bags).
+TF_TYPES = (TF_TYPE, "tf/msg/tfMessage")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -929,9 +931,9 @@ def _anchors_of(bag, msg, topic, msgtype, spec: AnchorMap, caps, ns, out, first,
 def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, first, src, with_quat) -> bool:
     """Append (ns, x, y, z[, qw, qx, qy, qz]) rows; returns whether the stamp fell back to bag time."""
     items = [msg]
-    if msgtype == TF_TYPE:
+    if msgtype in TF_TYPES:
         items = list(msg.transforms)
-    if msgtype in (TF_TYPE, "geometry_msgs/msg/TransformStamped"):
+    if msgtype in (*TF_TYPES, "geometry_msgs/msg/TransformStamped"):
         if spec.parent is None or spec.child is None:
             raise InputError(f"{topic} is {_short(msgtype)}: set {field}.parent and {field}.child (the frames, "
                              "e.g. \"world\" and \"base_link\"; --inspect lists the pairs)", src, f"{field}.child")
@@ -1143,7 +1145,7 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
         tr = np.asarray([r[1:] for r in truth_rows], dtype=float)
         truth_kw = dict(truth_t=rel([r[0] for r in truth_rows]), truth_pos=tr[:, :3],
                         truth_quat=tr[:, 3:7] if truth_has_q else None)
-    imu_label = m.imu.topic if m.imu is not None else "imu"
+    imu_label = m.imu.topic if m.imu is not None else "[imu] in the map"
     range_label = "; ".join(_label(r.topic) for r in m.ranges) or "ranges"
     labels = {"imu": f"{label}: {imu_label}", "ranges": f"{label}: {range_label}",
               "anchors": f"{label}: {_label(a.topic) if a.topic else (a.file or 'anchors.positions')}",
@@ -1202,3 +1204,362 @@ def _tags(rs: list, report: list, label: str):
         report.append(f"{label}: ranges from several tags ({', '.join(tags)}); tag column written, lever arms unknown")
         return [str(r[2]) if r[2] is not None else "" for r in rs]
     return None
+
+
+# ----------------------------------------------------------------------------------------------
+# Inspect: what the bag holds, and a draft map
+
+
+class TopicInfo(NamedTuple):
+    """One topic of a bag as :func:`inspect_bag` sees it.
+
+    ``rate_hz``: (count - 1) / span of the receive times; ``header``: "ok" (usable header stamps),
+    "zero" (a header whose stamps are unset or far from the receive time) or "none" (no header);
+    ``samples``: up to :data:`N_SAMPLES` deserialized messages (None where the type is unknown);
+    ``tf_pairs``: for ``tf2_msgs/TFMessage``, {(parent, child): count}.
+    """
+
+    topic: str
+    msgtype: str
+    count: int
+    first_ns: int
+    last_ns: int
+    rate_hz: float
+    header: str
+    samples: Optional[list]
+    tf_pairs: dict
+
+
+#: Messages per topic that :func:`inspect_bag` deserializes (for units, frames and field shapes).
+N_SAMPLES = 200
+
+
+def inspect_bag(src: str | Path, msg_dir: str | Path | None = None) -> list[TopicInfo]:
+    """Topics, types, counts, rates and sample messages of a ROS1/ROS2 bag.
+
+    Raises
+    ------
+    InputError
+        Missing, unreadable or truncated bag.
+    """
+    path = Path(src)
+    _bag_paths(path)
+    try:
+        bag = _Bag(path, None if msg_dir is None else Path(msg_dir), str(path))
+    except InputError:
+        raise
+    except Exception as exc:
+        raise _bag_error(path, exc) from None
+    times: dict[str, list] = defaultdict(list)
+    samples: dict[str, list] = defaultdict(list)
+    header: dict[str, set] = defaultdict(set)
+    tf_pairs: dict[str, dict] = defaultdict(lambda: defaultdict(int))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for conn, bag_ns, raw in bag.reader.messages():
+                t = conn.topic
+                times[t].append(bag_ns)
+                known = bag.known(conn.msgtype)
+                if not known:
+                    continue
+                if len(samples[t]) < N_SAMPLES or conn.msgtype in TF_TYPES:
+                    msg = bag.reader.deserialize(raw, conn.msgtype)
+                    if len(samples[t]) < N_SAMPLES:
+                        samples[t].append(msg)
+                    items = msg.transforms if conn.msgtype in TF_TYPES else [msg]
+                    for it in items:
+                        if getattr(it, "header", None) is None:
+                            header[t].add("none")
+                        else:
+                            header[t].add("zero" if _stamp(it, bag_ns, "header")[1] else "ok")
+                        if conn.msgtype in TF_TYPES:
+                            tf_pairs[t][(it.header.frame_id.lstrip("/"), it.child_frame_id.lstrip("/"))] += 1
+    except Exception as exc:
+        bag.close()
+        raise _bag_error(path, exc) from None
+    out = []
+    for t in sorted(bag.topics):
+        ts = times.get(t, [])
+        span = (max(ts) - min(ts)) * 1e-9 if len(ts) > 1 else 0.0
+        h = header.get(t, set())
+        out.append(TopicInfo(t, bag.topics[t], len(ts), min(ts) if ts else 0, max(ts) if ts else 0,
+                             (len(ts) - 1) / span if span > 0 else 0.0,
+                             "none" if not h or h == {"none"} else ("ok" if h == {"ok"} else "zero"),
+                             samples.get(t) if bag.known(bag.topics[t]) else None, dict(tf_pairs.get(t, {}))))
+    bag.close()
+    return out
+
+
+_UWB_RX = re.compile(r"uwb|anchor|dwm|decawave|nlink|linktrack|ranging|/to/", re.I)
+_RANGE_WORD_RX = re.compile(r"range|dist", re.I)
+_HEIGHT_RX = re.compile(r"tfmini|height|lidar|altitude|sonar|rangefinder|distance_sensor|tof|ground|downward", re.I)
+_MOCAP_RX = re.compile(r"vrpn|mocap|vicon|optitrack|qualisys|ground_?truth|/gt\b|natnet", re.I)
+_ID_RX = re.compile(r"^(id|anchor_id|node_id|addr|address|anchor|tag_id|src|dst)$", re.I)
+_DIST_RX = re.compile(r"^(dis|dist|distance|range|ranges|dis_arr|distances|range_m)$|dis|dist|range", re.I)
+_POS_RX = re.compile(r"^(pos|position|pos_3d|xyz|point)$", re.I)
+_POSITION_TYPES = {"geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/Point",
+                   "geometry_msgs/msg/PointStamped", "geometry_msgs/msg/Vector3Stamped",
+                   "geometry_msgs/msg/PoseWithCovarianceStamped"}
+_TRUTH_TYPES = {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
+                "nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped", *TF_TYPES}
+
+
+def _q(s: str) -> str:
+    """A TOML basic string."""
+    import json
+
+    return json.dumps(s, ensure_ascii=False)
+
+
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def _array_fields(msg, prefix="", depth=0) -> list[tuple[str, str, Any]]:
+    """(kind, path, extra) of range-like fields in a custom message: ("array", "dis_arr", n) and
+    ("records", "nodes[].dis", "nodes[].id")."""
+    out = []
+    for name in _fields(msg):
+        v = getattr(msg, name)
+        path = f"{prefix}{name}"
+        if isinstance(v, np.ndarray) and v.ndim == 1 and v.dtype.kind == "f" and _DIST_RX.search(name):
+            out.append(("array", path, int(v.size)))
+        elif isinstance(v, list) and v and dataclasses.is_dataclass(v[0]):
+            fs = _fields(v[0])
+            ids = [f for f in fs if _ID_RX.match(f) and _is_num(getattr(v[0], f))]
+            ds = [f for f in fs if _DIST_RX.search(f) and _is_num(getattr(v[0], f))
+                  and isinstance(getattr(v[0], f), (float, np.floating))]
+            if ids and ds:
+                out.append(("records", f"{path}[].{ds[0]}", f"{path}[].{ids[0]}"))
+        elif dataclasses.is_dataclass(v) and depth < 2 and name != "header":
+            out += _array_fields(v, path + ".", depth + 1)
+    return out
+
+
+def _group_pattern(topics: list[str], role: str = "anchor") -> Optional[str]:
+    """One pattern covering topics that differ in one (→ {anchor}) or two (→ {tag}, {anchor}) segments."""
+    segs = [t.split("/") for t in topics]
+    if len(topics) < 2 or len({len(s) for s in segs}) != 1:
+        return None
+    vary = [i for i in range(len(segs[0])) if len({s[i] for s in segs}) > 1]
+    base = list(segs[0])
+    if len(vary) == 1:
+        base[vary[0]] = "{" + role + "}"
+    elif len(vary) == 2 and role == "anchor":
+        i, j = vary
+        if "tag" in base[j - 1].lower() and "anchor" in base[i - 1].lower():
+            i, j = j, i
+        base[i], base[j] = "{tag}", "{anchor}"
+    else:
+        return None
+    return "/".join(base)
+
+
+def _single_pattern(topic: str, word: str = "anchor") -> Optional[str]:
+    """``/x/anchor/AN0/y`` → ``/x/anchor/{anchor}/y`` (the segment after a segment named like ``word``)."""
+    segs = topic.split("/")
+    for i in range(1, len(segs) - 1):
+        if segs[i].lower() == word:
+            s = list(segs)
+            s[i + 1] = "{" + word + "}"
+            return "/".join(s)
+    return None
+
+
+def _time_of(info: TopicInfo) -> str:
+    return "header" if info.header == "ok" else "receive"
+
+
+def _imu_guess(info: TopicInfo) -> tuple[str, str, str, list[str]]:
+    """(frame, accel_unit, gyro_unit, comment lines) from the sample IMU messages."""
+    notes = []
+    if not info.samples:
+        return "FLU", "m/s^2", "rad/s", ["# no sample messages: check frame and units"]
+    a = np.asarray([(m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z)
+                    for m in info.samples], float)
+    w = np.asarray([(m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z) for m in info.samples], float)
+    med = np.median(a, axis=0)
+    g = float(np.linalg.norm(med))
+    unit = "m/s^2"
+    if 0.3 < g < 3.0:
+        unit = "g"
+    elif 300 < g < 3000:
+        unit = "mg"
+    gyro = "rad/s"
+    with np.errstate(all="ignore"):
+        p95 = float(np.nanpercentile(np.linalg.norm(w, axis=1), 95)) if w.shape[0] else 0.0
+    if p95 > 35.0:
+        gyro = "deg/s"
+        notes.append(f"# gyro in deg/s: 95% of |w| are below {p95:.3g}, beyond 35 rad/s (the 2000 deg/s full scale)")
+    else:
+        notes.append(f"# 95% of |w| are below {p95:.3g}: rad/s, or deg/s of a slow motion (these cannot be told "
+                     "apart here); check the driver")
+    frame = "FLU"
+    k = int(np.argmax(np.abs(med))) if g > 0 else 2
+    if k == 2 and med[2] < 0:
+        frame = "FRD"
+    notes.append(f"# median specific force over the first {a.shape[0]} messages: "
+                 f"[{med[0]:.3g}, {med[1]:.3g}, {med[2]:.3g}] ({unit})")
+    if k != 2:
+        notes.append("# gravity is not along the IMU z axis here: the vehicle may not be level at the start, or "
+                     "the IMU is mounted on its side; set frame to the axes as mounted")
+    elif frame == "FRD":
+        notes.append("# z reads -g at rest: z points down (FRD); converted to FLU")
+    return frame, unit, gyro, notes
+
+
+def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG") -> str:
+    """A draft TOML topic map for the bag described by ``infos`` (see :func:`inspect_bag`).
+
+    The draft names the IMU, range, anchor, truth, height and UWB-position topics that the topic
+    names, types and sample messages suggest; where it cannot tell, it says so in a comment.
+    """
+    by = {i.topic: i for i in infos}
+    used: set = set()
+    lines = [f"# jaxnav topic map drafted by 'jaxnav convert rosbag {bag_name} --inspect'.",
+             "# Check every entry, then: jaxnav convert rosbag BAG OUT_DIR --map THIS_FILE",
+             "# Topics (type, messages, rate from receive times, header stamps):"]
+    for i in infos:
+        lines.append(f"#   {i.topic}  {_short(i.msgtype)}  {i.count} msgs  {i.rate_hz:.1f} Hz  header: {i.header}")
+    lines.append("")
+
+    # IMU
+    imus = [i for i in infos if i.msgtype == "sensor_msgs/msg/Imu" and i.count > 0]
+    if imus:
+        imu = max(imus, key=lambda i: (i.count, "raw" in i.topic))
+        used.add(imu.topic)
+        frame, au, gu, notes = _imu_guess(imu)
+        lines += ["[imu]", *notes, f"topic = {_q(imu.topic)}",
+                  f"frame = {_q(frame)}  # body axes: FLU (x forward, y left, z up) or FRD (z down)",
+                  f"accel_unit = {_q(au)}  # m/s^2, g or mg", f"gyro_unit = {_q(gu)}  # rad/s or deg/s",
+                  f"time = {_q(_time_of(imu))}", ""]
+        if len(imus) > 1:
+            lines.insert(-1, "# other IMU topics: " + ", ".join(i.topic for i in imus if i is not imu))
+    else:
+        lines += ["# no sensor_msgs/Imu topic: the dataset will have no IMU (no INS run possible)", ""]
+
+    # anchors (before ranges and truth, so that their topics are not taken for those)
+    anchor_lines: list[str] = []
+    apos = [i for i in infos if i.msgtype in _POSITION_TYPES and "anchor" in i.topic.lower() and i.count > 0]
+    if apos:
+        pat = _group_pattern([i.topic for i in apos]) or _single_pattern(apos[0].topic)
+        if pat is None:
+            pat, extra = apos[0].topic, [f"anchor = {_q(apos[0].topic.strip('/').split('/')[-1])}  # check the id"]
+        else:
+            extra = []
+        used.update(i.topic for i in apos if _topic_regex(pat).match(i.topic))
+        anchor_lines = ["[anchors]", "# the median of the positions reported on these topics",
+                        f"topic = {_q(pat)}", *extra, f"time = {_q(_time_of(apos[0]))}", ""]
+    else:
+        for i in infos:
+            if i.samples and "anchor" in (i.topic + i.msgtype).lower():
+                for name in _fields(i.samples[0]):
+                    v = getattr(i.samples[0], name)
+                    if isinstance(v, list) and v and dataclasses.is_dataclass(v[0]):
+                        fs = _fields(v[0])
+                        ids = [f for f in fs if _ID_RX.match(f)]
+                        ps = [f for f in fs if _POS_RX.match(f)]
+                        if ids and ps and not anchor_lines:
+                            used.add(i.topic)
+                            anchor_lines = ["[anchors]", "# the median of the positions reported on this topic",
+                                            f"topic = {_q(i.topic)}", f"id = {_q(f'{name}[].{ids[0]}')}",
+                                            f"position = {_q(f'{name}[].{ps[0]}')}", f"time = {_q(_time_of(i))}", ""]
+    if not anchor_lines:
+        anchor_lines = ["[anchors]", "# no anchor positions found in the bag: write them to anchors.csv",
+                        "# (header anchor,x,y,z; m, navigation frame, z up) next to this map, or list them here as",
+                        "# positions = { A0 = [0.0, 0.0, 2.0], A1 = [5.0, 0.0, 2.0], ... }",
+                        "file = \"anchors.csv\"", ""]
+
+    # ranges
+    range_lines: list[str] = []
+    scal = [i for i in infos if i.topic not in used and i.msgtype in _SCALAR_PATHS and i.count > 0
+            and (_UWB_RX.search(i.topic) or (i.msgtype != "sensor_msgs/msg/Range" and _RANGE_WORD_RX.search(i.topic)))]
+    groups: dict = defaultdict(list)
+    for i in scal:
+        groups[(i.msgtype, len(i.topic.split("/")))].append(i)
+    for (typ, _), g in sorted(groups.items()):
+        pat = _group_pattern([i.topic for i in g])
+        entries = [(pat, None, g)] if pat else []
+        if not pat:
+            for i in g:
+                sp = _single_pattern(i.topic)
+                entries.append((sp, None, [i]) if sp else (i.topic, i.topic.strip("/").split("/")[-1], [i]))
+        for topic, anchor, members in entries:
+            used.update(i.topic for i in members)
+            range_lines += ["[[ranges]]", f"# {_short(typ)}: one range per message"
+                            + (", the anchor id from the topic name" if anchor is None else ""),
+                            f"topic = {_q(topic)}"]
+            if anchor is not None:
+                range_lines.append(f"anchor = {_q(anchor)}  # check the anchor id")
+            range_lines += [f"time = {_q(_time_of(members[0]))}", ""]
+    for i in infos:
+        if i.topic in used or not i.samples or i.msgtype.split("/")[0] in ("std_msgs", "sensor_msgs", "geometry_msgs",
+                                                                            "nav_msgs", "tf2_msgs", "rosgraph_msgs"):
+            continue
+        for kind, path, extra in _array_fields(i.samples[0]):
+            used.add(i.topic)
+            if kind == "array":
+                range_lines += ["[[ranges]]", f"# {_short(i.msgtype)}: an array of {extra} ranges indexed by anchor; "
+                                "entries <= 0 are empty slots",
+                                f"topic = {_q(i.topic)}", f"value = {_q(path)}",
+                                f"# anchors = [{', '.join(_q(str(k)) for k in range(extra))}]  # anchor id per "
+                                "index (default: the index)",
+                                f"time = {_q(_time_of(i))}", ""]
+            else:
+                range_lines += ["[[ranges]]", f"# {_short(i.msgtype)}: a list of records with anchor id and range",
+                                f"topic = {_q(i.topic)}", f"value = {_q(path)}", f"id = {_q(extra)}",
+                                f"time = {_q(_time_of(i))}", ""]
+            break
+    if not range_lines:
+        range_lines = ["# no UWB range topic recognised; add one entry per range source, e.g.", "# [[ranges]]",
+                       "# topic = \"/uwb/anchor/{anchor}/range\"", "# value = \"data\"", ""]
+
+    # height
+    height_lines: list[str] = []
+    hs = [i for i in infos if i.topic not in used and i.msgtype == "sensor_msgs/msg/Range" and i.count > 0]
+    if hs:
+        h = max(hs, key=lambda i: (bool(_HEIGHT_RX.search(i.topic)), i.count))
+        used.add(h.topic)
+        height_lines = ["[height]", "# a downward range sensor (sensor_msgs/Range); readings outside [min_range, "
+                        "max_range] are dropped", f"topic = {_q(h.topic)}", f"time = {_q(_time_of(h))}", ""]
+
+    # UWB-system positions (e.g. a Decawave tag position) and truth
+    uwb_lines: list[str] = []
+    ups = [i for i in infos if i.topic not in used and i.msgtype in _POSITION_TYPES and i.count > 0
+           and (_UWB_RX.search(i.topic) or "tag" in i.topic.lower())]
+    ups = [i for i in ups if not _MOCAP_RX.search(i.topic)]
+    if ups:
+        u = max(ups, key=lambda i: i.count)
+        used.add(u.topic)
+        uwb_lines = ["[uwb_positions]", "# positions computed by the UWB system (for comparison only)",
+                     f"topic = {_q(u.topic)}", f"time = {_q(_time_of(u))}", ""]
+    truth_lines: list[str] = []
+    cands = [i for i in infos if i.topic not in used and i.count > 0
+             and (i.msgtype in _TRUTH_TYPES or (i.msgtype in _POSITION_TYPES and _MOCAP_RX.search(i.topic)))]
+    if cands:
+        def score(i):
+            return (2 if _MOCAP_RX.search(i.topic) else 1 if "odom" in i.topic.lower() else 0,
+                    i.msgtype not in TF_TYPES, i.count)
+
+        tr = max(cands, key=score)
+        truth_lines = ["[truth]", f"# {_short(tr.msgtype)}", f"topic = {_q(tr.topic)}"]
+        if tr.msgtype in (*TF_TYPES, "geometry_msgs/msg/TransformStamped"):
+            pairs = dict(tr.tf_pairs)
+            if not pairs and tr.samples:
+                pairs = {(m.header.frame_id.lstrip("/"), m.child_frame_id.lstrip("/")): 1 for m in tr.samples}
+            if pairs:
+                (par, ch), _ = max(pairs.items(), key=lambda kv: kv[1])
+                truth_lines += [f"parent = {_q(par)}", f"child = {_q(ch)}",
+                                "# frame pairs on this topic (parent -> child: count): "
+                                + ", ".join(f"{p} -> {c}: {n}" for (p, c), n in sorted(pairs.items()))]
+        truth_lines += [f"time = {_q(_time_of(tr))}", ""]
+        others = [i.topic for i in cands if i is not tr]
+        if others:
+            truth_lines.insert(-1, "# other pose topics: " + ", ".join(others))
+    else:
+        truth_lines = ["# no pose topic for truth; motion capture in a CSV file (t,x,y,z[,qw,qx,qy,qz]) is read with",
+                       "# [truth]", "# file = \"mocap.csv\"",
+                       "# time_offset_s = 0.0  # added to the CSV's t [s] to give Unix time (the bag clock)", ""]
+    lines += range_lines + anchor_lines + truth_lines + height_lines + uwb_lines
+    return "\n".join(lines).rstrip() + "\n"
