@@ -140,7 +140,7 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         ref["imu"].append((t_used, *acc, *gyr))
     ref["stamps"].append(min(r[0] for r in ref["imu"]))
 
-    f32 = lambda x: float(np.float32(x))  # noqa: E731
+    f32 = lambda x: float(np.float32(x))
     for k in range(int(duration * 10)):
         ns = T0 + 10_000_000 + k * 100_000_000
         t = (ns - T0) * 1e-9
@@ -445,7 +445,7 @@ def test_ros2_bag_without_definitions_takes_msg_dir(tmp_path):
 
 def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):
     """anchors = [...] names the array's indices; YAML anchor files; a TransformStamped truth topic."""
-    msgs, ref, ts = _scene("ros1", "array")
+    msgs, _, ts = _scene("ros1", "array")
     T = ts.types
     for ns, _, _, _ in [m for m in msgs if m[1] == "/imu/data"][::2]:
         t = (ns - T0) * 1e-9
@@ -481,7 +481,7 @@ def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):
 
 
 def _bag_and_map(tmp_path, fmt="ros1", shape="records", empty_topics=()):
-    msgs, ref, ts = _scene(fmt, shape, duration=1.0)
+    msgs, _, ts = _scene(fmt, shape, duration=1.0)
     bag = _write(tmp_path / "rec", fmt, msgs, ts, empty_topics)
     return bag, MAPS[shape]
 
@@ -569,12 +569,26 @@ def test_tiers_builtin_map_same_files_and_inspect(shared_data, tmp_path, flight)
         assert (tmp_path / "d" / name).read_bytes() == (tmp_path / "t" / name).read_bytes()
 
 
+def test_documented_maps_parse():
+    """Every TOML example in docs/datasets.md is a valid map."""
+    import re
+
+    from jaxnav.io.rosbag import parse_map, tomllib
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "datasets.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", doc, re.DOTALL)
+    assert len(blocks) == 4
+    for b in blocks:
+        m = parse_map(tomllib.loads(b), source="docs/datasets.md")
+        assert m.imu is not None and m.ranges and m.anchors is not None and m.truth is not None
+
+
 # ---------------------------------------------------------------------------------------------
 # the CLI
 
 
 def test_cli_rosbag(tmp_path, capsys):
-    import jaxnav.cli as cli
+    from jaxnav import cli
 
     bag, text = _bag_and_map(tmp_path, "mcap", "pattern")
     (tmp_path / "m.toml").write_text(text)

@@ -44,7 +44,6 @@ naming the map key, topic or field and the fix.
 from __future__ import annotations
 
 import dataclasses
-import math
 import re
 import sys
 import warnings
@@ -55,7 +54,14 @@ from typing import Any, NamedTuple, Optional
 import numpy as np
 
 from jaxnav.errors import InputError
-from jaxnav.io.dataset import ACCEL_UNITS, GYRO_UNITS, Dataset, _norm_id, make_dataset, write_dataset
+from jaxnav.io.dataset import (
+    ACCEL_UNITS,
+    GYRO_UNITS,
+    Dataset,
+    _norm_id,
+    make_dataset,
+    write_dataset,
+)
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -550,13 +556,6 @@ class _Texts(NamedTuple):
     time_note: str = "t = stamp - t0 (header stamps where present, bag time otherwise)"
 
 
-class _Rows:
-    """Per-section rows gathered while reading: (ns, values...) plus topic bookkeeping."""
-
-    def __init__(self):
-        self.rows: dict[str, list] = defaultdict(list)
-
-
 def _stamp(msg, bag_ns: int, mode: str) -> tuple[int, bool]:
     """(time [ns], fell_back): header stamp if ``mode == "header"`` and usable, else bag time."""
     header = getattr(msg, "header", None)
@@ -753,17 +752,13 @@ class _Extract(NamedTuple):
 def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) -> _Extract:
     src = m.source
     by_topic: dict[str, list] = defaultdict(list)  # topic -> [(plan, captures)]
-    imu_topic = truth_topic = height_topic = uwb_topic = None
+    truth_topic = uwb_topic = None
     for p in plans:
         if p.kind in ("imu", "truth", "height", "uwb_positions"):
             t = _first_choice(p, report, label)
-            if p.kind == "imu":
-                imu_topic = t
-            elif p.kind == "truth":
+            if p.kind == "truth":
                 truth_topic = t
-            elif p.kind == "height":
-                height_topic = t
-            else:
+            elif p.kind == "uwb_positions":
                 uwb_topic = t
             by_topic[t].append((p, p.topics[t]))
         else:
@@ -1008,7 +1003,7 @@ def _read_truth_file(spec: PoseMap, src: str) -> tuple[list, bool]:
 
 
 def convert_rosbag(src: str | Path, out_dir: str | Path, bag_map: BagMap | str | Path, *, name: str | None = None,
-                   _texts: _Texts = _Texts(), _write: bool = True) -> Dataset:
+                   _texts: Optional[_Texts] = None, _write: bool = True) -> Dataset:
     """Convert a ROS1/ROS2 bag to the canonical dataset in ``out_dir`` following a topic map.
 
     Parameters
@@ -1031,8 +1026,8 @@ def convert_rosbag(src: str | Path, out_dir: str | Path, bag_map: BagMap | str |
     """
     m = bag_map if isinstance(bag_map, BagMap) else load_map(bag_map)
     path = Path(src)
-    _bag_paths(path)
-    if Path(out_dir).resolve() in (path.resolve(), path.parent.resolve()):
+    paths, _ = _bag_paths(path)
+    if Path(out_dir).resolve() == (paths[0] if paths[0].is_dir() else paths[0].parent).resolve():
         raise InputError("output directory is the bag's folder; choose a new folder", out_dir)
     label = path.name
     report: list[str] = []
@@ -1047,7 +1042,7 @@ def convert_rosbag(src: str | Path, out_dir: str | Path, bag_map: BagMap | str |
         ex = _read(bag, m, plans, report, label)
     finally:
         bag.close()
-    return _assemble(ex, m, path, out_dir, name, report, _texts, _write)
+    return _assemble(ex, m, path, out_dir, name, report, _texts or _Texts(), _write)
 
 
 def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, tx: _Texts, write: bool) -> Dataset:
@@ -1415,7 +1410,6 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG") -> str:
     The draft names the IMU, range, anchor, truth, height and UWB-position topics that the topic
     names, types and sample messages suggest; where it cannot tell, it says so in a comment.
     """
-    by = {i.topic: i for i in infos}
     used: set = set()
     lines = [f"# jaxnav topic map drafted by 'jaxnav convert rosbag {bag_name} --inspect'.",
              "# Check every entry, then: jaxnav convert rosbag BAG OUT_DIR --map THIS_FILE",
@@ -1500,11 +1494,11 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG") -> str:
         for kind, path, extra in _array_fields(i.samples[0]):
             used.add(i.topic)
             if kind == "array":
-                range_lines += ["[[ranges]]", f"# {_short(i.msgtype)}: an array of {extra} ranges indexed by anchor; "
-                                "entries <= 0 are empty slots",
+                range_lines += ["[[ranges]]", (f"# {_short(i.msgtype)}: an array of {extra} ranges indexed by "
+                                                "anchor; entries <= 0 are empty slots"),
                                 f"topic = {_q(i.topic)}", f"value = {_q(path)}",
-                                f"# anchors = [{', '.join(_q(str(k)) for k in range(extra))}]  # anchor id per "
-                                "index (default: the index)",
+                                (f"# anchors = [{', '.join(_q(str(k)) for k in range(extra))}]  # anchor id per "
+                                 "index (default: the index)"),
                                 f"time = {_q(_time_of(i))}", ""]
             else:
                 range_lines += ["[[ranges]]", f"# {_short(i.msgtype)}: a list of records with anchor id and range",
@@ -1521,8 +1515,8 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG") -> str:
     if hs:
         h = max(hs, key=lambda i: (bool(_HEIGHT_RX.search(i.topic)), i.count))
         used.add(h.topic)
-        height_lines = ["[height]", "# a downward range sensor (sensor_msgs/Range); readings outside [min_range, "
-                        "max_range] are dropped", f"topic = {_q(h.topic)}", f"time = {_q(_time_of(h))}", ""]
+        height_lines = ["[height]", ("# a downward range sensor (sensor_msgs/Range); readings outside "
+                                     "[min_range, max_range] are dropped"), f"topic = {_q(h.topic)}", f"time = {_q(_time_of(h))}", ""]
 
     # UWB-system positions (e.g. a Decawave tag position) and truth
     uwb_lines: list[str] = []
