@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from jaxnav.errors import InputError
 from jaxnav.io.dataset import read_dataset
@@ -441,6 +443,11 @@ def test_ros2_bag_without_definitions_takes_msg_dir(tmp_path):
     (work / "with_defs.toml").write_text('msg_dir = "."\n' + MAPS["records"])
     convert_rosbag(bag, tmp_path / "o", work / "with_defs.toml")
     _check(read_dataset(tmp_path / "o"), ref, "records")
+    # --inspect lists the topic without definitions, and drafts its ranges once --msg-dir gives them
+    blind = {i.topic: i for i in inspect_bag(bag)}["/nlink_linktrack_nodeframe2"]
+    assert blind.count == 20 and blind.samples is None
+    assert "nodes[].dis" not in suggest_map(inspect_bag(bag))
+    assert 'value = "nodes[].dis"' in suggest_map(inspect_bag(bag, msg_dir=work))
 
 
 def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):
@@ -533,6 +540,67 @@ def test_truncated_bag(tmp_path, fmt):
         convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
     with pytest.raises(InputError):
         inspect_bag(bag)
+
+
+_FUZZ_BAGS: dict = {}
+
+
+def _fuzz_bag(fmt: str) -> tuple[bytes, str]:
+    if fmt not in _FUZZ_BAGS:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as d:
+            msgs, _, ts = _scene(fmt, "records", duration=0.5)
+            bag = _write(Path(d) / "rec", fmt, msgs, ts)
+            f = bag if fmt == "ros1" else next(bag.glob("*.mcap"))
+            _FUZZ_BAGS[fmt] = (f.read_bytes(), (bag / "metadata.yaml").read_text() if fmt != "ros1" else "")
+    return _FUZZ_BAGS[fmt]
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(fmt=st.sampled_from(["ros1", "mcap"]), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)),
+                                                             min_size=1, max_size=8))
+def test_fuzz_byte_flips(tmp_path_factory, fmt, flips):
+    """A bag with flipped bytes gives an InputError or a valid dataset, never another exception."""
+    data, meta = _fuzz_bag(fmt)
+    blob = bytearray(data)
+    for pos, val in flips:
+        blob[min(int(pos * len(blob)), len(blob) - 1)] = val
+    d = tmp_path_factory.mktemp("fz")
+    if fmt == "ros1":
+        bag = d / "rec.bag"
+        bag.write_bytes(bytes(blob))
+    else:
+        bag = d / "rec"
+        bag.mkdir()
+        (bag / "rec.mcap").write_bytes(bytes(blob))
+        (bag / "metadata.yaml").write_text(meta)
+    (d / "m.toml").write_text(MAPS["records"])
+    for call in (lambda: convert_rosbag(bag, d / "o", d / "m.toml"), lambda: suggest_map(inspect_bag(bag))):
+        try:
+            call()
+        except InputError:
+            pass
+
+
+_values = st.one_of(st.text(max_size=12), st.integers(-3, 3), st.floats(allow_nan=True), st.booleans(),
+                    st.lists(st.one_of(st.integers(-2, 2), st.floats(-5, 5), st.text(max_size=3)), max_size=4))
+_keys = st.sampled_from(sorted({k for ks in __import__("jaxnav.io.rosbag", fromlist=["_KEYS"])._KEYS.values()
+                                for k in ks} | {"bogus"}))
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.dictionaries(_keys, st.one_of(_values, st.dictionaries(_keys, _values, max_size=6),
+                                              st.lists(st.dictionaries(_keys, _values, max_size=5), max_size=3)),
+                            max_size=8))
+def test_fuzz_maps(data):
+    """Any TOML-shaped table is a valid map or an InputError."""
+    from jaxnav.io.rosbag import BagMap, parse_map
+
+    try:
+        assert isinstance(parse_map(data), BagMap)
+    except InputError:
+        pass
 
 
 # ---------------------------------------------------------------------------------------------

@@ -646,8 +646,9 @@ class _Bag:
 
 def _bag_error(path: Path, exc: Exception) -> InputError:
     detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
-    return InputError(f"not a readable ROS bag, or truncated ({detail}); re-record or re-download it "
-                      "(a ROS1 bag cut short may be repaired with 'rosbag reindex')", path)
+    fix = ("a ROS1 bag cut short may be repaired with 'rosbag reindex'" if path.suffix == ".bag" else
+           "a ROS2 bag cut short may be repaired with 'ros2 bag reindex', an .mcap file with 'mcap recover'")
+    return InputError(f"not a readable ROS bag, or truncated ({detail}); re-record or re-download it ({fix})", path)
 
 
 def _match(bag: _Bag, topic: str) -> dict[str, dict]:
