@@ -447,7 +447,11 @@ def test_ros2_bag_without_definitions_takes_msg_dir(tmp_path):
     blind = {i.topic: i for i in inspect_bag(bag)}["/nlink_linktrack_nodeframe2"]
     assert blind.count == 20 and blind.samples is None
     assert "nodes[].dis" not in suggest_map(inspect_bag(bag))
-    assert 'value = "nodes[].dis"' in suggest_map(inspect_bag(bag, msg_dir=work))
+    draft = suggest_map(inspect_bag(bag, msg_dir=work), bag.name, work)
+    assert 'value = "nodes[].dis"' in draft
+    (tmp_path / "draft.toml").write_text(draft)
+    convert_rosbag(bag, tmp_path / "o2", tmp_path / "draft.toml")
+    _check(read_dataset(tmp_path / "o2"), ref, "records")
 
 
 def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):

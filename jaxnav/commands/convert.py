@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--inspect prints a draft map and writes nothing; drop OUT and --map", field="--inspect")
         from jaxnav.io.rosbag import inspect_bag, suggest_map
 
-        print(suggest_map(inspect_bag(args.src, args.msg_dir), Path(args.src).name), end="")
+        print(suggest_map(inspect_bag(args.src, args.msg_dir), Path(args.src).name, args.msg_dir), end="")
         return 0
     if args.out is None:
         raise InputError("give the output dataset folder after SRC", field="out")

@@ -1282,7 +1282,7 @@ def inspect_bag(src: str | Path, msg_dir: str | Path | None = None) -> list[Topi
         out.append(TopicInfo(t, bag.topics[t], len(ts), min(ts) if ts else 0, max(ts) if ts else 0,
                              (len(ts) - 1) / span if span > 0 else 0.0,
                              "none" if not h or h == {"none"} else ("ok" if h == {"ok"} else "zero"),
-                             samples.get(t) if bag.known(bag.topics[t]) else None, dict(tf_pairs.get(t, {}))))
+                             samples.get(t, []) if bag.known(bag.topics[t]) else None, dict(tf_pairs.get(t, {}))))
     bag.close()
     return out
 
@@ -1405,19 +1405,23 @@ def _imu_guess(info: TopicInfo) -> tuple[str, str, str, list[str]]:
     return frame, unit, gyro, notes
 
 
-def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG") -> str:
+def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Path | None = None) -> str:
     """A draft TOML topic map for the bag described by ``infos`` (see :func:`inspect_bag`).
 
     The draft names the IMU, range, anchor, truth, height and UWB-position topics that the topic
     names, types and sample messages suggest; where it cannot tell, it says so in a comment.
+    ``msg_dir``: the ``.msg`` folder the inspection used, written to the draft (absolute path).
     """
     used: set = set()
     lines = [f"# jaxnav topic map drafted by 'jaxnav convert rosbag {bag_name} --inspect'.",
              "# Check every entry, then: jaxnav convert rosbag BAG OUT_DIR --map THIS_FILE",
              "# Topics (type, messages, rate from receive times, header stamps):"]
     for i in infos:
-        lines.append(f"#   {i.topic}  {_short(i.msgtype)}  {i.count} msgs  {i.rate_hz:.1f} Hz  header: {i.header}")
+        lines.append(f"#   {i.topic}  {_short(i.msgtype)}  {i.count} msgs  {i.rate_hz:.1f} Hz  header: {i.header}"
+                     + ("" if i.samples is not None else "  (type not defined: give msg_dir)"))
     lines.append("")
+    if msg_dir is not None:
+        lines += [f"msg_dir = {_q(str(Path(msg_dir).resolve()))}  # .msg definitions the bag lacks", ""]
 
     # IMU
     imus = [i for i in infos if i.msgtype == "sensor_msgs/msg/Imu" and i.count > 0]
