@@ -520,6 +520,20 @@ def test_bad_maps(tmp_path, edit, match):
         convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
 
 
+def test_imu_units_not_declared(tmp_path):
+    """An IMU in g and deg/s with no units in the map: an error naming the map key to set."""
+    msgs, ref, ts = _scene("ros1", "array", duration=1.0)
+    bag = _write(tmp_path / "rec", "ros1", msgs, ts)
+    _files(tmp_path, ref, "array")
+    text = MAPS["array"].replace('accel_unit = "g"\n', "").replace('gyro_unit = "deg/s"\n', "")
+    (tmp_path / "m.toml").write_text(text)
+    with pytest.raises(InputError, match=r"\[imu.accel_unit\] /imu/data: median \|accel\| is 0.99.*set accel_unit = \"g\""):
+        convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
+    (tmp_path / "m.toml").write_text(text.replace('frame = "FRD"', 'frame = "FRD"\naccel_unit = "g"'))
+    with pytest.raises(InputError, match=r"\[imu.gyro_unit\] .*looks like deg/s.*set gyro_unit = \"deg/s\""):
+        convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
+
+
 def test_empty_topic_and_missing_anchor(tmp_path):
     bag, text = _bag_and_map(tmp_path, empty_topics=(("/uwb/idle", "std_msgs/msg/Float64"),))
     (tmp_path / "m.toml").write_text(text + '[[ranges]]\ntopic = "/uwb/idle"\nanchor = "0"\n')

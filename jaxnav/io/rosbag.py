@@ -89,6 +89,7 @@ class ImuMap(NamedTuple):
     gyro_unit: str = "rad/s"
     time: str = "header"
     required: bool = True
+    declared: tuple = ()  # the units the map states ("accel", "gyro"); the others are checked
 
 
 class RangeMap(NamedTuple):
@@ -281,7 +282,8 @@ def parse_map(data: dict, *, base_dir: str | Path = ".", source: str = "map") ->
         imu = ImuMap(topic=_topic(d, "imu", src), frame=_get(d, "frame", str, "imu", src, "FLU").upper(),
                      accel_unit=_get(d, "accel_unit", str, "imu", src, "m/s^2"),
                      gyro_unit=_get(d, "gyro_unit", str, "imu", src, "rad/s"), time=_time(d, "imu", src, tdef),
-                     required=_get(d, "required", bool, "imu", src, True))
+                     required=_get(d, "required", bool, "imu", src, True),
+                     declared=tuple(k for k in ("accel", "gyro") if f"{k}_unit" in d))
         _axes(imu.frame, src)
         if imu.accel_unit not in ACCEL_UNITS:
             raise InputError(f"unknown accel_unit {imu.accel_unit!r}; use one of {', '.join(ACCEL_UNITS)}", src,
@@ -1180,6 +1182,7 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
         raise InputError("the bag has an IMU but the map's [[ranges]] gave no range; no ranges to fuse "
                          "(add a [[ranges]] entry; --inspect suggests one)", src, "ranges")
     imu_arr = np.asarray(ex.imu, dtype=float)
+    _check_imu_units(imu_arr[:, 1:4], imu_arr[:, 4:7], m, meta)
     rs = ex.ranges
     range_tag = _tags(rs, report, label)
     height_kw = {}
@@ -1192,6 +1195,26 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
     if write:
         write_dataset(ds, out_dir)
     return ds
+
+
+def _check_imu_units(acc: np.ndarray, gyr: np.ndarray, m: BagMap, meta: dict) -> None:
+    """Units the map states are trusted (meta.json ``units`` records the SI result); the others
+    are checked like any IMU file, and a g / mg / deg/s look is an error naming the map key."""
+    from jaxnav.io import imu_csv
+
+    declared = m.imu.declared if m.imu is not None else ()
+    if declared:
+        meta["units"] = {k: ("m/s^2" if k == "accel" else "rad/s") for k in declared}
+    if "accel" not in declared:
+        prob = imu_csv.accel_unit_problem(acc)
+        if prob is not None and prob[0] in ("g", "mg"):
+            raise InputError(f"{m.imu.topic}: {prob[1]}; or set accel_unit = \"{prob[0]}\" in the map's [imu]",
+                             m.source, "imu.accel_unit")
+    if "gyro" not in declared:
+        msg = imu_csv.gyro_unit_problem(gyr)
+        if msg is not None:
+            raise InputError(f"{m.imu.topic}: {msg}; or set gyro_unit = \"deg/s\" in the map's [imu] (if the "
+                             "rates are real, gyro_unit = \"rad/s\" says so)", m.source, "imu.gyro_unit")
 
 
 def _tags(rs: list, report: list, label: str):
