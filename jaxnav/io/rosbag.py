@@ -811,14 +811,14 @@ def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) ->
                             gyr = [x * fg for x in gyr]
                         imu.append((ns, *acc, *gyr))
                     elif plan.kind == "ranges":
-                        _ranges_of(bag, msg, topic, conn.msgtype, spec, caps, ns, ranges, n_empty, first, src)
+                        _ranges_of(bag, msg, topic, conn.msgtype, spec, caps, ns, ranges, n_empty, src)
                     elif plan.kind == "anchors":
-                        _anchors_of(bag, msg, topic, conn.msgtype, spec, caps, ns, anchor_pos, first, src)
+                        _anchors_of(bag, msg, topic, conn.msgtype, spec, caps, ns, anchor_pos, src)
                     elif plan.kind in ("truth", "uwb_positions"):
                         rows = truth if plan.kind == "truth" else uwb
                         if plan.kind == "uwb_positions":
                             uwb_caps = caps
-                        fb = _poses_of(bag, msg, topic, conn.msgtype, spec, field, bag_ns, rows, first, src,
+                        fb = _poses_of(bag, msg, topic, conn.msgtype, spec, field, bag_ns, rows, src,
                                        with_quat=plan.kind == "truth") or fb
                     elif plan.kind == "height":
                         if first and spec.value is None and conn.msgtype != "sensor_msgs/msg/Range":
@@ -859,7 +859,7 @@ def _scalar(v, topic, field, key, src) -> float:
                          "field", src, f"{field}.{key}") from None
 
 
-def _ranges_of(bag, msg, topic, msgtype, spec: RangeMap, caps, ns, out, n_empty, first, src):
+def _ranges_of(bag, msg, topic, msgtype, spec: RangeMap, caps, ns, out, n_empty, src):
     field = spec.where
     path = spec.value if spec.value is not None else _SCALAR_PATHS.get(msgtype)
     if path is None:
@@ -898,7 +898,7 @@ def _ranges_of(bag, msg, topic, msgtype, spec: RangeMap, caps, ns, out, n_empty,
     out.append((ns, _norm_id(anchor), tag, _scalar(v, topic, field, "value", src) * scale))
 
 
-def _anchors_of(bag, msg, topic, msgtype, spec: AnchorMap, caps, ns, out, first, src):
+def _anchors_of(bag, msg, topic, msgtype, spec: AnchorMap, caps, ns, out, src):
     path = spec.position
     if path is None:
         path = _POSE_PATHS.get(msgtype, (None,))[0]
@@ -926,7 +926,7 @@ def _anchors_of(bag, msg, topic, msgtype, spec: AnchorMap, caps, ns, out, first,
         out[_norm_id(a)].append((ns, *xyz))
 
 
-def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, first, src, with_quat) -> bool:
+def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, src, with_quat) -> bool:
     """Append (ns, x, y, z[, qw, qx, qy, qz]) rows; returns whether the stamp fell back to bag time."""
     items = [msg]
     if msgtype in TF_TYPES:
