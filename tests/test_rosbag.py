@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from jaxnav.errors import InputError
-from jaxnav.io.dataset import read_dataset
+from jaxnav.io.dataset import read_dataset, to_flight
 from jaxnav.io.rosbag import convert_rosbag, inspect_bag, load_map, resolve, suggest_map
 
 G0 = 9.80665
@@ -367,6 +367,10 @@ def _check(back, ref: dict, shape: str) -> None:
     np.testing.assert_allclose(back.truth_quat, tr[:, 4:8], rtol=0, atol=1e-15)
     np.testing.assert_allclose(back.height_t, [(r[0] - t0) * 1e-9 for r in ref["height"]], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(back.height_m, [r[1] for r in ref["height"]])
+    # filter-ready: every range lands on its own IMU step of the Flight grid (with two tags and no
+    # lever arms the tags share an anchor's column, so their ranges 0.5 ms apart collide)
+    if back.range_tag is None:
+        assert int(np.asarray(to_flight(back).range_mask).sum()) == len(rr)
 
 
 def _data_equal(a, b, truth=True) -> None:
