@@ -141,11 +141,16 @@ PRESETS = {
         # ranges longer by 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it
         # beats the gate alone on all three MILUV robots (docs/real_data.md, NLOS section)
         nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.4330127018922193),
+    # generic: the fewest assumptions about an unknown UWB system — one range offset common to all
+    # anchors (per-anchor deviation states fit the ranges better and place the vehicle worse:
+    # docs/design_notes.md) and NLOS admitted as a LOS / NLOS mixture rather than cut by the gate
+    # alone (a hard gate starves a sparse-ranging filter once it drifts)
     "generic": RunConfig(
         kind="generic", noise=_noise(0.1, 1e-3, 0.01, 1e-4), sigma_r=0.2, calibrate_sigma_r=True,
-        sigma_r_floor=0.05, bias="shared", range_bias0=0.2, range_bias_dev=0.1, gate=16.0,
+        sigma_r_floor=0.05, bias="common", range_bias0=0.2, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
-        init=_init(0.5, 0.2, 0.05, 0.5, 0.2, 0.02)),
+        init=_init(0.5, 0.2, 0.05, 0.5, 0.2, 0.02),
+        nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.4330127018922193),
 }
 
 

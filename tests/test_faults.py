@@ -166,3 +166,21 @@ def test_gyro_unit_likelihood_prefers_the_true_unit(sim):
     nll = gyro_unit_likelihoods(model, params, flight, x0, P0, window_s=30.0)
     assert nll["rad/s"] < nll["deg/s"] - 0.5, nll
 
+
+def test_a_recording_without_a_preset_beats_the_ranges_alone(shared_data, tmp_path, capsys):
+    """A Crazyflie flight whose meta.json names no sensor kind runs as ``generic``: the error-state
+    filter must still be at least 30 % better than UWB-only multilateration on the same flight."""
+    from jaxnav.io.convert_aer1513 import convert_aer1513
+
+    d = tmp_path / "anon"
+    convert_aer1513(shared_data / "aer1513_crazyflie_twr" / "data" / "circle_xy_log30hz.mat", d)
+    meta = json.loads((d / "meta.json").read_text())
+    meta.pop("sensor_kind", None)
+    meta["source"] = "an unknown recording"
+    (d / "meta.json").write_text(json.dumps(meta))
+    assert main(["run", str(d), "--methods", "uwb_only,eskf", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["kind"] == "generic"
+    m = obj["methods"]
+    assert m["eskf"]["healthy"] and m["eskf"]["mean_error_m"] <= 0.7 * m["uwb_only"]["mean_error_m"], m
+
