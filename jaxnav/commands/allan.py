@@ -1,8 +1,10 @@
-"""``jaxnav allan IMU.csv [--rate HZ] [--json] [--plot FILE.png] [--rrw]``.
+"""``jaxnav allan IMU.csv [--rate HZ] [--method allan|ml|both] [--json] [--plot FILE.png] [--rrw]``.
 
-Allan-deviation identification of the mechanism error model (σ_w, σ_b, τ_b per axis; paper
-Section 3.1.2, Section 4.2, Table 1, Figure 6) from a static IMU recording.  ``--json`` prints one
-JSON object (the :func:`jaxnav.noise.identify_imu` shape, accepted later by ``--noise FILE``).
+Identification of the mechanism error model (σ_w, σ_b, τ_b per axis; paper Section 3.1.2,
+Section 4.2, Table 1, Figure 6) from a static IMU recording: the Allan-deviation fit (default, the
+paper's method) or the maximum likelihood of :mod:`jaxnav.noise_ml` started from it.  ``--json``
+prints one JSON object (the :func:`jaxnav.noise.identify_imu` shape, accepted later by
+``--noise FILE``; with ``ml``/``both`` its recommended values are the ML ones, with ``*_sd``).
 """
 from __future__ import annotations
 
@@ -37,6 +39,14 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print exactly one JSON object on stdout")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="write the Allan deviation figure (Figure 6)")
     p.add_argument("--rrw", action="store_true", help="also fit a rate random walk term (K^2 tau / 3)")
+    p.add_argument(
+        "--method",
+        choices=("allan", "ml", "both"),
+        default="allan",
+        help="allan: fit of the Allan curve (the paper's, default); ml: maximum likelihood through an exact "
+        "Kalman likelihood, with 1-sigma uncertainties (recommended values in the JSON); both: ml, and the "
+        "table shows the Allan fit beside it",
+    )
     p.set_defaults(func=run)
     return p
 
@@ -84,6 +94,35 @@ def _table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _table_ml(res: dict[str, Any], both: bool) -> str:
+    meta = res["meta"]
+    lines = [
+        f"Maximum-likelihood identification: {meta['n_samples']} samples, {meta['duration_s']:.1f} s at "
+        f"{meta['rate_hz']:.6g} Hz (exact Kalman likelihood of white + Gauss-Markov noise; +- is 1 sigma "
+        "from the observed Fisher information)"
+        + ("; *_allan = the Allan-curve fit" if both else "")
+    ]
+    for sensor in ("accel", "gyro"):
+        u = res["units"][sensor]
+        lines.append("")
+        lines.append(f"{sensor}: sigma_w [{u['sigma_w']}], sigma_b [{u['sigma_b']}], tau_b [s]")
+        head = "axis " + "".join(f"{c:>24s}" for c in ("sigma_w", "sigma_b", "tau_b"))
+        if both:
+            head += "".join(f"{c:>14s}" for c in ("sigma_w_allan", "sigma_b_allan", "tau_b_allan"))
+        lines.append(head + "   bias negligible")
+        for axis in ("x", "y", "z"):
+            d = res[sensor][axis]
+            cells = []
+            for k in ("sigma_w", "sigma_b", "tau_b"):
+                sd = d.get(f"{k}_sd")
+                cells.append(f"{_fmt(d[k])} +- {_fmt(sd)}" if d[k] is not None and sd is not None else _fmt(d[k]))
+            row = f"{axis:4s} " + "".join(f"{c:>24s}" for c in cells)
+            if both:
+                row += "".join(f"{_fmt(d[k + '_allan']):>14s}" for k in ("sigma_w", "sigma_b", "tau_b"))
+            lines.append(row + f"   {_fmt(d['bias_negligible'])}")
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the CSV, identify the noise model, print JSON or a table, optionally plot; returns 0."""
     from jaxnav.noise import identify_imu, strip_curves
@@ -110,6 +149,14 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
     res = identify_imu(data.accel, data.gyro, rate, include_rrw=args.rrw, return_curves=args.plot is not None)
+    method = getattr(args, "method", "allan")
+    if method in ("ml", "both"):
+        import jax
+
+        jax.config.update("jax_enable_x64", True)  # the likelihood sums 10⁶ terms
+        from jaxnav.noise_ml import identify_imu_ml, merge_ml
+
+        res = merge_ml(res, identify_imu_ml(data.accel, data.gyro, rate, res, include_rrw=args.rrw))
     if args.plot is not None:
         from jaxnav.plots.allan import plot_allan
 
@@ -117,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
     out = strip_curves(res)
     if args.json:
         print(json.dumps(out, allow_nan=False))
+    elif method in ("ml", "both"):
+        print(_table_ml(out, both=method == "both"))
     else:
         print(_table(out))
         if args.plot is not None:

@@ -17,15 +17,15 @@ _COLORS = {"x": "tab:red", "y": "tab:green", "z": "tab:blue"}
 _TITLES = {"accel": "Accelerometer", "gyro": "Gyroscope"}
 
 
-def _model_params(d: dict[str, Any]) -> dict[str, float]:
-    """Recommended (σ_w, σ_b, τ_b) of one axis as keyword arguments of :func:`adev_model`."""
-    tau_b = d.get("tau_b")
-    sigma_b = float(d.get("sigma_b") or 0.0)
+def _model_params(d: dict[str, Any], suffix: str = "") -> dict[str, float]:
+    """(σ_w, σ_b, τ_b) of one axis (keys ``sigma_w{suffix}`` …) as keyword arguments of :func:`adev_model`."""
+    tau_b = d.get("tau_b" + suffix)
+    sigma_b = float(d.get("sigma_b" + suffix) or 0.0)
     return {
-        "sigma_w": float(d["sigma_w"]),
+        "sigma_w": float(d["sigma_w" + suffix]),
         "sigma_b": sigma_b if tau_b is not None else 0.0,
         "tau_b": float(tau_b) if tau_b is not None else float("inf"),
-        "k_rrw": float(d.get("rrw_fit") or 0.0),
+        "k_rrw": float((d.get("rrw") if suffix == "" and d.get("method") == "ml" else d.get("rrw_fit")) or 0.0),
     }
 
 
@@ -65,10 +65,14 @@ def plot_allan(result: dict[str, Any], path: str | Path, dpi: int = 120) -> Path
             ax_plot.loglog(tau, c["adev"], "-", color=col, lw=1.4, label=f"{axis} measured")
             ax_plot.fill_between(tau, c["adev_lo"], c["adev_hi"], color=col, alpha=0.18, lw=0)
             tt = np.logspace(np.log10(tau[0]), np.log10(tau[-1]), 200)
-            p = _model_params(d)
-            lab = f"{axis} model σw={p['sigma_w']:.3g}"
-            lab += f", σb={p['sigma_b']:.3g}, τb={p['tau_b']:.3g}s" if p["sigma_b"] > 0 else ", σb=0"
-            ax_plot.loglog(tt, adev_model(tt, **p), ":", color=col, lw=2.0, label=lab)
+            fits = [("", "ML" if d.get("method") == "ml" else "Allan fit", "--" if d.get("method") == "ml" else ":")]
+            if "sigma_w_allan" in d:  # maximum likelihood merged in: overlay the Allan fit as well
+                fits.append(("_allan", "Allan fit", ":"))
+            for suffix, name, style in fits:
+                p = _model_params(d, suffix)
+                lab = f"{axis} {name} σw={p['sigma_w']:.3g}"
+                lab += f", σb={p['sigma_b']:.3g}, τb={p['tau_b']:.3g}s" if p["sigma_b"] > 0 else ", σb=0"
+                ax_plot.loglog(tt, adev_model(tt, **p), style, color=col, lw=2.0 if style == ":" else 1.2, label=lab)
         ax_plot.set_title(f"{_TITLES[sensor]} Allan deviation")
         ax_plot.set_xlabel("averaging time τ [s]")
         ax_plot.set_ylabel(f"Allan deviation [{unit}]")
