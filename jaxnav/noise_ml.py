@@ -378,7 +378,7 @@ def identify_axes_ml(
     -------
     One dict per axis (JSON-able): ``sigma_w``, ``sigma_b``, ``tau_b`` (, ``rrw``) and their
     ``*_sd`` (delta method on the observed Fisher information), ``log_sd`` (1-σ of the
-    log-parameters, same order), ``loglik`` [nats], ``lr_bias`` (2Δlog L over white noise alone),
+    log-parameters, same order), ``*_mle`` (the maximiser itself, also where the bias is negligible), ``loglik`` [nats], ``lr_bias`` (2Δlog L over white noise alone),
     ``bias_negligible`` (``lr_bias`` < :data:`LR_MIN`: then σ_b = 0, τ_b = None and σ_w is the
     white-only estimate), ``iterations``, ``converged``, ``method`` = ``"ml"``.
     """
@@ -413,6 +413,7 @@ def identify_axes_ml(
         for j, nm in enumerate(names):
             d[nm] = float(vals[j])
             d[f"{nm}_sd"] = float(vals[j] * log_sd[j]) if np.isfinite(log_sd[j]) else None
+            d[f"{nm}_mle"] = float(vals[j])  # the unconstrained maximiser, kept when the bias is negligible
         d["log_sd"] = [float(v) if np.isfinite(v) else None for v in log_sd]
         if negligible:
             d.update(sigma_w=float(math.sqrt(r_white[i] * dt)), sigma_b=0.0, tau_b=None, sigma_b_sd=None, tau_b_sd=None)

@@ -45,6 +45,10 @@ class SimParams(NamedTuple):
     then evolves as the Gauss–Markov process.  dropout : probability that a range is lost.
     nlos_prob : probability of a non-line-of-sight range, which gets a positive error uniform
     in ``nlos_range`` [m].  lever : (3,) tag lever arm in the body frame [m].
+    vib_acc, vib_gyr : (3,) RMS [m/s², rad/s] of rotor vibration added to the IMU samples
+    (:func:`rotor_vibration`; zero — the default — adds exactly nothing).  vib_freq : rotor
+    fundamental [Hz] of a hovering small multirotor, sampled without an anti-alias filter, so it
+    aliases into the logged band.
     """
 
     noise: ImuNoise
@@ -56,6 +60,9 @@ class SimParams(NamedTuple):
     nlos_prob: Array
     nlos_range: Array
     lever: Array
+    vib_acc: Array = jnp.zeros(3)
+    vib_gyr: Array = jnp.zeros(3)
+    vib_freq: Array = jnp.asarray(170.0)
 
 
 class SimTruth(NamedTuple):
@@ -94,6 +101,46 @@ def default_sim_params(**kw) -> SimParams:
     )
     base.update(kw)
     return SimParams(**base)
+
+
+#: Relative amplitudes of the rotor harmonics 1×, 2× (blade pass of two-blade propellers), 3×.
+VIB_HARMONICS = (1.0, 0.7, 0.3)
+
+
+def rotor_vibration(key: Array, t: Array, rms: Array, f0: Array) -> Array:
+    """Rotor vibration of a multirotor IMU: harmonics of a wandering rotor speed, point-sampled.
+
+    Per axis, x(t) = A·(1 + m(t))·Σ_h c_h sin(h·θ(t) + ψ_h), with θ the phase of a rotor speed
+    f(t) = f0·(1 + 0.03 sin(2πt/7 s + ψ) + 0.02 sin(2πt/2.3 s + ψ')) (thrust changes of a flying
+    vehicle), harmonic weights :data:`VIB_HARMONICS`, random phases ψ_h, and a narrowband
+    amplitude modulation m(t) (a sum of slow random sinusoids, |m| ≤ 0.3: the spread of the
+    four rotors' speeds beating).  Sampling at the IMU times with no anti-alias filter folds
+    every harmonic into the logged band (170 Hz at 100 Hz sampling → 30 Hz).
+
+    Parameters
+    ----------
+    key : PRNG key.  t : (T,) sample times [s].  rms : (3,) RMS per axis (the signal's unit).
+    f0 : rotor fundamental [Hz].
+
+    Returns
+    -------
+    (T, 3) vibration, scaled so that its RMS over a long record is ``rms`` per axis.
+    """
+    k_ph, k_mod, k_sp = jax.random.split(key, 3)
+    c = jnp.asarray(VIB_HARMONICS)
+    sp = jax.random.uniform(k_sp, (2,), maxval=2 * jnp.pi)
+    # rotor phase θ(t) = 2π ∫ f: integral of the two speed sinusoids in closed form
+    w1, w2 = 2 * jnp.pi / 7.0, 2 * jnp.pi / 2.3
+    theta = 2 * jnp.pi * f0 * (t - 0.03 / w1 * (jnp.cos(w1 * t + sp[0]) - jnp.cos(sp[0]))
+                               - 0.02 / w2 * (jnp.cos(w2 * t + sp[1]) - jnp.cos(sp[1])))
+    ph = jax.random.uniform(k_ph, (3, c.size), maxval=2 * jnp.pi)
+    tone = jnp.einsum("h,tah->ta", c, jnp.sin(jnp.arange(1, c.size + 1)[None, None, :] * theta[:, None, None] + ph[None]))
+    fm = jax.random.uniform(k_mod, (3, 3), minval=0.05, maxval=0.5)  # modulation frequencies [Hz]
+    pm = jax.random.uniform(jax.random.fold_in(k_mod, 1), (3, 3), maxval=2 * jnp.pi)
+    mod = 0.1 * jnp.sum(jnp.sin(2 * jnp.pi * fm[None] * t[:, None, None] + pm[None]), axis=-1)
+    # mean square of (1 + m)·Σ c_h sin(·): (1 + E m²)·Σ c_h²/2 with E m² = 3·0.1²/2
+    norm = jnp.sqrt((1.0 + 0.015) * jnp.sum(c**2) / 2.0)
+    return jnp.asarray(rms)[None, :] * (1.0 + mod) * tone / norm
 
 
 def _path(kind: str, t):
@@ -168,6 +215,10 @@ def _simulate(key: Array, cfg: SimConfig, sp: SimParams, g0: float) -> tuple[Fli
     b0g = jax.random.normal(k_bg0, (3,)) * sp.bias0_gyr
     err_a, bias_a = imu_error(k_ea, n, dt, nz.sigma_w_acc, nz.sigma_b_acc, nz.tau_b_acc, b0a)
     err_g, bias_g = imu_error(k_eg, n, dt, nz.sigma_w_gyr, nz.sigma_b_gyr, nz.tau_b_gyr, b0g)
+    # vibration from a key of its own, so flights without it keep every other draw
+    k_va, k_vg = jax.random.split(jax.random.fold_in(key, 0x56494221))
+    err_a = err_a + rotor_vibration(k_va, t, sp.vib_acc, sp.vib_freq)
+    err_g = err_g + rotor_vibration(k_vg, t, sp.vib_gyr, sp.vib_freq)
 
     anchors = sp.anchors
     M = anchors.shape[0]

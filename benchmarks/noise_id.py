@@ -1,0 +1,181 @@
+"""Monte-Carlo of IMU noise identification: Allan-curve fit vs maximum likelihood (docs table).
+
+Each record is a simulated static IMU of ``--hours`` hours at 100 Hz, six axes, from the
+library's own noise model (:func:`jaxnav.noise_model.imu_error`: white σ_w + first-order
+Gauss–Markov bias σ_b, τ_b, eqs 18–20).  Parameters are drawn per axis and record:
+
+* σ_w = Table 1's value of that axis × a log-uniform factor in [0.7, 1.4];
+* τ_b log-uniform in [30, 300] s;
+* σ_b = √3·σ_w/τ_c with the crossover time τ_c (where the bias's +½ line meets the white −½ line)
+  log-uniform in [10, 60] s — Table 1's accelerometer y has τ_c = 29 s.  (Table 1's x and z
+  accelerometer biases, τ_c = 95 s and 480 s, and its zero gyro biases carry no τ_b that any
+  estimator can recover from 3 h; see docs/noise_identification.md.)
+
+Both estimators see the same records: :func:`jaxnav.noise.fit_axis` (the paper's Allan fit) and
+:func:`jaxnav.noise_ml.identify_axes_ml` started from it.  Reported per parameter: median absolute
+relative error, and for ML the share of the 1-σ intervals θ̂ ± sd that contain the truth; for the
+Allan fit the median over records of the worst axis's τ_b error.
+
+Usage::
+
+    python benchmarks/noise_id.py [--records 20] [--hours 3] [--seed 0] [--json PATH]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxnav.noise import fit_axis  # noqa: E402
+from jaxnav.noise_ml import identify_axes_ml  # noqa: E402
+from jaxnav.noise_model import imu_error, table1_mpu6000  # noqa: E402
+
+RATE = 100.0
+PARAMS = ("sigma_w", "sigma_b", "tau_b")
+
+
+def draw(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """(6,) σ_w, σ_b, τ_b of one record (accel x, y, z, gyro x, y, z); see module docstring."""
+    nz = table1_mpu6000()
+    sw0 = np.r_[np.asarray(nz.sigma_w_acc), np.asarray(nz.sigma_w_gyr)]
+    sw = sw0 * np.exp(rng.uniform(math.log(0.7), math.log(1.4), 6))
+    tau_c = np.exp(rng.uniform(math.log(10.0), math.log(60.0), 6))
+    tb = np.exp(rng.uniform(math.log(30.0), math.log(300.0), 6))
+    return {"sigma_w": sw, "sigma_b": math.sqrt(3.0) * sw / tau_c, "tau_b": tb}
+
+
+def record(seed: int, n: int, p: dict[str, np.ndarray]) -> np.ndarray:
+    """(n, 6) static IMU errors (accel then gyro) of one record."""
+    ka, kg = jax.random.split(jax.random.PRNGKey(seed))
+    out = []
+    for k, sl in ((ka, slice(0, 3)), (kg, slice(3, 6))):
+        e, _ = imu_error(k, n, 1.0 / RATE, *(jnp.asarray(p[q][sl]) for q in PARAMS))
+        out.append(np.asarray(e))
+    return np.concatenate(out, axis=1)
+
+
+def run(records: int, hours: float, seed: int) -> dict:
+    n = int(round(hours * 3600 * RATE))
+    rows = []
+    t_allan = t_ml = 0.0
+    for r in range(records):
+        rng = np.random.default_rng([seed, r])
+        p = draw(rng)
+        x = record(seed * 100_003 + r, n, p)
+        t0 = time.perf_counter()
+        allan = [fit_axis(x[:, i], RATE) for i in range(6)]
+        t1 = time.perf_counter()
+        start = np.array([[a["sigma_w_fit"], a["sigma_b_fit"], a["tau_b_fit"]] for a in allan])
+        ml = identify_axes_ml(x.T, RATE, start)
+        t2 = time.perf_counter()
+        t_allan += t1 - t0
+        t_ml += t2 - t1
+        for i in range(6):
+            row = {"record": r, "axis": i, "true": {q: float(p[q][i]) for q in PARAMS}}
+            row["allan"] = {q: allan[i][f"{q}_fit"] for q in PARAMS}
+            row["allan_negligible"] = allan[i]["bias_negligible"]
+            row["ml"] = {q: ml[i][f"{q}_mle"] for q in PARAMS}
+            lsd = ml[i]["log_sd"]  # delta method on the unconstrained maximiser
+            row["ml_sd"] = {q: lsd[j] * ml[i][f"{q}_mle"] if lsd[j] is not None else None for j, q in enumerate(PARAMS)}
+            row["ml_negligible"] = ml[i]["bias_negligible"]
+            row["ml_converged"] = ml[i]["converged"]
+            rows.append(row)
+        print(f"record {r + 1}/{records}: Allan {t1 - t0:.1f} s, ML {t2 - t1:.1f} s", file=sys.stderr, flush=True)
+    return {
+        "records": records,
+        "hours": hours,
+        "rate_hz": RATE,
+        "seed": seed,
+        "rows": rows,
+        "seconds_allan_total": round(t_allan, 1),
+        "seconds_ml_total": round(t_ml, 1),
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 0),
+        "load_average_1min_at_end": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def summarize(res: dict) -> dict:
+    """Median absolute relative errors, ML coverage and the Allan fit's per-record worst τ_b error."""
+    rows = res["rows"]
+    out: dict = {}
+    for est in ("allan", "ml"):
+        out[est] = {}
+        for q in PARAMS:
+            e = np.array([abs(r[est][q] / r["true"][q] - 1.0) for r in rows])
+            out[est][q] = {"median_abs_rel_err": float(np.median(e)), "p90_abs_rel_err": float(np.quantile(e, 0.9)),
+                           "max_abs_rel_err": float(np.max(e))}
+    for q in PARAMS:
+        cov = [abs(r["ml"][q] - r["true"][q]) <= r["ml_sd"][q] for r in rows if r["ml_sd"][q] is not None]
+        out["ml"][q]["coverage_1sd_log"] = float(np.mean(
+            [abs(math.log(r["ml"][q] / r["true"][q])) <= r["ml_sd"][q] / r["ml"][q] for r in rows if r["ml_sd"][q] is not None]))
+        out["ml"][q]["coverage_1sd"] = float(np.mean(cov))
+        out["ml"][q]["n_intervals"] = len(cov)
+    for est in ("allan", "ml"):
+        worst = []
+        for r in range(res["records"]):
+            worst.append(max(abs(x[est]["tau_b"] / x["true"]["tau_b"] - 1.0) for x in rows if x["record"] == r))
+        out[est]["worst_axis_tau_b"] = {"median": float(np.median(worst)), "max": float(np.max(worst)),
+                                        "per_record": [float(w) for w in worst]}
+    out["ml"]["converged"] = int(sum(r["ml_converged"] for r in rows))
+    out["negligible"] = {"allan": int(sum(r["allan_negligible"] for r in rows)), "ml": int(sum(r["ml_negligible"] for r in rows))}
+    return out
+
+
+def to_markdown(res: dict, s: dict) -> str:
+    lines = [
+        f"{res['records']} records × 6 axes, {res['hours']:g} h at 100 Hz each (seed {res['seed']}); "
+        "median |relative error| (90th percentile in brackets); coverage = share of θ̂ ± 1σ containing the truth",
+        "",
+        "| parameter | Allan fit | ML | ML 1-σ coverage |",
+        "|---|---:|---:|---:|",
+    ]
+    for q in PARAMS:
+        a, m = s["allan"][q], s["ml"][q]
+        lines.append(
+            f"| {q} | {a['median_abs_rel_err']:.1%} ({a['p90_abs_rel_err']:.1%}) | "
+            f"{m['median_abs_rel_err']:.1%} ({m['p90_abs_rel_err']:.1%}) | {m['coverage_1sd']:.0%} |"
+        )
+    wa, wm = s["allan"]["worst_axis_tau_b"], s["ml"]["worst_axis_tau_b"]
+    lines += [
+        f"| worst axis τ_b per record: median (max) | {wa['median']:.1%} ({wa['max']:.1%}) | "
+        f"{wm['median']:.1%} ({wm['max']:.1%}) | |",
+        "",
+        f"time: Allan fit {res['seconds_allan_total']:.0f} s, ML {res['seconds_ml_total']:.0f} s in total "
+        f"({res['seconds_ml_total'] / res['records']:.1f} s per 6-axis record, compilation included once); "
+        f"peak RSS {res['peak_rss_mb']:.0f} MB; load average at the end {res['load_average_1min_at_end']:.1f} "
+        f"on {res['cpu_count']} cores; ML converged on {s['ml']['converged']} of {len(res['rows'])} axes",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--records", type=int, default=20)
+    ap.add_argument("--hours", type=float, default=3.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "noise_id.json"))
+    a = ap.parse_args(argv)
+    res = run(a.records, a.hours, a.seed)
+    s = summarize(res)
+    res["summary"] = s
+    Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
+    print(to_markdown(res, s))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
