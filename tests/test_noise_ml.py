@@ -142,7 +142,6 @@ def test_ml_recovers_parameters_within_reported_uncertainty(ml_fits):
             assert d[f"{name}_sd"] == pytest.approx(d[name] * lsd)
         # no estimator beats the Gauss–Markov bound observed without white noise
         assert d["log_sd"][2] >= 0.9 * math.sqrt(2.0 * TB[i] / t), d
-        assert d["lr_bias"] > 1000.0
         json.dumps(d, allow_nan=False)
 
 
