@@ -14,6 +14,10 @@ The IMU noise values for real sensors are effective in-flight densities (vibrati
 white noise of a flying multirotor; a static Allan test under-states it several-fold), chosen once
 per sensor kind from the physics or, for ``px4``, from the innovation likelihood of real flights
 (no truth), never fitted to any flight's truth.
+
+A noise file identified from a static log (``jaxnav allan IMU.csv --method ml --json > noise.json``,
+:mod:`jaxnav.noise_ml`) replaces a preset's ``noise`` with ``jaxnav run DIR --kind KIND --noise
+noise.json`` (or ``jaxnav demo --noise``); the rest of the preset is kept.
 """
 from __future__ import annotations
 
