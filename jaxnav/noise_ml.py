@@ -21,19 +21,19 @@ Computation (exact, in float64).  The covariances S_k and gains do not depend on
   Möbius map; with its fixed points p > 0 > q and κ = (q + R)/(p + R) ∈ (0, 1),
   (P_k − p)/(P_k − q) = κ^k (P_0 − p)/(P_0 − q), so every P_k has a closed form.  The state
   estimate then obeys the linear recurrence x_{k+1} = φR/(P_k + R)·x_k + φP_k/(P_k + R)·y_k,
-  evaluated by ``lax.associative_scan`` (parallel prefix of affine maps).
+  evaluated in blocks of 32 samples by two cumulative sums, the blocks chained by
+  ``lax.associative_scan`` (:func:`linear_recurrence`): no step-by-step loop over the samples.
 * With the random walk (two states) the 2×2 Riccati recursion is run by ``lax.scan`` for its first
-  ``riccati_steps`` steps and held at its last value afterwards (it converges geometrically; the
-  change over the last step is returned as a diagnostic), and the state recurrence is the
-  associative scan of 2×2 affine maps.
+  ``riccati_steps`` steps and held at its last value afterwards (it converges geometrically), and
+  the state recurrence is the associative scan of 2×2 affine maps.  This path is slower.
 
-The record is processed in chunks of ``chunk`` samples by an outer ``lax.scan`` whose body is
-``jax.checkpoint``-ed, so reverse-mode memory is O(T/chunk + chunk) per axis rather than O(T).
-Everything is ``vmap``-ed over the axes; the optimiser (SciPy L-BFGS-B on the jitted
-value-and-gradient of the summed negative log-likelihood, then Newton steps per axis) starts from
-the Allan fit's values.  1-σ uncertainties come from the observed Fisher information, the Hessian
-(``jax.hessian``) of −log L in the log-parameters at the optimum: sd(log θ_i) = √[(H⁻¹)_ii] and,
-by the delta method, sd(θ_i) = θ_i·sd(log θ_i).
+The record streams through an outer ``lax.scan`` over chunks of ``chunk`` samples.  Derivatives
+are forward-mode (``jax.jacfwd``, twice for the Hessian), which stores no trajectory, so memory is
+O(chunk) per axis whatever the record length and the number of iterations.  Everything is
+``vmap``-ed over the axes.  The optimiser (:func:`maximize_likelihood`) takes damped Newton steps
+from the Allan fit's values.  1-σ uncertainties come from the observed Fisher information, the
+Hessian of −log L in the log-parameters at the optimum: sd(log θ_i) = √[(H⁻¹)_ii] and, by the
+delta method, sd(θ_i) = θ_i·sd(log θ_i).
 
 Units as :mod:`jaxnav.noise`: accelerometer σ_w [m/s²/√Hz], σ_b [m/s³/√Hz], K [m/s³/√Hz],
 τ_b [s]; gyroscope σ_w [rad/s/√Hz], σ_b [rad/s²/√Hz], K [rad/s²/√Hz].
@@ -54,7 +54,7 @@ from jax import Array
 #: identified, so 2Δlog L is a mixture of χ² laws with at most 2 degrees of freedom; 13.8 is the
 #: 0.1 % point of χ²₂ (a conservative bound on the mixture's).
 LR_MIN = 13.8
-#: Default chunk length [samples] of the checkpointed outer scan.
+#: Default chunk length [samples] of the outer scan over the record.
 CHUNK = 65536
 #: Riccati steps run explicitly in the two-state (random-walk) model before it is held constant.
 RICCATI_STEPS = 65536
@@ -223,7 +223,7 @@ def neg_log_likelihood(
     ----------
     logp : (3,) log σ_w, log σ_b, log τ_b, or (4,) with log K (rate random walk) appended.
     y : (T,) zero-mean static rate samples [m/s² or rad/s] at period ``dt`` [s].
-    chunk : samples per checkpointed chunk (memory O(T/chunk + chunk)).
+    chunk : samples per chunk of the outer scan (memory O(chunk) under forward-mode derivatives).
     riccati_steps : explicit Riccati steps of the two-state model (ignored for three parameters).
     p0_rw : prior variance of the random-walk state at k = 0 (two-state model; default 100·Var(y)).
 
@@ -248,7 +248,6 @@ def neg_log_likelihood(
     n_r = int(min(riccati_steps, yp.size))
     ps, _ = _riccati_2(logp, dt, p0, n_r)
 
-    @jax.checkpoint
     def body2(x, inp):
         yc, kc, mc = inp
         pk = jnp.where((kc < n_r)[:, None, None], ps[jnp.minimum(kc, n_r - 1)], ps[-1])

@@ -116,19 +116,27 @@ def test_gradient_and_hessian_equal_finite_differences_of_dense(short_y):
 # ------------------------------------------------------------------------------------------------
 # statistical check on simulated records
 # ------------------------------------------------------------------------------------------------
-SW = np.array([2e-3, 3e-3, 1e-4, 1.5e-4])
-SB = np.array([1e-3, 6e-4, 3e-5, 5e-5])
-TB = np.array([10.0, 20.0, 15.0, 10.0])
+# six axes (accelerometer-like, then gyro-like) and one record length for every ML test below, so
+# the jitted likelihood, gradient and Hessian compile once for the module
+SW = np.array([2e-3, 3e-3, 2.5e-3, 1e-4, 1.5e-4, 1.2e-4])
+SB = np.array([1e-3, 6e-4, 8e-4, 3e-5, 5e-5, 4e-5])
+TB = np.array([10.0, 20.0, 12.0, 15.0, 10.0, 20.0])
 N_SIM = 60_000  # 10 min at 100 Hz: T/τ_b = 30–60
+
+
+def six_axes(seed: int, sw, sb, tb) -> np.ndarray:
+    """(6, N_SIM) static errors: two 3-axis draws of the library's simulator (eqs 18–20)."""
+    out = []
+    for j, sl in enumerate((slice(0, 3), slice(3, 6))):
+        e, _ = imu_error(jax.random.PRNGKey(seed + j), N_SIM, DT, *(jnp.asarray(np.asarray(v)[sl], float) for v in (sw, sb, tb)))
+        out.append(np.asarray(e))
+    return np.concatenate(out, axis=1).T
 
 
 @pytest.fixture(scope="module")
 def ml_fits():
-    e1, _ = imu_error(jax.random.PRNGKey(61), N_SIM, DT, jnp.asarray(SW[:3]), jnp.asarray(SB[:3]), jnp.asarray(TB[:3]))
-    e2, _ = imu_error(jax.random.PRNGKey(62), N_SIM, DT, jnp.asarray(SW[1:]), jnp.asarray(SB[1:]), jnp.asarray(TB[1:]))
-    y = np.concatenate([np.asarray(e1), np.asarray(e2)[:, 2:]], axis=1).T  # 4 axes
     start = np.stack([SW * 1.1, SB * 0.6, TB * 2.0], axis=1)  # a poor start, as a rough Allan fit gives
-    return identify_axes_ml(y, 100.0, start)
+    return identify_axes_ml(six_axes(61, SW, SB, TB), 100.0, start)
 
 
 def test_ml_recovers_parameters_within_reported_uncertainty(ml_fits):
@@ -137,7 +145,7 @@ def test_ml_recovers_parameters_within_reported_uncertainty(ml_fits):
         assert d["converged"] and not d["bias_negligible"], d
         for name, true in (("sigma_w", SW[i]), ("sigma_b", SB[i]), ("tau_b", TB[i])):
             lsd = d["log_sd"][("sigma_w", "sigma_b", "tau_b").index(name)]
-            # 4σ in the log-parameters (4 axes × 3 parameters: a false alarm has probability ~1e-3)
+            # 4σ in the log-parameters (6 axes × 3 parameters: a false alarm has probability ~1e-3)
             assert abs(math.log(d[name] / true)) < 4.0 * lsd, (i, name, d)
             assert d[f"{name}_sd"] == pytest.approx(d[name] * lsd)
         # no estimator beats the Gauss–Markov bound observed without white noise
@@ -146,8 +154,8 @@ def test_ml_recovers_parameters_within_reported_uncertainty(ml_fits):
 
 
 def test_ml_white_noise_only_is_negligible():
-    e, _ = imu_error(jax.random.PRNGKey(63), 30_000, DT, jnp.full(3, 2e-3), jnp.zeros(3), jnp.full(3, 50.0))
-    fits = identify_axes_ml(np.asarray(e).T, 100.0, np.tile([2e-3, 1e-5, 50.0], (3, 1)))
+    y = six_axes(63, np.full(6, 2e-3), np.zeros(6), np.full(6, 50.0))
+    fits = identify_axes_ml(y, 100.0, np.tile([2e-3, 1e-5, 50.0], (6, 1)))
     for d in fits:
         assert d["bias_negligible"] and d["sigma_b"] == 0.0 and d["tau_b"] is None, d
         assert abs(d["sigma_w"] / 2e-3 - 1.0) < 4.0 * d["sigma_w_sd"] / 2e-3
@@ -158,11 +166,10 @@ def test_cli_method_both_json_is_a_noise_file(tmp_path, capsys, monkeypatch):
     from jaxnav.io.imu_csv import write_imu_csv
 
     monkeypatch.setattr(cli, "COMMANDS", ("allan",))
-    n = 18_000
-    ea, _ = imu_error(jax.random.PRNGKey(64), n, DT, jnp.asarray(SW[:3]), jnp.asarray(SB[:3]), jnp.asarray(TB[:3]))
-    eg, _ = imu_error(jax.random.PRNGKey(65), n, DT, jnp.full(3, 1e-4), jnp.zeros(3), jnp.full(3, 100.0))
+    n = N_SIM
+    y = six_axes(64, SW, np.r_[SB[:3], 0.0, 0.0, 0.0], TB)  # gyro without bias
     csv = tmp_path / "static.csv"
-    write_imu_csv(csv, np.arange(n) * DT, np.asarray(ea) + [0.0, 0.0, 9.81], np.asarray(eg))
+    write_imu_csv(csv, np.arange(n) * DT, y[:3].T + [0.0, 0.0, 9.81], y[3:].T)
     png = tmp_path / "allan.png"
     rc = cli.main(["allan", str(csv), "--method", "both", "--json", "--plot", str(png)])
     out = capsys.readouterr()
