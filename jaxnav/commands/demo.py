@@ -20,7 +20,22 @@ def add_parser(sub):
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all of the paper's)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
+    p.add_argument("--vibration", default=None, metavar="ACC,GYR",
+                   help="rotor vibration RMS per axis: accelerometer [m/s^2], gyro [rad/s], e.g. 2,0.08 "
+                        "(170 Hz rotor sampled at 100 Hz; default none; docs/denoising.md)")
     p.set_defaults(func=run)
+
+
+def parse_vibration(text: str) -> tuple[float, float]:
+    """``"ACC,GYR"`` → (accelerometer RMS [m/s²], gyro RMS [rad/s]); a clear error otherwise."""
+    try:
+        va, vg = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--vibration takes two numbers ACC,GYR (got {text!r}), e.g. 2,0.08",
+                         field="--vibration") from None
+    if not (va >= 0.0 and vg >= 0.0) or not all(map(np.isfinite, (va, vg))):
+        raise InputError(f"--vibration needs finite RMS values >= 0 (got {text!r})", field="--vibration")
+    return va, vg
 
 
 def run(args) -> int:
@@ -32,11 +47,15 @@ def run(args) -> int:
     from jaxnav.flight import with_dtype
     from jaxnav.pipeline import METHODS, run_methods, summarize
     from jaxnav.report import result_json, table, write_figures, write_trajectories
-    from jaxnav.sim import SimConfig, simulate
+    from jaxnav.sim import SimConfig, default_sim_params, simulate
 
     methods = METHODS if args.methods is None else tuple(m.strip() for m in args.methods.split(",") if m.strip())
     cfg = SimConfig(trajectory=args.trajectory, duration=args.duration)
-    flight, truth = simulate(jax.random.PRNGKey(args.seed), cfg)
+    sp = None
+    if getattr(args, "vibration", None):
+        va, vg = parse_vibration(args.vibration)
+        sp = default_sim_params(vib_acc=jnp.full(3, va), vib_gyr=jnp.full(3, vg))
+    flight, truth = simulate(jax.random.PRNGKey(args.seed), cfg, sp)
     if args.float32:
         flight = with_dtype(flight, jnp.float32)
     log = (lambda m: None) if args.json else (lambda m: print(f"  running {m} ...", file=sys.stderr))
