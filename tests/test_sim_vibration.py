@@ -33,3 +33,15 @@ def test_vibration_off_by_default_changes_nothing():
     d = np.asarray(f2.accel) - np.asarray(f0.accel)
     assert 1.0 < float(np.sqrt(np.mean(d**2))) < 3.0
     np.testing.assert_array_equal(np.asarray(f0.gyro), np.asarray(f2.gyro))
+
+
+def test_demo_vibration_option_parses_or_fails_clearly():
+    import pytest
+
+    from jaxnav.commands.demo import parse_vibration
+    from jaxnav.errors import InputError
+
+    assert parse_vibration("2,0.08") == (2.0, 0.08)
+    for bad in ("x", "1", "1,2,3", "-1,0.1", "nan,0.1"):
+        with pytest.raises(InputError, match="--vibration"):
+            parse_vibration(bad)
