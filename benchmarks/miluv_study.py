@@ -50,8 +50,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy import data_root  # noqa: E402
 
 from jaxnav import rotation as rot  # noqa: E402
-from jaxnav.calibrate import mixture_nll as _mixture_nll  # noqa: E402
 from jaxnav import sweep as sw  # noqa: E402
+from jaxnav.calibrate import mixture_nll as _mixture_nll  # noqa: E402
 from jaxnav.config import preset  # noqa: E402
 from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
 from jaxnav.io.dataset import to_flight  # noqa: E402
@@ -318,7 +318,7 @@ def main(argv=None) -> int:
     if "tune_nlos" in obj:
         print("| tuned on | π | μ [m] | s [m] | " + " | ".join(f"{r}: recorded | clean | ratio" for r in ROBOTS) + " |")
         print("|---|---|---|---|" + "---|---|---|" * len(ROBOTS))
-        for k, row in obj["tune_nlos"].items():
+        for row in obj["tune_nlos"].values():
             f = row["final"]
             cells = [", ".join(row["trained_on"]), f"{f['nlos_prob']:.3f}", f"{f['nlos_mean']:.2f}", f"{f['nlos_sd']:.2f}"]
             for r in ROBOTS:

@@ -225,7 +225,7 @@ def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[flo
     A grid may hold negative delays (ranges moved later) so that a minimum at its lower end can be
     told from a boundary: on the Crazyflie flights the NLL keeps falling below 0 s (by ~0.005 nats
     per range per 75 ms, ~150 nats in all — small per range, not flat), towards delays no logged
-    range can have, so a grid over [0, 100] ms returns its boundary 0 (docs/real_data.md).
+    range can have, so a grid over [0, 100] ms returns its boundary 0 (docs/design_notes.md).
     """
     dt = float(np.median(np.diff(np.asarray(flight.t))))
     steps = sorted({int(round(d / dt)) for d in grid_s})

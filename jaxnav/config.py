@@ -34,37 +34,52 @@ class RunConfig(NamedTuple):
     """Settings of a run (see module docstring).
 
     noise : IMU noise model.  sigma_r : range noise [m] when not calibrated from the data.
+
     calibrate_sigma_r : per-column σ_r from robust multilateration residuals (with ``sigma_r_floor``).
+
     bias : ``"none"``, ``"common"`` (one offset shared by all anchors), ``"per_anchor"`` or
         ``"shared"`` (common offset + per-column deviations with prior ``range_bias_dev``).
+
     range_bias0, range_bias_dev : prior 1-σ [m] of the (shared) bias and of the deviations.
+
     gate : χ²(1) NIS gate (``inf``: none).  huber_k, recover_after : see FilterParams.
+
     latency_grid : candidate UWB delays [s] searched by profile likelihood (empty: none — the
         default of every preset: on the Crazyflie flights the innovation NLL keeps falling past
         the grid's lower end, and on MILUV's 65 ranges per robot it picked 0, 20 and 100 ms on the
-        three robots and made the height-aided runs worse; docs/real_data.md).
+        three robots and made the height-aided runs worse; docs/design_notes.md).
+
     init : initial 1-σ.  align_s : gravity-alignment window [s].
+
     use_height : use the height sensor when the flight has one (``height.csv``).
+
     sigma_h : its noise 1-σ [m] (the χ² gate also rejects floor/obstacle jumps).
+
     sigma_h_length : L [m] of a height noise growing with the reading, ``σ_h (1 + z/L)``
         (``inf``: constant σ_h; :func:`jaxnav.models.augment.with_height_noise_growth`).
+
     accel_limit : [m/s²] specific-force magnitude beyond which IMU samples are clipped to it (the
         vehicle's thrust envelope; ``inf``: none) — see :func:`jaxnav.pipeline.clip_impacts`.
+
     range_gm_tau : τ [s] of a first-order Gauss–Markov range error per column (0: none), which
         takes the fraction ``range_gm_frac`` of each column's calibrated variance σ_r² (the white R
         keeps the rest; :func:`jaxnav.models.augment.with_range_gm`).
+
     latency_r, latency_h : ``(prior mean, prior 1-σ)`` [s] of a constant delay state of the ranges
         and of the height sensor (:func:`jaxnav.models.augment.with_latency`), or None (no state).
+
     zupt : zero-velocity updates (1-σ ``sigma_zupt`` [m/s] per axis) while the IMU shows the vehicle
         at rest before it moves (:func:`jaxnav.calibrate.static_duration`, less its last window);
         keeps the velocity, tilt and their correlations with the position from growing on the
         ground, where only ranges (sparse on MILUV: 0.8 Hz) would otherwise bound them.
+
     static_gyro_bias_sd : with a static start of at least 1 s, the mean gyro reading over it is
         removed from the gyro as its bias (:func:`jaxnav.calibrate.static_gyro_bias`) and the gyro
         bias state starts at zero with this 1-σ [rad/s] (root-sum-squared with the mean's standard
         error) instead of ``init.gyr_bias``; None: no static gyro calibration.  At rest nothing
         else observes the z-axis bias, and a 0.01 rad/s prior lets the filter explain sparse-range
-        position errors by a yaw drift (MILUV, docs/real_data.md).
+        position errors by a yaw drift (MILUV, docs/design_notes.md).
+
     nlos_prob, nlos_mean, nlos_sd : the LOS / NLOS mixture range update (see FilterParams; the
         probability, mean [m] and 1-σ [m] of the NLOS excess length); ``nlos_prob = 0``: off.
     """
@@ -110,7 +125,7 @@ PRESETS = {
         bias="none", range_bias0=0.3, range_bias_dev=0.1, gate=float("inf"), huber_k=float("inf"),
         recover_after=float("inf"), latency_grid=(), init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01)),
     # crazyflie: no UWB latency search or delay state (the ranges keep the IMU's time to ±20 ms; the
-    # likelihood's "latency" is a model artefact, docs/real_data.md); a ToF height delay state with
+    # likelihood's "latency" is a model artefact, docs/design_notes.md); a ToF height delay state with
     # a 50 ± 30 ms prior (ranging time + flow-deck logging; observable in vertical motion);
     # accelerometer samples beyond 2.5 g (touchdown shocks) clipped.
     "crazyflie": RunConfig(
@@ -121,19 +136,18 @@ PRESETS = {
         latency_h=(0.05, 0.03)),
     # px4: the accelerometer's in-flight white density 0.14 m/s²/√Hz and bias drive 0.01 m/s³/√Hz
     # (τ_b = 100 s) are the least innovation NLL (truth-free) of a 6 × 4 grid over σ_w,a
-    # 0.03–0.2 and σ_b,a 3e-4–1e-2 on the three MILUV robots (docs/real_data.md); the previous
-    # values (0.05, 1e-3) were 0.22 nats per range worse and left 0.1 m/s² of in-flight error unexplained.
+    # 0.03–0.2 and σ_b,a 3e-4–1e-2 on the three MILUV robots (docs/design_notes.md); the datasheet-like
+    # values (0.05, 1e-3) are 0.22 nats per range worse and leave 0.1 m/s² of in-flight error unexplained.
     "px4": RunConfig(
         kind="px4", noise=_noise(0.14, 1e-2, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
         sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
         huber_k=float("inf"), recover_after=2.0, latency_grid=(),
-        # initial accelerometer-bias 1-σ 0.01 m/s² (0.1 until 2026-12-14): the least mixture NLL of
-        # 0.003, 0.01, 0.03 and 0.1, averaged over the three MILUV robots with and without height
-        # (docs/real_data.md)
+        # initial accelerometer-bias 1-σ 0.01 m/s²: the least mixture NLL of 0.003, 0.01, 0.03 and
+        # 0.1, averaged over the three MILUV robots with and without height (docs/design_notes.md)
         init=_init(0.3, 0.1, 0.03, 0.5, 0.01, 0.01),
-        # the LOS / NLOS mixture with the NLOS model of the simulator and of issue 6 (20 % of the
-        # ranges longer by 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it
-        # beats the gate alone on all three MILUV robots (docs/real_data.md, NLOS section)
+        # the LOS / NLOS mixture with the simulator's NLOS model (20 % of the ranges longer by
+        # 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it beats the gate alone
+        # on all three MILUV robots (docs/design_notes.md)
         nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.4330127018922193),
     "generic": RunConfig(
         kind="generic", noise=_noise(0.1, 1e-3, 0.01, 1e-4), sigma_r=0.2, calibrate_sigma_r=True,

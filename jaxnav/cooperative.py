@@ -15,9 +15,9 @@ is only estimated.  This module uses them without a joint filter:
    unit vector between the solo estimates, ``Σ_j`` the peer's smoothed 3 × 3 position covariance).
 3. **Choice**: per robot, the peer pass is kept where it explains the robot's *own anchor
    ranges* — the data both passes share — better than the solo pass (lower innovation NLL per
-   anchor range), else the solo pass (:meth:`TeamResult.best`).  On MILUV this keeps the peer pass
-   on all three robots with the mixture, and with the gate alone only on ifo003, which in both
-   cases are exactly the robots whose error it lowers (docs/real_data.md).
+   anchor range), else the solo pass (:meth:`TeamResult.best`).  On MILUV with the ``px4``
+   preset this keeps the peer pass on ifo001 and ifo003 and the solo pass on ifo002
+   (docs/real_data.md).
 
 The peer pass of robot i uses robot j's *solo* estimate, which has not seen robot i's ranges, so
 no range is counted twice; what it leaves out are the correlations between the robots' errors
@@ -165,7 +165,7 @@ def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, 
     rng, msk, _ = place_ranges(t, np.asarray(peers.t, float)[keep], col, np.asarray(peers.range_m, float)[keep], C)
     track = np.zeros((T, C, 3))
     sd = np.zeros((T, C))
-    for k, (a, q, b) in enumerate(cols):
+    for k, (_a, q, b) in enumerate(cols):
         p, cov = tag_track(tracks[q], b, t)
         u = p - np.asarray(own_position, float)
         u = u / np.maximum(np.linalg.norm(u, axis=-1, keepdims=True), 1e-9)

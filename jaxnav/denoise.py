@@ -86,7 +86,7 @@ def _enable_x64():
 
 
 def hard_threshold(x: Array, T: Array) -> Array:
-    """Hard thresholding, eq 7: 0 where |x| ≤ T, x elsewhere.
+    """Hard thresholding, eq 7: 0 where ``|x|`` ≤ T, x elsewhere.
 
     Parameters
     ----------
@@ -98,7 +98,7 @@ def hard_threshold(x: Array, T: Array) -> Array:
 
 
 def soft_threshold(x: Array, T: Array) -> Array:
-    """Soft thresholding, eq 8: 0 where |x| ≤ T, sgn(x)(|x| − T) elsewhere.
+    """Soft thresholding, eq 8: 0 where ``|x|`` ≤ T, sgn(x)(``|x|`` − T) elsewhere.
 
     Parameters
     ----------
@@ -113,7 +113,7 @@ def soft_threshold(x: Array, T: Array) -> Array:
 def mad_sigma(d_finest: Array) -> Array:
     """Noise standard deviation from the finest detail level, eq 14.
 
-    σ_n = median(|d − median(d)|) / 0.6745, along the last axis.
+    σ_n = median(``|d − median(d)|``) / 0.6745, along the last axis.
 
     Parameters
     ----------
@@ -174,13 +174,13 @@ def sure_threshold(y: Array, sigma: Array) -> Array:
     """SURE-minimising soft threshold of one sub-band, eq 13 (corrected).
 
     Eq 13 as printed, ``Σ max{Y_i, T²}``, is a typo.  The risk minimised is Stein's unbiased risk
-    estimate for soft thresholding (Donoho & Johnstone 1995), in the original scale
+    estimate for soft thresholding (Donoho & Johnstone 1995), in the original scale::
 
         SURE(T) = N·σ² − 2σ²·#{i : |Y_i| ≤ T} + Σ_i min(Y_i², T²),
 
     equivalently σ²·SURE₁(T/σ) on the normalized coefficients x = Y/σ.  SURE(T) increases between
-    consecutive |Y_i| and is constant beyond max|Y_i|, so its minimum over T ≥ 0 is attained on
-    the candidates {0} ∪ {|Y_i|}; after one sort all candidates' risks follow from a cumulative
+    consecutive ``|Y_i|`` and is constant beyond ``max|Y_i|``, so its minimum over T ≥ 0 is attained on
+    the candidates {0} ∪ {``|Y_i|``}; after one sort all candidates' risks follow from a cumulative
     sum, O(N log N).  Ties are exact (see the comment in the code); where several candidates
     share the minimum the smallest is returned.
 
@@ -462,8 +462,11 @@ class DenoiseInfo(NamedTuple):
     """Result of :func:`denoise_signal_info` (batch shape ``...`` of the input).
 
     clean : (..., N) denoised signal.
+
     sigma : (...,) σ_n of eq 14.
+
     thresholds : (..., L) threshold per detail level, index 0 = level 1 (finest).
+
     universal : (..., L) bool, True where the sparsity test chose the universal branch
         (rule "dj") — for rule "paper" True where eq 9 chose T_univ.
     """

@@ -5,6 +5,8 @@ Messages name the file, the field (row/column) and the fix.  The CLI turns any
 """
 from __future__ import annotations
 
+import os
+
 
 class JaxnavError(Exception):
     """Base class of every error a user can cause (bad files, bad options)."""
@@ -20,7 +22,7 @@ class InputError(JaxnavError, ValueError):
     field : the column / variable / row concerned, if any.
     """
 
-    def __init__(self, message: str, path: str | None = None, field: str | None = None):
+    def __init__(self, message: str, path: str | os.PathLike | None = None, field: str | None = None):
         self.path = None if path is None else str(path)
         self.field = field
         where = ""

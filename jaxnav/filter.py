@@ -52,12 +52,18 @@ class Estimates(NamedTuple):
     """Outputs of :func:`run`, one row per IMU step (posterior at ``t_k``).
 
     x : (T, n) state.  P_diag : (T, n) covariance diagonal.  position : (T, 3) [m].
+
     innovation, innovation_var, nis : (T, M) range innovation [m], its variance S [m²] and
         ``y²/S``; zero where no range.  accepted : (T, M) bool, range used.
+
     healthy : (T,) bool, state and covariance finite at that step.
+
     height_nis, height_accepted : (T,) NIS and use of the height reading (zero / False without one).
+
     P : (T, n, n) full covariance, only with ``full_cov=True``; else None.
+
     x_pred, P_pred : priors at ``t_{k+1}`` (for smoothing), only with ``store_predictions=True``.
+
     F : (T, n, n) transition Jacobians of each step, only with ``store_predictions=True``.
     """
 
@@ -128,6 +134,7 @@ def reset_cov(model: Model, x, dx, P):
     With ``model.reset_block`` (``(x, dx) -> (s, J_b)``: J is the identity except the square block
     ``J[s:s+k, s:s+k] = J_b``) only those k rows and columns are touched, O(k n²)."""
     if model.reset_block is None or not model.structured():
+        assert model.reset_jac is not None, f"{model.name}: an error-state reset needs reset_jac"
         J = model.reset_jac(x, dx)
         return _sym(J @ P @ J.T)
     s, Jb = model.reset_block(x, dx)
@@ -259,8 +266,9 @@ def prediction_factors(model: Model, params: FilterParams, red=None):
     ``(F, (), G Q Gᵀ)``, the product of :func:`predict_cov_dense` with r = n."""
     if red is not None:
         return lambda x, u, dt: red.factors(x, u, dt, params)
-    if model.factors_ok():
-        return lambda x, u, dt: model.predict_factors(x, u, dt, params)
+    factors = model.predict_factors
+    if model.factors_ok() and factors is not None:
+        return lambda x, u, dt: factors(x, u, dt, params)
 
     def dense(x, u, dt):
         F, G = model.jacobians(x, u, dt, params)
@@ -339,9 +347,10 @@ def run(
         multiply-reduces; any other block runs its steps one by one (``lax.cond``).  The same
         estimates to rounding (≲ 1e-12 m), fewer serial kernels: a single run on a CPU under
         XLA's default is faster (with loop kernels, :func:`jaxnav.runtime.set_cpu_loop_kernels`,
-        the plain step loop is the faster one: BENCHMARKS.md, run J).  Batches keep ``None``:
-        under a ``vmap`` over flights the ``cond`` becomes a select of both paths, and even over
-        parameters alone the blocked run measured 2× slower (BENCHMARKS.md, item 10).  :func:`auto_block` picks it from a flight's masks.
+        the plain step loop is the faster one).  Batches keep ``None``: under a ``vmap`` over
+        flights the ``cond`` becomes a select of both paths, and even over parameters alone the
+        blocked run measured 2× slower (docs/design_notes.md).  :func:`auto_block` picks it from a
+        flight's masks.
     products : how the covariance prediction's two small matrix products are written (static;
         the same estimates to rounding, ≲ 1e-12 m): ``"fused"`` as multiply-reduces, which XLA
         fuses with their neighbours, so that the step loop can be compiled into one kernel
@@ -352,7 +361,9 @@ def run(
         function already jitted around ``run`` hides the batch from it: pass ``"dots"`` there.
         Models without structured prediction factors always use their dense product.
 
-    Returns :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
+    Returns
+    -------
+    :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
     """
     if products not in PRODUCTS:
         raise ValueError(f"products must be one of {PRODUCTS} (got {products!r})")
@@ -576,7 +587,7 @@ def auto_block(flight: Flight, min_len: int = 4, min_fast: float = 0.75) -> tupl
     L, first = int(np.argmax(np.bincount(np.diff(idx)))), int(idx[0])
     if L < min_len or (T - first) // L < 1:
         return None
-    m = ranges.copy()
+    m = np.array(ranges, dtype=bool)
     for extra in masks[1:]:
         if extra is not None:
             m |= np.asarray(extra, bool).reshape(T)

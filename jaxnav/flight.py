@@ -33,8 +33,8 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional
 
-import numpy as np
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 

@@ -32,8 +32,7 @@ compiled filter.  The re-acquisition clock of ``FilterParams.recover_after`` res
 """
 from __future__ import annotations
 
-from functools import partial
-from typing import Optional
+from typing import Any, Optional
 
 import jax
 import jax.numpy as jnp
@@ -117,7 +116,7 @@ def covariance_flags(P: np.ndarray, tol: Optional[float] = None) -> tuple[np.nda
     block = max(1, 2**22 // max(n * n, 1))  # ~32 MB of float64 per block
     for a in range(0, T, block):
         P64 = P[a:a + block].astype(np.float64)
-        finite = np.isfinite(P64).all(axis=(1, 2))
+        finite = np.array(np.isfinite(P64).all(axis=(1, 2)), dtype=bool)
         P64 = np.where(finite[:, None, None], P64, 0.0)
         scale = np.abs(P64).max(axis=(1, 2))
         PT = np.swapaxes(P64, 1, 2)
@@ -305,7 +304,7 @@ def _first_bad(est, model, extra=None) -> tuple[int, dict]:
 def _concat(pieces: list, T: int):
     """Concatenate per-step Estimates pieces ``(offset, est, n)`` into one of length T."""
     fields = kf.Estimates._fields
-    out = {}
+    out: dict[str, Any] = {}
     for f in fields:
         vals = [getattr(e, f) for _, e, _ in pieces]
         if vals[0] is None:

@@ -8,7 +8,7 @@ injection Jacobian ``T`` are compared with forward-mode autodiff of the model's 
 from __future__ import annotations
 
 from functools import partial
-from typing import Iterable
+from typing import Any, Iterable
 
 import jax
 import jax.numpy as jnp
@@ -73,17 +73,19 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
     G_ad = noise_jacobian_autodiff(model, x, u, dt, params)
     H = model.measure_jac(x, anchor, lever)[None, :]
     H_ad = jax.grad(lambda d: model.measure(model.plus(x, d), anchor, lever))(d0)[None, :]
-    if model.measure_height is None:
+    h, h_jac = model.measure_height, model.measure_height_jac
+    if h is None or h_jac is None:
         Hh = Hh_ad = jnp.zeros((1, model.n_err), x.dtype)
     else:
         xh = x.at[2].set(jnp.abs(x[2]) + 0.5)  # above the floor
-        Hh = model.measure_height_jac(xh)[None, :]
-        Hh_ad = jax.grad(lambda d: model.measure_height(model.plus(xh, d)))(d0)[None, :]
-    if model.measure_velocity is None:
+        Hh = h_jac(xh)[None, :]
+        Hh_ad = jax.grad(lambda d: h(model.plus(xh, d)))(d0)[None, :]
+    v, v_jac = model.measure_velocity, model.measure_velocity_jac
+    if v is None or v_jac is None:
         Hv = Hv_ad = jnp.zeros((3, model.n_err), x.dtype)
     else:
-        Hv = model.measure_velocity_jac(x)
-        Hv_ad = jax.jacfwd(lambda d: model.measure_velocity(model.plus(x, d)))(d0)
+        Hv = v_jac(x)
+        Hv_ad = jax.jacfwd(lambda d: v(model.plus(x, d)))(d0)
     T = model.inject_jac(x)
     Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
     ix = model.inject(x, Z)[0]
@@ -125,7 +127,7 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
     largest entry of the block.
     """
     params = default_params() if params is None else params
-    res = {"F": {}, "G": {}, "H": {}, "T": {}, "R": {}}
+    res: dict[str, Any] = {"F": {}, "G": {}, "H": {}, "T": {}, "R": {}}
     xs, us = sample_points(jax.random.PRNGKey(seed), model, n_states)
     anchor = jnp.array([3.0, -2.0, 1.8])
     lever = jnp.array([0.05, -0.03, 0.02])

@@ -43,7 +43,7 @@ class InsJacobians(NamedTuple):
 def ins_step(p: Array, v: Array, q: Array, a: Array, w: Array, dt, g: Array):
     """One mechanization step, eqs 70–72.  Returns ``(p_k, v_k, q_k)``.
 
-    ``q`` is not re-normalised here (``q{·}`` is a unit quaternion, so |q| is preserved); models
+    ``q`` is not re-normalised here (``q{·}`` is a unit quaternion, so ``|q|`` is preserved); models
     normalise in their injection step.
     """
     v_k = v + (rot.rotate(q, a) + g) * dt

@@ -202,7 +202,8 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None):
         flight = flight._replace(gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype))
         sd = np.sqrt(cal.gyro_bias_sem**2 + cfg.static_gyro_bias_sd**2)
         params = params._replace(init=params.init._replace(gyr_bias=jnp.asarray(sd, dtype)))
-    latency, profile = 0.0, {}
+    latency = 0.0
+    profile: dict = {}
     if cfg.latency_grid:
         if progress is not None:
             progress("latency")
@@ -252,7 +253,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         model = build_model(model_name, cfg, M, heights=True, sigma_r=cal.sigma_r)
         if use_denoised and denoised is None:
             denoised = denoise_flight(flight)
-        fl = denoised if use_denoised else flight
+        fl = denoised if use_denoised and denoised is not None else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
         est, pos, bad, hrep, att = _health.run_filter(model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name,
                                                  smoothed=smoothed)

@@ -68,7 +68,7 @@ def quat_right(q: Array) -> Array:
 def rotation_matrix(q: Array) -> Array:
     """``C(q)`` of eq 26 (body → navigation), shape (..., 3, 3).
 
-    Written as in eq 26 (homogeneous in q): for a non-unit q it is |q|² times a rotation, which is
+    Written as in eq 26 (homogeneous in q): for a non-unit q it is ``|q|²`` times a rotation, which is
     what the paper's additive quaternion error model (eq 38) linearises.
     """
     q0, q1, q2, q3 = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
@@ -126,7 +126,7 @@ def xi_matrix(q: Array) -> Array:
 
 
 def _half_angle_terms(theta: Array):
-    """For n = |θ|: c = cos(n/2), f1 = sin(n/2)/n, f2 = (df1/dn)/n, NaN-safe at n → 0."""
+    """For n = ``|θ|``: c = cos(n/2), f1 = sin(n/2)/n, f2 = (df1/dn)/n, NaN-safe at n → 0."""
     n2 = jnp.sum(theta * theta, -1)
     small = n2 < _SMALL_ANGLE_SQ
     n2s = jnp.where(small, 1.0, n2)
@@ -157,7 +157,7 @@ def d_quat_exp(theta: Array) -> Array:
 
 
 def quat_log(q: Array) -> Array:
-    """Rotation vector θ [rad] of a unit quaternion (inverse of :func:`quat_exp`), |θ| ≤ π.
+    """Rotation vector θ [rad] of a unit quaternion (inverse of :func:`quat_exp`), ``|θ|`` ≤ π.
 
     The sign of q is chosen with q0 ≥ 0 (shortest rotation).  NaN-safe at the identity.
     """

@@ -3,9 +3,8 @@
 A filter run is a long serial chain of tiny operations (16 × 16 products, 26-vectors, scalar
 updates).  XLA's CPU runtime executes the operations of each scan step as a dataflow graph on a
 thread pool with one thread per core, and for operations this small the hand-offs between threads
-cost more than the operations themselves: on the 2-core benchmark machine a single 12 000-step
-two-level run takes about 3× longer with the default pool than with one thread (BENCHMARKS.md,
-"Runtime threads").  Large batches are the other way round: their operations are big enough to
+cost more than the operations themselves: on a 2-core CPU a single 12 000-step two-level run takes
+about 3× longer with the default pool than with one thread (docs/design_notes.md, "One XLA thread").  Large batches are the other way round: their operations are big enough to
 gain from a second core.
 
 XLA reads the pool size from the environment variable ``PJRT_NPROC`` once, when JAX creates its
@@ -24,11 +23,9 @@ Loops that hold operations XLA cannot put in such a kernel (dots handed to its Y
 in the vmapped batches; scatters; sorts) run as before.  The ``jaxnav`` command line sets it
 (``--loop-kernels``).
 
-Caveat (2026-12-14, jaxlib 0.10.2): in three of six test-suite runs of the change that added
-this setting and the fused products, a long-lived worker process died with a segmentation fault
-inside XLA's compiler on the Crazyflie eskf run, once with this setting off (pinned at XLA's
-default); the same run in fresh processes compiled and passed every time, with or without it.  The
-cause is not known (BENCHMARKS.md, run J).
+Known limitation (jaxlib 0.10.2): a long-lived process that compiles many different filter
+programs has been seen to crash inside XLA's compiler, with this setting on or off; the same
+programs compile in fresh processes.  The cause is not known.
 """
 from __future__ import annotations
 

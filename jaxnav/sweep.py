@@ -48,7 +48,7 @@ Padding (flights of different lengths)
 --------------------------------------
 :func:`pad_flight` appends steps **after** the last real step: ranges (and heights) 0 with their
 masks False, truth invalid, IMU held at the last sample, and time advancing by a tiny ``dt`` (1e-9 s, or 16 ulp of
-the last time stamp, 16·eps·|t|, if that is larger — so that ``dt`` is never 0, which would make the white-noise
+the last time stamp, 16·eps·``|t|``, if that is larger — so that ``dt`` is never 0, which would make the white-noise
 variance ``σ_w²/dt`` infinite).  The scan is causal, so the estimates on the real steps are
 *exactly* those of the unpadded run (the one number that changes is the final prediction after the
 last real step, which is never output); the padded steps themselves move the state by

@@ -51,8 +51,21 @@ from jaxnav import filter as kf
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight
 from jaxnav.models.base import FilterParams, Model
-from jaxnav.sweep import (PER_COLUMN, Batch, Prepared, _check_name, get_param, initial, make_batch, pad_flight,
-                          reduce_stats, scale_param, set_param, step_stats, time_leaves)
+from jaxnav.sweep import (
+    PER_COLUMN,
+    Batch,
+    Prepared,
+    _check_name,
+    get_param,
+    initial,
+    make_batch,
+    pad_flight,
+    reduce_stats,
+    scale_param,
+    set_param,
+    step_stats,
+    time_leaves,
+)
 
 OBJECTIVES = ("nll", "truth")
 #: default tuned parameters: Q white-noise scales per sensor and R

@@ -9,20 +9,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_filter_engine import _linear_model, _numpy_kf, linear_problem
 
 from jaxnav import filter as kf
 from jaxnav import rotation as rot
 from jaxnav.flight import Flight
 from jaxnav.jacobians import check_model
 from jaxnav.metrics import chi2_band, nees
-from jaxnav.models import MODELS
-from jaxnav.models import eskf
+from jaxnav.models import MODELS, eskf
 from jaxnav.models.augment import with_range_bias
 from jaxnav.models.base import InitStd, default_params
 from jaxnav.sim import SimConfig, default_sim_params, simulate
 from jaxnav.smooth import rts_smooth, run_and_smooth
-
-from test_filter_engine import _linear_model, _numpy_kf, linear_problem
 
 RUNS = 100
 CFG = SimConfig(duration=30.0)

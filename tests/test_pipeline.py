@@ -1,6 +1,5 @@
 """End to end: ``jaxnav demo`` on the simulated flight and ``jaxnav run`` on the real flights."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,8 +29,9 @@ def test_demo_json_is_one_object_and_two_level_beats_the_baselines(capsys, tmp_p
 
 def test_demo_accepts_an_allan_noise_file(capsys, tmp_path):
     """The identified σ_w, σ_b, τ_b (``jaxnav allan --json``) feed the two-level model's Q."""
-    from jaxnav.noise import save_noise_json, identify_imu
     import jax
+
+    from jaxnav.noise import identify_imu, save_noise_json
     from jaxnav.noise_model import imu_error, table1_mpu6000
 
     nz = table1_mpu6000()
@@ -103,11 +103,11 @@ def test_crazyflie_flight_meets_the_accuracy_target(name, aer_dirs):
 def test_clip_impacts_bounds_the_specific_force_and_leaves_flight_samples_alone():
     """A touchdown shock (one sample at 3.7 g) is scaled down to the limit along its own
     direction; samples inside the thrust envelope are untouched."""
+    import jax
     import jax.numpy as jnp
 
     from jaxnav.pipeline import clip_impacts
     from jaxnav.sim import SimConfig, simulate
-    import jax
 
     flight, _ = simulate(jax.random.PRNGKey(0), SimConfig(duration=2.0))
     acc = flight.accel.at[50].set(jnp.array([0.5, -0.7, 36.3]))
@@ -209,10 +209,10 @@ def test_run_nlos_option_parses_and_rejects_bad_values():
 
     assert parse_nlos("0.2,1.25,0.43") == dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.43)
     assert parse_nlos("off") == dict(nlos_prob=0.0)  # the px4 preset has it on: this turns it off
+    from types import SimpleNamespace
+
     from jaxnav.config import preset
     from jaxnav.pipeline import build_params
-
-    from types import SimpleNamespace
 
     cal = SimpleNamespace(sigma_r=0.1)  # build_params reads only the calibrated σ_r
     assert float(build_params(preset("px4"), cal, float).nlos_prob) > 0

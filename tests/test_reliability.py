@@ -25,9 +25,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from jaxnav import cli
+from jaxnav import cli, health
 from jaxnav import filter as kf
-from jaxnav import health
 from jaxnav.errors import FilterHealthError, InputError, JaxnavError
 from jaxnav.flight import Flight
 from jaxnav.io.dataset import Dataset, make_dataset, read_dataset, to_flight, write_dataset
@@ -681,7 +680,7 @@ def _linear_model(n: int = 4, q_bad_dt: float = np.inf):
     return Model(name="linear", dim=n, noise_dim=n, blocks=(("x", 0, n),), noise_blocks=(("w", 0, n),),
                  transition=lambda x, u, dt, p: x, transition_noise=lambda x, u, w, dt, p: x + w,
                  jacobians=lambda x, u, dt, p: (eye.astype(x.dtype), eye.astype(x.dtype)), process_cov=process_cov,
-                 measure=lambda x, a, l, c=0: a @ x[:3], measure_jac=lambda x, a, l, c=0: jnp.zeros(n, x.dtype).at[:3].set(a),
+                 measure=lambda x, a, lever, c=0: a @ x[:3], measure_jac=lambda x, a, lever, c=0: jnp.zeros(n, x.dtype).at[:3].set(a),
                  inject=lambda x, P: (x, P), inject_jac=lambda x: jnp.eye(n, dtype=x.dtype), init=None,
                  position=lambda x: x[:3], attitude=lambda x: jnp.array([1.0, 0.0, 0.0, 0.0], x.dtype))
 

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from evo.core import metrics, sync
+from evo.tools import file_interface
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -15,9 +17,6 @@ from hypothesis.extra.numpy import arrays
 from jaxnav.cli import main
 from jaxnav.errors import InputError
 from jaxnav.io.tum import read_tum, write_tum
-
-from evo.core import metrics, sync
-from evo.tools import file_interface
 
 
 def _ape(ref_path, est_path, relation):

@@ -32,7 +32,7 @@ Repair policy (the same for files and arrays)
   anchors that coincide or lie on one line, anchor coordinates beyond ``MAX_ANCHOR_M`` (not a local
   frame), missing files/columns, empty files, non-numeric cells and time spans that do not overlap
   the IMU span (or ranges of which most lie outside it) are errors.
-* IMU units (see :mod:`jaxnav.io.imu_csv`): an accelerometer whose median |a| says g or milli-g, or a
+* IMU units (see :mod:`jaxnav.io.imu_csv`): an accelerometer whose median ``|a|`` says g or milli-g, or a
   gyro whose rate statistics say deg/s, is an error naming the fix — unless ``meta.json`` declares
   ``"units": {"accel": "g", "gyro": "deg/s"}``, in which case the reader converts and reports it
   (and the declaration is rewritten to the SI units of the converted arrays).  IMU rows with a
@@ -106,9 +106,9 @@ class Dataset(NamedTuple):
     range_anchor : (R,) int — index into ``anchor_ids`` per range row.
     range_m : (R,) float — measured tag–anchor distance [m].
     range_tag : (R,) str or None — the tag that measured each range (multi-tag robots).
-    truth_t, truth_pos, truth_quat : (K,), (K, 3) [m], (K, 4) [w, x, y, z] or None.
+    truth_t, truth_pos, truth_quat : (K,), (K, 3) [m], (K, 4) ``[w, x, y, z]`` or None.
     height_t, height_m : (H,) [s], (H,) [m above floor] or None.
-    uwb_pos_t, uwb_pos : (P,) [s], (P, 3) [m] — positions computed by a UWB system, or None.
+    uwb_pos_t, uwb_pos : ``(P,)`` [s], ``(P, 3)`` [m] — positions computed by a UWB system, or None.
     meta : dict — ``meta.json`` content (``name``, ``source``, ``lever_arm``, ``tags``, ``notes``,
         ``time_offsets``, ``imu``, ``report`` of earlier conversions).
     report : list of str — every repair made while building/reading this dataset.
@@ -557,7 +557,7 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
 
     # units: declared (converted, reported) or detected (an error naming the fix)
     units = dict(meta.get("units") or {})
-    for key, table, cols in (("accel", ACCEL_UNITS, "ax,ay,az"), ("gyro", GYRO_UNITS, "gx,gy,gz")):
+    for key, table, _cols in (("accel", ACCEL_UNITS, "ax,ay,az"), ("gyro", GYRO_UNITS, "gx,gy,gz")):
         u = units.get(key)
         if u is None:
             continue

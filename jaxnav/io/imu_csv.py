@@ -22,17 +22,17 @@ IMU_COLUMNS = ("t", "ax", "ay", "az", "gx", "gy", "gz")
 
 #: Standard gravity [m/s²].
 G0 = 9.80665
-#: Median |accel| [m/s²] accepted as specific force in m/s² (gravity plus flight dynamics).
+#: Median ``|accel|`` [m/s²] accepted as specific force in m/s² (gravity plus flight dynamics).
 ACCEL_MS2_BAND = (5.0, 30.0)
-#: Median |accel| band that means the file is in units of g (≈ 1 at rest).
+#: Median ``|accel|`` band that means the file is in units of g (≈ 1 at rest).
 ACCEL_G_BAND = (0.3, 3.0)
-#: Median |accel| band that means milli-g (≈ 1000 at rest).
+#: Median ``|accel|`` band that means milli-g (≈ 1000 at rest).
 ACCEL_MG_BAND = (300.0, 3000.0)
-#: Below this median |accel| [m/s²] the accelerometer shows no gravity (gravity removed / dead).
+#: Below this median ``|accel|`` [m/s²] the accelerometer shows no gravity (gravity removed / dead).
 ACCEL_NO_GRAVITY = 0.3
 #: The usual MEMS gyro full scale, ±2000 °/s = 34.9 rad/s: a rad/s reading cannot exceed it.
 GYRO_FULL_SCALE_RADS = 35.0
-#: Median |gyro| [rad/s] above which a recording is taken to be in deg/s (1.6 rev/s sustained).
+#: Median ``|gyro|`` [rad/s] above which a recording is taken to be in deg/s (1.6 rev/s sustained).
 GYRO_MEDIAN_MAX_RADS = 10.0
 #: Components beyond these are corrupt rows (≈ 200 g, ≈ 5700 °/s).
 MAX_ACCEL_MS2 = 2000.0
@@ -63,7 +63,7 @@ class ImuData(NamedTuple):
 
 
 def imu_unit_stats(accel: np.ndarray, gyro: np.ndarray) -> dict:
-    """Statistics the unit checks read: median |accel| [file units] and |gyro| median / 95th pct."""
+    """Statistics the unit checks read: median ``|accel|`` [file units] and ``|gyro|`` median / 95th pct."""
     a = np.linalg.norm(np.asarray(accel, float), axis=1)
     w = np.linalg.norm(np.asarray(gyro, float), axis=1)
     with np.errstate(all="ignore"):
@@ -101,9 +101,9 @@ def accel_unit_problem(accel: np.ndarray) -> Optional[tuple[str, str]]:
 def gyro_unit_problem(gyro: np.ndarray) -> Optional[str]:
     """A message if the gyro looks like deg/s (rate statistics), else None.
 
-    deg/s is diagnosed when the median |gyro| exceeds ``GYRO_MEDIAN_MAX_RADS`` or the 95th
+    deg/s is diagnosed when the median ``|gyro|`` exceeds ``GYRO_MEDIAN_MAX_RADS`` or the 95th
     percentile exceeds the MEMS full scale ``GYRO_FULL_SCALE_RADS`` (no rad/s gyro can read
-    that).  A slow recording in deg/s (|gyro| of a few deg/s) cannot be told from rad/s by rates.
+    that).  A slow recording in deg/s (``|gyro|`` of a few deg/s) cannot be told from rad/s by rates.
     """
     s = imu_unit_stats(np.zeros_like(gyro), gyro)
     w50, w95 = s["gyro_median"], s["gyro_p95"]
@@ -176,7 +176,7 @@ def clock_problems(t: np.ndarray) -> tuple[Optional[tuple[str, int]], list[tuple
 
 
 def epoch_note(t0: float) -> str:
-    """`` (Unix time 2023-01-01T00:00:00Z)`` for an absolute stamp, else ``""``."""
+    """`` (absolute Unix time, YYYY-MM-DDTHH:MM:SSZ)`` for an absolute stamp, else ``""``."""
     if not (EPOCH_S <= t0 < 4.2e9):
         return ""
     import datetime

@@ -58,6 +58,7 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
         return s
 
     ne = model.n_err
+    blocks: tuple[tuple[str, int, int], ...]
     if common_only:
         blocks = (("range_bias_common", ne, ne + 1),)
     elif shared:

@@ -9,6 +9,7 @@ from typing import Callable, NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
+from jax.typing import ArrayLike
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import GRAVITY
@@ -42,22 +43,35 @@ class FilterParams(NamedTuple):
     """Numeric parameters of a filter run (arrays only).
 
     noise : IMU noise (σ_w, σ_b, τ_b per axis; see :mod:`jaxnav.noise_model` for units).
+
     sigma_r : range noise 1-σ [m], scalar or (M,).
+
     init : initial uncertainties.
+
     g0 : gravity magnitude [m/s²].
+
     gate : χ²(1) innovation gate on the normalised squared innovation (NIS); ``inf`` disables.
+
     range_bias0 : 1-σ of the initial per-column (or shared) range bias [m] (bias models only).
+
     range_bias_dev : 1-σ of the per-column deviations from the shared bias [m].
+
     range_bias_rw : random-walk density of the range biases [m/√s] (0: random constants).
+
     huber_k : Huber threshold on the normalised innovation ``|y|/√S``; a range beyond it has its
         R inflated by ``(|y|/√S)/k`` (its weight ``k/(|y|/√S)``); ``inf`` (default) disables.
+
     recover_after : [s] when no range has been accepted for longer than this and the ranges of a
         step are all rejected, the position–velocity covariance is inflated (re-acquisition);
         ``inf`` (default) disables.
+
     recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
+
     sigma_h : height-sensor noise 1-σ [m] (used only when the flight carries heights).
+
     sigma_zupt : 1-σ [m/s] of each component of the zero-velocity update at steps the flight marks
         ``stationary`` (used only when it marks some).
+
     nlos_prob, nlos_mean, nlos_sd : the range error as a two-component mixture (beyond the paper):
         with probability ``nlos_prob`` a non-line-of-sight range, longer by ``N(nlos_mean,
         nlos_sd²)`` [m]; each range update is then the moment-matched mixture of the two Kalman
@@ -70,17 +84,17 @@ class FilterParams(NamedTuple):
     init: InitStd
     g0: Array
     gate: Array
-    range_bias0: Array = 0.3
-    range_bias_rw: Array = 0.0
-    range_bias_dev: Array = 0.1
-    huber_k: Array = float("inf")
-    recover_after: Array = float("inf")
-    recover_inflate: Array = 100.0
-    sigma_h: Array = 0.05
-    sigma_zupt: Array = 0.01
-    nlos_prob: Array | None = None
-    nlos_mean: Array = 0.8
-    nlos_sd: Array = 0.5
+    range_bias0: ArrayLike = 0.3
+    range_bias_rw: ArrayLike = 0.0
+    range_bias_dev: ArrayLike = 0.1
+    huber_k: ArrayLike = float("inf")
+    recover_after: ArrayLike = float("inf")
+    recover_inflate: ArrayLike = 100.0
+    sigma_h: ArrayLike = 0.05
+    sigma_zupt: ArrayLike = 0.01
+    nlos_prob: ArrayLike | None = None
+    nlos_mean: ArrayLike = 0.8
+    nlos_sd: ArrayLike = 0.5
 
 
 def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
@@ -98,17 +112,19 @@ def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: fl
 class Model(NamedTuple):
     """A state model: every function is pure; ``x`` is the (n,) state, ``u = [a_m, w_m]`` (6,).
 
-    transition(x, u, dt, params) -> x'                       discrete f (eq 50)
-    transition_noise(x, u, w, dt, params) -> x'              f with process noise w (m,) entering
-                                                             as the model declares (G = ∂/∂w at 0)
-    jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
-    process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
-    measure(x, anchor (3,), lever (3,), col) -> range [m]      one range (eq 84); col = column index
-    measure_jac(x, anchor, lever, col) -> H row (n_err,)       analytic (eqs 86–88)
-    inject(x, P) -> (x, P)                                     after an update (Algorithm 1, 7–8)
-    inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
-    init(params, p0, v0, q0) -> (x0, P0)
-    position(x) -> (3,), attitude(x) -> (4,)
+    Its functions::
+
+        transition(x, u, dt, params) -> x'                       discrete f (eq 50)
+        transition_noise(x, u, w, dt, params) -> x'              f with process noise w (m,) entering
+                                                                 as the model declares (G = ∂/∂w at 0)
+        jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
+        process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
+        measure(x, anchor (3,), lever (3,), col) -> range [m]      one range (eq 84); col = column index
+        measure_jac(x, anchor, lever, col) -> H row (n_err,)       analytic (eqs 86–88)
+        inject(x, P) -> (x, P)                                     after an update (Algorithm 1, 7–8)
+        inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
+        init(params, p0, v0, q0) -> (x0, P0)
+        position(x) -> (3,), attitude(x) -> (4,)
 
     measure_height(x) -> height [m] and measure_height_jac(x) -> (n_err,): the optional height
     sensor (see :func:`height_and_jac`); None for models without it.
@@ -121,7 +137,9 @@ class Model(NamedTuple):
     and ``reset_jac(x, dx) -> J`` (the reset applied to P after an injection, ``P ← J P Jᵀ``).  For
     additive models these default to ``+``, ``−`` and the identity; F, G, H are then Jacobians with
     respect to the error ``dx`` and the checker differentiates through ``⊞``/``⊟``.
+
     blocks : (name, start, stop) of each state block, for reports and the Jacobian checker.
+
     noise_blocks : (name, start, stop) of each block of the noise vector w.
 
     Optional structured hooks (speed only: the engine's dense formulas are the reference and the
@@ -157,19 +175,19 @@ class Model(NamedTuple):
     position: Callable
     attitude: Callable
     err_dim: int = -1
-    boxplus: Callable = None
-    boxminus: Callable = None
-    reset_jac: Callable = None
-    measure_height: Callable = None
-    measure_height_jac: Callable = None
-    measure_velocity: Callable = None
-    measure_velocity_jac: Callable = None
-    predict_cov: Callable = None
-    reset_block: Callable = None
-    structured_for: tuple = None
-    reduced: "ReducedCov" = None
-    predict_factors: Callable = None
-    factors_for: tuple = None
+    boxplus: Callable | None = None
+    boxminus: Callable | None = None
+    reset_jac: Callable | None = None
+    measure_height: Callable | None = None
+    measure_height_jac: Callable | None = None
+    measure_velocity: Callable | None = None
+    measure_velocity_jac: Callable | None = None
+    predict_cov: Callable | None = None
+    reset_block: Callable | None = None
+    structured_for: tuple | None = None
+    reduced: ReducedCov | None = None
+    predict_factors: Callable | None = None
+    factors_for: tuple | None = None
 
     def factors_ok(self) -> bool:
         """Whether ``predict_factors`` was written for exactly this model (same dimensions and the
@@ -228,7 +246,7 @@ class ReducedCov(NamedTuple):
     predict_cov: Callable
     inject: Callable
     of: tuple
-    factors: Callable = None
+    factors: Callable | None = None
 
 
 def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = False) -> Array:

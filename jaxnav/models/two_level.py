@@ -54,8 +54,15 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import (FilterParams, Model, ReducedCov, height_and_jac, predict_split,
-                                quat_cov_from_att, range_and_jac)
+from jaxnav.models.base import (
+    FilterParams,
+    Model,
+    ReducedCov,
+    height_and_jac,
+    predict_split,
+    quat_cov_from_att,
+    range_and_jac,
+)
 from jaxnav.noise_model import gm_phi
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
@@ -69,7 +76,9 @@ class TwoLevelConfig(NamedTuple):
     """Static switches of the two-level model (hashable; closed over, never traced).
 
     bias_in_nominal : drive p, v, q with ``a_m + δa``, ``w_m + δw`` (eqs 71–72) rather than raw IMU.
+
     reset : inject and zero δp, δv, δq after every step, with ``P ← T P Tᵀ``.
+
     noise : ``"paper"`` (eqs 78–79 lumped noise through G = IΔt, eq 82) or ``"split"``
         (white noise σ_w²/Δt through the IMU inputs, bias increments Δt σ_b² into δa, δw).
     """

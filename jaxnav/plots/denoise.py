@@ -81,7 +81,7 @@ def plot_denoise(
     t : (N,) time [s].
     raw, clean : (N, 6) raw and denoised ``ax, ay, az`` [m/s²] and ``gx, gy, gz`` [rad/s].
     path : output PNG path.
-    rate_hz : sampling rate [Hz]; default 1/median(diff(t)).
+    rate_hz : sampling rate [Hz]; default ``1/median(diff(t))``.
     title : optional figure title.
 
     Returns
