@@ -3,6 +3,10 @@
 Usage: ``python benchmarks/accuracy.py [--json] [--out FILE.json] [--methods m1,m2] [--flights substr]
 [--set JSON]``
 
+The JSON object (every method's metrics per flight, the machine) is written to ``--out``, by default
+``benchmarks/results/accuracy.json`` (the committed file that docs/real_data.md's table quotes);
+``--out -`` writes none.
+
 ``--set '{"use_height": false}'`` overrides fields of every preset (an ablation, e.g. of
 docs/real_data.md; lists become tuples, so ``{"latency_h": [0, 0.1]}`` works).
 
@@ -31,6 +35,19 @@ from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
 from jaxnav.io.dataset import to_flight  # noqa: E402
 from jaxnav.pipeline import METHODS, run_methods, summarize  # noqa: E402
 
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def finite_json(x):
+    """NaN and ±inf as null (strict JSON): e.g. ``uwb_only`` on a flight where it has no fix."""
+    if isinstance(x, float):
+        return x if x == x and abs(x) != float("inf") else None
+    if isinstance(x, dict):
+        return {k: finite_json(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [finite_json(v) for v in x]
+    return x
+
 
 def data_root() -> Path:
     env = os.environ.get("JAXNAV_DATA")
@@ -48,7 +65,8 @@ def flights(root: Path, tmp: Path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--out", help="also write the JSON object to this file")
+    ap.add_argument("--out", default=str(RESULTS / "accuracy.json"),
+                    help="write the JSON object to this file (default benchmarks/results/accuracy.json; '-': none)")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--flights", default="", help="only flights whose name contains this")
     ap.add_argument("--set", default="{}", help="JSON object of RunConfig fields to override (ablations)")
@@ -70,11 +88,16 @@ def main(argv=None) -> int:
                           "range_offset_m": info.calibration.bias0,
                           "seconds": time.perf_counter() - t0, "methods": s}
             print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    obj = {"flights": rows, "override": override, "machine": {"python": platform.python_version(), "jax": jax.__version__,
-                                        "platform": platform.platform(), "cpus": os.cpu_count(),
-                                        "device": str(jax.devices()[0])}}
-    if args.out:
-        Path(args.out).write_text(json.dumps(obj, indent=1))
+    obj = {"command": "python benchmarks/accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+           "flights": rows, "override": override,
+           "machine": {"python": platform.python_version(), "jax": jax.__version__,
+                       "platform": platform.platform(), "cpus": os.cpu_count(),
+                       "load_avg_1_5_15min": [round(x, 2) for x in os.getloadavg()],
+                       "device": str(jax.devices()[0])}}
+    obj = finite_json(obj)
+    if args.out and args.out != "-":
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(obj, indent=1) + "\n")
     if args.json:
         print(json.dumps(obj))
     else:

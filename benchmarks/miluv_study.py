@@ -9,7 +9,7 @@ the preset's noise was chosen.
 
 ``nlos``: eskf / eskf_smoothed with the preset's mixture off (``OFF``: the gate alone), without
 the gate and the re-acquisition, with Huber k = 2, with the LOS / NLOS mixture range update (the
-preset: ``MIXTURE``, the NLOS model of the simulator and of issue 6 — 20 % of the ranges longer by
+preset: ``MIXTURE``, the NLOS model of the simulator — 20 % of the ranges longer by
 0.5…2 m, uniform — not fitted to these flights; its innovation NLL per range is reported beside
 it), and oracle references built from mocap (evaluation only; the oracle never feeds a run on
 the recorded ranges): ``clean`` (gate alone) and ``clean_mixture`` — ranges whose error against
