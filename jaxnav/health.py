@@ -473,7 +473,7 @@ def check_positions(position: np.ndarray, valid: np.ndarray, t=None, *, policy: 
     valid = np.asarray(valid, bool)
     bad = valid & ~np.isfinite(pos).all(axis=1)
     k = _first(bad)
-    report = {"method": name, "healthy": k < 0, "n_steps": int(pos.shape[0]), "first_bad": k,
+    report: dict[str, Any] = {"method": name, "healthy": k < 0, "n_steps": int(pos.shape[0]), "first_bad": k,
               "time_s": None if (k < 0 or t is None) else float(np.asarray(t)[k]),
               "problem": None if k < 0 else "non-finite position where a fix is marked valid",
               "n_bad_steps": int(bad.sum()), "checks": {"finite": k}, "min_variance": None, "repairs": []}

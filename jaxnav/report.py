@@ -89,7 +89,7 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     out = {}
     for name, r in results.items():
         best, best_e = 0.0, np.inf
-        for s in shifts:
+        for s in shifts.tolist():
             a = slice(max(0, s), len(t) + min(0, s))
             b = slice(max(0, -s), len(t) + min(0, -s))
             v = (r.valid[b] & tv[a])

@@ -85,7 +85,7 @@ import itertools
 import math
 import sys
 from functools import partial
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -473,8 +473,9 @@ def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0, params: Fil
     ``−log[(1 − π) N(y; 0, S) + π N(y; μ, S + s²)]`` (uncapped: its NLOS component is what bounds
     an outlier's cost), so that a sweep or a tuning run of a mixture filter scores the likelihood
     that filter assumes (:func:`jaxnav.calibrate.mixture_nll`)."""
-    valid = flight.truth_valid
-    err = jnp.where(valid, safe_norm(est.position - flight.truth_pos.astype(est.position.dtype)), 0.0)
+    valid, truth = flight.truth_valid, flight.truth_pos
+    assert valid is not None and truth is not None, "step_stats needs a padded flight (truth_valid and truth_pos set)"
+    err = jnp.where(valid, safe_norm(est.position - truth.astype(est.position.dtype)), 0.0)
     m = flight.range_mask
     S = jnp.where(m, est.innovation_var, 1.0)
     if params is not None and params.nlos_prob is not None:
@@ -617,8 +618,8 @@ def sweep(batch: Batch, names: Sequence[str], values: np.ndarray, chunk: int = 6
         if k < C:
             v = np.concatenate([v, np.repeat(v[-1:], C - k, axis=0)])
         v = v.astype(dtype)
-        v = put(v, vsh) if shard else jnp.asarray(v)
-        out = _batch_metrics(batch.model, batch.base_dim, batch.bias, names, v, params, flights, starts, cap)
+        vd = put(v, vsh) if shard else jnp.asarray(v)
+        out = _batch_metrics(batch.model, batch.base_dim, batch.bias, names, vd, params, flights, starts, cap)
         outs.append({key: fetch(a)[:k] for key, a in out.items()})
         if bar is not None:
             bar.update(k)
@@ -646,7 +647,7 @@ def rows(res: SweepResult) -> list[dict]:
     err, nll, ok = res.metrics["mean_error_m"], res.metrics["nll"], res.metrics["healthy"]
     for g in range(res.values.shape[0]):
         e = err[g]
-        r = {n: float(res.values[g, k]) for k, n in enumerate(res.names)}
+        r: dict[str, Any] = {n: float(res.values[g, k]) for k, n in enumerate(res.names)}
         r["mean_error_m"] = _f(np.nanmean(e)) if np.isfinite(e).any() else None
         r["nll"] = _f(np.mean(nll[g]))
         r["healthy"] = bool(np.all(ok[g]))
