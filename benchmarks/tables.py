@@ -55,8 +55,8 @@ def throughput(path: Path) -> str:
         if v is None:
             continue
         spread = _spread(times.get(f"single/{key}", []), T) or f"{v:,.0f}"
-        fx = f"{v / ref['filterpy']:.0f}×" if ref["filterpy"] else "–"
-        dx = f"{v / ref['dynamax']:.1f}×" if ref["dynamax"] else "–"
+        fx = f"{v / ref['filterpy']:.3g}×" if ref["filterpy"] else "–"
+        dx = f"{v / ref['dynamax']:.3g}×" if ref["dynamax"] else "–"
         d = r["max_position_diff_m"].get(key)
         rows.append(f"| {label} | {spread} | {fx} | {dx} | {'ref' if key == 'numpy' else f'{d:.1e}'} |")
     B = r["problem"]["batch_steps"]

@@ -44,7 +44,12 @@ Timings exclude compilation (each jitted function is run once first) and are the
 
 Usage::
 
-    python benchmarks/throughput.py [--json] [--quick] [--repeat 3] [--threads 1] [--loop-kernels 1000000]
+    python benchmarks/throughput.py [--json] [--out FILE.json] [--quick] [--repeat 3] [--threads 1]
+                                    [--loop-kernels 1000000]
+
+The JSON object (every timing, all repeats under ``timings_s``, the machine and its load average)
+is written to ``--out``, by default ``benchmarks/results/throughput.json``, the file BENCHMARKS.md
+quotes; ``--out -`` writes none.
 
 ``--threads N`` sizes XLA's CPU thread pool for the whole process (``PJRT_NPROC``, see
 :mod:`jaxnav.runtime`), so every JAX implementation (jaxnav, dynamax, the dense EKF) runs with the
@@ -67,6 +72,7 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX starts its backend: first
     from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels
@@ -466,7 +472,11 @@ def warm(name, fn):
     COMPILE_S[name] = time.perf_counter() - t0
 
 
-def best_time(fn, repeat):
+#: every timed repeat [s] per timing label, written to the JSON as ``timings_s`` (the spread)
+TIMES: dict[str, list[float]] = {}
+
+
+def best_time(fn, repeat, key=None):
     ts = []
     out = None
     for _ in range(repeat):
@@ -474,6 +484,8 @@ def best_time(fn, repeat):
         out = fn()
         jax.block_until_ready(out)
         ts.append(time.perf_counter() - t0)
+    if key is not None:
+        TIMES[key] = ts
     return min(ts), out
 
 
@@ -506,6 +518,8 @@ def machine_info():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "throughput.json"),
+                    help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)")
     ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
     ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
     ap.add_argument("--threads", type=int, default=1,
@@ -544,11 +558,11 @@ def main(argv=None):
 
     npm = NumpyTwoLevel(params.noise, float(params.g0))
     log(f"numpy loop ({T} steps) ...")
-    t, pos["numpy"] = best_time(lambda: numpy_ekf(npm, flight, x0, P0, sigma_r), 1)
+    t, pos["numpy"] = best_time(lambda: numpy_ekf(npm, flight, x0, P0, sigma_r), 1, key="single/numpy")
     single["numpy"] = T / t
     log("filterpy ...")
     try:
-        t, pos["filterpy"] = best_time(lambda: filterpy_ekf(npm, flight, x0, P0, sigma_r), 1)
+        t, pos["filterpy"] = best_time(lambda: filterpy_ekf(npm, flight, x0, P0, sigma_r), 1, key="single/filterpy")
         single["filterpy"] = T / t
     except ImportError:
         single["filterpy"] = None
@@ -556,30 +570,30 @@ def main(argv=None):
     log("jaxnav f64 / f32 ...")
     run64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
     warm("jaxnav_f64", run64)
-    t, pos["jaxnav_f64"] = best_time(run64, repeat)
+    t, pos["jaxnav_f64"] = best_time(run64, repeat, key="single/jaxnav_f64")
     single["jaxnav_f64"] = T / t
     block = kf.auto_block(flight)  # (10, 0): one UWB epoch per block
     res["problem"]["block"] = block
     blk64 = lambda: kf.run(model, params, flight, x0, P0, block=block).position  # noqa: E731
     warm("jaxnav_f64_blocked", blk64)
-    t, pos["jaxnav_f64_blocked"] = best_time(blk64, repeat)
+    t, pos["jaxnav_f64_blocked"] = best_time(blk64, repeat, key="single/jaxnav_f64_blocked")
     single["jaxnav_f64_blocked"] = T / t
     dots64 = lambda: kf.run(model, params, flight, x0, P0, products="dots").position  # noqa: E731
     warm("jaxnav_f64_dots", dots64)
-    t, pos["jaxnav_f64_dots"] = best_time(dots64, repeat)
+    t, pos["jaxnav_f64_dots"] = best_time(dots64, repeat, key="single/jaxnav_f64_dots")
     single["jaxnav_f64_dots"] = T / t
     f32 = with_dtype(flight, jnp.float32)
     p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
     x32, P32 = x0.astype(jnp.float32), P0.astype(jnp.float32)
     run32 = lambda: kf.run(model, p32, f32, x32, P32).position  # noqa: E731
     warm("jaxnav_f32", run32)
-    t, pos["jaxnav_f32"] = best_time(run32, repeat)
+    t, pos["jaxnav_f32"] = best_time(run32, repeat, key="single/jaxnav_f32")
     single["jaxnav_f32"] = T / t
 
     log("dense jacfwd EKF ...")
     dense = jax.jit(dense_run, static_argnums=0)
     warm("dense_jax_f64", lambda: dense(model, params, flight, x0, P0))
-    t, pos["dense_jax_f64"] = best_time(lambda: dense(model, params, flight, x0, P0), repeat)
+    t, pos["dense_jax_f64"] = best_time(lambda: dense(model, params, flight, x0, P0), repeat, key="single/dense_jax_f64")
     single["dense_jax_f64"] = T / t
 
     log("dynamax ...")
@@ -589,7 +603,7 @@ def main(argv=None):
         fns, dargs = dynamax_setup(model, params, flight, x0, P0, ref_post)
         dyn = dynamax_run_fn(fns)
         warm("dynamax", lambda: dyn(*dargs))
-        t, pos["dynamax"] = best_time(lambda: dyn(*dargs), repeat)
+        t, pos["dynamax"] = best_time(lambda: dyn(*dargs), repeat, key="single/dynamax")
         single["dynamax"] = T / t
     except ImportError:
         single["dynamax"] = None
@@ -622,7 +636,7 @@ def main(argv=None):
             fn = lambda: sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), jnp.asarray(vals),  # noqa: E731
                                            b.params, b.flights, b.starts, inner=INNER_CHUNK)["mean_error_m"]
             warm(f"jaxnav_{dname}_B{B}", fn)
-            t, _ = best_time(fn, repeat)  # B = 1024 too: one timing of it is at the mercy of the load
+            t, _ = best_time(fn, repeat, key=f"batch/jaxnav_{dname}/{B}")  # B = 1024 too: one timing of it is at the mercy of the load
             batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t
             log(f"  jaxnav {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
         # dense vmap at B = 1024
@@ -638,7 +652,7 @@ def main(argv=None):
 
         dv = jax.jit(jax.vmap(dense_err))
         warm(f"dense_vmap_{dname}_B{B}", lambda: dv(vals))
-        t, _ = best_time(lambda: dv(vals), repeat)
+        t, _ = best_time(lambda: dv(vals), repeat, key=f"batch/dense_vmap_{dname}/{B}")
         batch_total[f"dense_vmap_{dname}"][str(B)] = B * batch_steps / t
         log(f"  dense vmap {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
     res["batch_total"] = batch_total
@@ -654,7 +668,7 @@ def main(argv=None):
     vg_c = vg.lower(th, bt.params, bt.flights, bt.starts).compile()
     COMPILE_S["value_and_grad"] = time.perf_counter() - t0
     mem = vg_c.memory_analysis()
-    t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat)
+    t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat, key="value_and_grad")
     # the gradient runs the step-by-step engine (tune's checkpointed pieces are traced: no block),
     # so its forward is the default run; against the blocked forward it is the second ratio
     res["grad_over_forward"] = t_g * single["jaxnav_f64"] / T
@@ -666,7 +680,7 @@ def main(argv=None):
             th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, block=0)))
         mem0 = vg0.lower(th, bt.params, bt.flights, bt.starts).compile().memory_analysis()
         res["grad_temp_mb_unchecked"] = None if mem0 is None else mem0.temp_size_in_bytes / 2**20
-        # the memory bound: a 1 h, 100 Hz flight (compiled only, XLA's temporary buffers)
+        # the memory of an hour of data: a 1 h, 100 Hz flight (compiled only, XLA's temporary buffers)
         log("gradient memory of a 1 h flight (compile only) ...")
         f1h, _ = simulate(jax.random.PRNGKey(0), SimConfig(duration=3600.0))
         b1h = sw.make_batch([sw.prepare(f1h, "two_level_raw")])
@@ -677,8 +691,13 @@ def main(argv=None):
             m1h = vgh.lower(th, b1h.params, b1h.flights, b1h.starts).compile().memory_analysis()
             res["grad_temp_mb_1h"][key] = None if m1h is None else m1h.temp_size_in_bytes / 2**20
     res["compile_s"] = dict(COMPILE_S)
+    res["timings_s"] = dict(TIMES)
+    res["command"] = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
     res["machine"] = machine_info()
     res["seconds_total"] = time.perf_counter() - t_start
+    if args.out != "-":
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
 
     if args.json:
         print(json.dumps(res))
