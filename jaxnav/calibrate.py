@@ -245,7 +245,7 @@ def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[flo
 
 
 #: gyro rate statistics [rad/s] beyond which the units are checked against the ranges: a median
-#: |ω| above 1 rad/s (57°/s all flight long) or a 95th percentile above 3 rad/s is rare for a
+#: ``|ω|`` above 1 rad/s (57°/s all flight long) or a 95th percentile above 3 rad/s is rare for a
 #: vehicle and common for a gyro logged in deg/s that is read as rad/s
 GYRO_SUSPECT_MEDIAN = 1.0
 GYRO_SUSPECT_P95 = 3.0
@@ -254,8 +254,8 @@ GYRO_SUSPECT_P95 = 3.0
 def head(flight: Flight, n: int) -> Flight:
     """The first ``n`` IMU steps of a flight (every per-step leaf cut, anchors and lever kept)."""
     keep = ("anchors", "lever_arm")
-    return flight._replace(**{k: (v if k in keep or v is None else v[:n])
-                              for k, v in zip(flight._fields, flight)})
+    cut: dict = {k: (v if k in keep or v is None else v[:n]) for k, v in zip(flight._fields, flight)}
+    return flight._replace(**cut)
 
 
 def gyro_unit_likelihoods(model, params, flight: Flight, x0, P0, window_s: float = 60.0,

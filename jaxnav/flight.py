@@ -114,12 +114,14 @@ def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_
     if gaps.size == 0:
         return t, accel, gyro, None, []
     accel, gyro = np.asarray(accel, float), np.asarray(gyro, float)
-    ts, As, Gs, Hs = [], [], [], []
+    pieces: list[tuple] = []  # (t, accel, gyro, held) of each measured run and each bridge
     start = 0
     msgs = []
     for g in gaps:
-        ts.append(t[start:g + 1]); As.append(accel[start:g + 1]); Gs.append(gyro[start:g + 1])
-        Hs.append(np.zeros(g + 1 - start))
+        held_run = np.zeros(g + 1 - start)
+        # the sample before the gap predicts into the first held step: its interval is unmeasured too
+        held_run[-1] = accel_sd
+        pieces.append((t[start:g + 1], accel[start:g + 1], gyro[start:g + 1], held_run))
         n = int(np.ceil((t[g + 1] - t[g]) / step)) - 1
         tf = t[g] + (t[g + 1] - t[g]) * np.arange(1, n + 1) / (n + 1)
         before = (t >= t[g] - side_s) & (t <= t[g])
@@ -127,15 +129,13 @@ def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_
         w = ((tf - t[g]) / (t[g + 1] - t[g]))[:, None]
         a0, a1 = accel[before].mean(0), accel[after].mean(0)
         g0, g1 = gyro[before].mean(0), gyro[after].mean(0)
-        ts.append(tf); As.append((1 - w) * a0 + w * a1); Gs.append((1 - w) * g0 + w * g1)
-        Hs.append(np.full(n, accel_sd))
-        # the sample before the gap predicts into the first held step: its interval is unmeasured too
-        Hs[-2][-1] = accel_sd
+        pieces.append((tf, (1 - w) * a0 + w * a1, (1 - w) * g0 + w * g1, np.full(n, accel_sd)))
         msgs.append(f"IMU gap of {t[g + 1] - t[g]:.3g} s after t = {t[g]:.3f} s bridged with {n} held step(s) at "
                     f"{1 / step:.3g} Hz (IMU interpolated between its two sides; motion unknown there, "
                     f"acceleration noise {accel_sd:g} m/s²/√Hz): the readings inside keep their own times")
         start = g + 1
-    ts.append(t[start:]); As.append(accel[start:]); Gs.append(gyro[start:]); Hs.append(np.zeros(t.shape[0] - start))
+    pieces.append((t[start:], accel[start:], gyro[start:], np.zeros(t.shape[0] - start)))
+    ts, As, Gs, Hs = (list(p) for p in zip(*pieces))
     return np.concatenate(ts), np.concatenate(As), np.concatenate(Gs), np.concatenate(Hs), msgs
 
 

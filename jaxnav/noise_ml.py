@@ -116,7 +116,7 @@ def linear_recurrence(a: Array, u: Array, x0: Array, block: int = 32) -> tuple[A
 
     Within a block of ``block`` samples, with S_i = Σ_{m<i} log a_m,
     x_i = e^{S_i}·(x_0 + Σ_{j<i} u_j e^{−S_{j+1}}) (two cumulative sums; the exponents stay within
-    ``block``·|log a|); the blocks' affine end maps are then chained by ``lax.associative_scan``.
+    ``block·|log a|``); the blocks' affine end maps are then chained by ``lax.associative_scan``.
 
     Parameters
     ----------
@@ -275,10 +275,10 @@ def _nll_grad_hess_axes(logp: Array, y: Array, dt: float, chunk: int = CHUNK) ->
     """
 
     def one(lp, yy):
-        f = lambda l: neg_log_likelihood(l, yy, dt, chunk)  # noqa: E731
+        f = lambda lq: neg_log_likelihood(lq, yy, dt, chunk)  # noqa: E731
 
-        def g_aux(l):
-            g = jax.jacfwd(f)(l)
+        def g_aux(lq):
+            g = jax.jacfwd(f)(lq)
             return g, g
 
         h, g = jax.jacfwd(g_aux, has_aux=True)(lp)
@@ -316,8 +316,8 @@ def maximize_likelihood(
     ``iterations`` (A,) and ``converged`` (A,) bool.
     """
     dt = 1.0 / float(rate_hz)
-    y = jnp.asarray(y, dtype=jnp.float64)
-    a_n, t = y.shape
+    yj = jnp.asarray(y, dtype=jnp.float64)
+    a_n, t = yj.shape
     x = np.array(start, dtype=float)
     scale = np.exp(x[:, 0])
     lo, hi = _bounds(x.shape[1], dt, t * dt, scale)
@@ -325,7 +325,7 @@ def maximize_likelihood(
     lam = np.full(a_n, 1e-3)
     done = np.zeros(a_n, bool)
     its = np.zeros(a_n, int)
-    f, g, h = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), y, dt, chunk))
+    f, g, h = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dt, chunk))
     for _ in range(max_iter):
         if done.all():
             break
@@ -345,14 +345,14 @@ def maximize_likelihood(
             step[i] = np.clip(x[i] + s, lo[i], hi[i]) - x[i]
         pred = -np.einsum("ap,ap->a", g, step) - 0.5 * np.einsum("ap,apq,aq->a", step, h, step)
         trial = x + step
-        f_new = np.asarray(_nll_axes(jnp.asarray(trial), y, dt, chunk))
+        f_new = np.asarray(_nll_axes(jnp.asarray(trial), yj, dt, chunk))
         ok = (f_new <= f + 1e-9 * np.abs(f)) & ~done
         finished = ~done & ((np.abs(pred) < tol) | (np.abs(f - f_new) < tol) & ok)
         lam = np.where(ok, np.maximum(lam / 10.0, 1e-9), lam * 10.0)
         x = np.where(ok[:, None], trial, x)
         done |= finished
         if ok.any():
-            f2, g2, h2 = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), y, dt, chunk))
+            f2, g2, h2 = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dt, chunk))
             f, g, h = (np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v2, v) for v, v2 in ((f, f2), (g, g2), (h, h2)))
     return {"logp": x, "nll": f, "grad": g, "hess": h, "iterations": its, "converged": done}
 
@@ -384,7 +384,7 @@ def identify_axes_ml(
     y = np.asarray(y, dtype=float)
     if y.ndim != 2:
         raise ValueError(f"y must be (axes, samples), got {y.shape}")
-    if not jax.config.jax_enable_x64:
+    if not jax.config.read("jax_enable_x64"):
         raise RuntimeError("identify_axes_ml needs float64: jax.config.update('jax_enable_x64', True)")
     dt = 1.0 / float(rate_hz)
     y = y - y.mean(axis=1, keepdims=True)

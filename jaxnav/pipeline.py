@@ -26,8 +26,15 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav import health as _health
-from jaxnav.calibrate import (REST_MARGIN_S, Calibration, calibrate, estimate_latency, gyro_unit_error,
-                              gyro_unit_likelihoods, shift_ranges)
+from jaxnav.calibrate import (
+    REST_MARGIN_S,
+    Calibration,
+    calibrate,
+    estimate_latency,
+    gyro_unit_error,
+    gyro_unit_likelihoods,
+    shift_ranges,
+)
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight

@@ -113,7 +113,7 @@ def rotor_vibration(key: Array, t: Array, rms: Array, f0: Array) -> Array:
     Per axis, x(t) = A·(1 + m(t))·Σ_h c_h sin(h·θ(t) + ψ_h), with θ the phase of a rotor speed
     f(t) = f0·(1 + 0.03 sin(2πt/7 s + ψ) + 0.02 sin(2πt/2.3 s + ψ')) (thrust changes of a flying
     vehicle), harmonic weights :data:`VIB_HARMONICS`, random phases ψ_h, and a narrowband
-    amplitude modulation m(t) (a sum of slow random sinusoids, |m| ≤ 0.3: the spread of the
+    amplitude modulation m(t) (a sum of slow random sinusoids, ``|m| ≤ 0.3``: the spread of the
     four rotors' speeds beating).  Sampling at the IMU times with no anti-alias filter folds
     every harmonic into the logged band (170 Hz at 100 Hz sampling → 30 Hz).
 

@@ -142,7 +142,9 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         ref["imu"].append((t_used, *acc, *gyr))
     ref["stamps"].append(min(r[0] for r in ref["imu"]))
 
-    f32 = lambda x: float(np.float32(x))
+    def f32(x):
+        return float(np.float32(x))
+
     for k in range(int(duration * 10)):
         ns = T0 + 10_000_000 + k * 100_000_000
         t = (ns - T0) * 1e-9

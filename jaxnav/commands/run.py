@@ -80,9 +80,8 @@ def run(args) -> int:
             bar.set_postfix_str(name)
             bar.update(0 if name == methods[0] and bar.n == 0 and not cfg.latency_grid else 1)
 
-    from jaxnav.multilateration import mirror_note
-
     from jaxnav.errors import InputError
+    from jaxnav.multilateration import mirror_note
 
     try:
         results, info = run_methods(flight, methods, cfg, progress=progress)
