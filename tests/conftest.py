@@ -25,6 +25,27 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 
 
+#: modules that compile the most (measured cold, CPU seconds): scheduled first, so that the last
+#: module handed to an xdist worker is a short one and the two workers finish together
+HEAVY_FIRST = ("test_pipeline.py", "test_eskf.py", "test_batch.py", "test_consistency.py", "test_reliability.py",
+               "test_augment.py")
+
+
+def pytest_configure(config):
+    """Under ``pytest -n N`` hand each test module whole to one worker (xdist's ``loadfile``):
+    the tests of a module share its compiled programs and module fixtures, which a split by test
+    would compile once per worker.  Only xdist's default (``load``) is replaced; another
+    ``--dist`` given on the command line is kept."""
+    if getattr(config.option, "dist", "no") == "load" and getattr(config.option, "numprocesses", None):
+        config.option.dist = "loadfile"
+
+
+def pytest_collection_modifyitems(config, items):
+    """Put the modules of :data:`HEAVY_FIRST` first (in that order), the rest as collected."""
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_programs():
     """Drop JAX's in-memory caches of compiled programs after each test module (the persistent

@@ -77,10 +77,14 @@ def test_gauss_markov_range_error_keeps_its_stationary_variance():
     m = with_range_gm(MODELS["basic"], sig, 0.3)
     p = __import__("jaxnav.models.base", fromlist=["default_params"]).default_params()
     x0, P0 = m.init(p, jnp.zeros(3), jnp.zeros(3), jnp.array([1.0, 0, 0, 0]))
-    for dt in (0.02, 0.03, 0.5):
+
+    @jax.jit  # dt traced: one program for the three step lengths
+    def predict(dt):
         F, G = m.jacobians(x0, jnp.array([0, 0, 9.81, 0, 0, 0.0]), dt, p)
-        Q = m.process_cov(p, dt)
-        P1 = F @ P0 @ F.T + G @ Q @ G.T
+        return F, F @ P0 @ F.T + G @ m.process_cov(p, dt) @ G.T
+
+    for dt in (0.02, 0.03, 0.5):
+        F, P1 = predict(dt)
         assert np.allclose(np.diag(P1)[-2:], sig**2)
         assert np.allclose(np.diag(F)[-2:], np.exp(-dt / 0.3))
 
@@ -98,10 +102,16 @@ def test_structured_prediction_of_the_stacked_model_equals_the_dense_formula():
     A = jax.random.normal(jax.random.PRNGKey(4), (m.n_err, m.n_err))
     P = A @ A.T / m.n_err
     C = jax.random.normal(jax.random.PRNGKey(5), (m.n_err, 2))
-    for x, u in zip(xs, us):
+
+    @jax.jit  # one program for the sample points (eager, each operation compiles its own)
+    def both(x, u):
         F, G = m.jacobians(x, u, 0.02, p)
         P1, FC = m.predict_cov(x, u, 0.02, p, P, C)
-        assert np.allclose(P1, F @ P @ F.T + G @ m.process_cov(p, 0.02) @ G.T, atol=1e-10)
-        assert np.allclose(FC, F @ C, atol=1e-10)
+        return P1, F @ P @ F.T + G @ m.process_cov(p, 0.02) @ G.T, FC, F @ C
+
+    for x, u in zip(xs, us):
+        P1, dense, FC, ref = both(x, u)
+        assert np.allclose(P1, dense, atol=1e-10)
+        assert np.allclose(FC, ref, atol=1e-10)
     e = _stack("eskf")
     assert e.structured() and e.reset_block is not None  # the base's reset block stays valid
