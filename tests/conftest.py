@@ -13,22 +13,25 @@ jax.config.update("jax_enable_x64", True)
 from jaxnav import runtime as _runtime  # noqa: E402
 
 _runtime.set_cpu_loop_kernels(1024, warn=False)
-# Share compiled XLA programs between the xdist workers, the notebook kernel and later runs: the
-# suite compiles the same scans many times over, and compilation dominates its run time.
+# Share compiled XLA programs between the xdist workers, the notebook kernel, the subprocess tests
+# and later runs: the suite compiles the same scans many times over, and compilation dominates its
+# run time.  Every program is kept (no minimum compile time): after the per-module clear below,
+# the small programs of eager operations, which each module compiles again, load from the cache
+# in about half the time their compilation takes.
 _CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "jaxnav-xla-cache"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+_MIN_S = float(os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_S)
 
 import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
 
-#: modules that compile the most (measured cold, CPU seconds): scheduled first, so that the last
+#: the modules that compile the most, heaviest first: scheduled before the rest, so that the last
 #: module handed to an xdist worker is a short one and the two workers finish together
-HEAVY_FIRST = ("test_pipeline.py", "test_eskf.py", "test_batch.py", "test_consistency.py", "test_reliability.py",
-               "test_augment.py")
+HEAVY_FIRST = ("test_pipeline.py", "test_eskf.py", "test_batch.py", "test_notebook.py", "test_consistency.py",
+               "test_reliability.py", "test_augment.py", "test_noise.py", "test_fast_paths.py")
 
 
 def pytest_configure(config):

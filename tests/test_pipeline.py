@@ -40,13 +40,13 @@ def test_demo_accepts_an_allan_noise_file(capsys, tmp_path):
     eg, _ = imu_error(jax.random.PRNGKey(4), n, 0.01, nz.sigma_w_gyr, nz.sigma_b_gyr, nz.tau_b_gyr)
     path = tmp_path / "noise.json"
     save_noise_json(identify_imu(np.asarray(ea), np.asarray(eg), 100.0), path)
-    assert main(["demo", "--json", "--duration", "30", "--methods", "two_level", "--noise", str(path)]) == 0
+    assert main(["demo", "--json", "--duration", "60", "--methods", "two_level", "--noise", str(path)]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["methods"]["two_level"]["healthy"] and obj["methods"]["two_level"]["mean_error_m"] < 0.2
 
 
 def test_demo_table_mentions_every_method(capsys):
-    assert main(["demo", "--duration", "20", "--methods", "uwb_only,two_level"]) == 0
+    assert main(["demo", "--duration", "60", "--methods", "uwb_only,two_level"]) == 0
     out = capsys.readouterr().out
     assert "uwb_only" in out and "two_level" in out and "mean" in out
 

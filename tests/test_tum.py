@@ -65,7 +65,7 @@ def test_tum_writer_never_writes_a_non_finite_pose_and_the_reader_names_a_bad_li
 
 def test_demo_trajectories_give_evo_the_same_error_and_a_small_attitude_error(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--duration", "30", "--methods", "uwb_only,eskf", "--json", "--out", str(out)]) == 0
+    assert main(["demo", "--duration", "60", "--methods", "uwb_only,eskf", "--json", "--out", str(out)]) == 0
     obj = json.loads(capsys.readouterr().out)
     for name in ("uwb_only", "eskf", "truth"):
         assert (out / f"{name}.tum").is_file()
