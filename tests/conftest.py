@@ -35,12 +35,13 @@ HEAVY_FIRST = ("test_pipeline.py", "test_eskf.py", "test_batch.py", "test_notebo
 
 
 def pytest_configure(config):
-    """Under ``pytest -n N`` hand each test module whole to one worker (xdist's ``loadfile``):
-    the tests of a module share its compiled programs and module fixtures, which a split by test
-    would compile once per worker.  Only xdist's default (``load``) is replaced; another
-    ``--dist`` given on the command line is kept."""
+    """Under ``pytest -n N`` hand each test module whole to one worker (xdist's ``loadfile``), in
+    the order of :func:`pytest_collection_modifyitems`: the tests of a module share its compiled
+    programs and module fixtures, which a split by test would compile once per worker.  Only
+    xdist's default (``load``) is replaced; another ``--dist`` given on the command line is kept."""
     if getattr(config.option, "dist", "no") == "load" and getattr(config.option, "numprocesses", None):
         config.option.dist = "loadfile"
+        config.option.loadscopereorder = False  # keep the order below, not xdist's most-tests-first
 
 
 def pytest_collection_modifyitems(config, items):
