@@ -1,4 +1,6 @@
 """Shared test set-up: float64 everywhere unless a test asks for float32; real-data location."""
+import ctypes
+import gc
 import os
 from pathlib import Path
 
@@ -30,8 +32,8 @@ matplotlib.use("Agg")
 
 #: the modules that compile the most, heaviest first: scheduled before the rest, so that the last
 #: module handed to an xdist worker is a short one and the two workers finish together
-HEAVY_FIRST = ("test_pipeline.py", "test_eskf.py", "test_batch.py", "test_notebook.py", "test_consistency.py",
-               "test_reliability.py", "test_augment.py", "test_noise.py", "test_fast_paths.py")
+HEAVY_FIRST = ("test_fast_paths.py", "test_pipeline.py", "test_eskf.py", "test_batch.py", "test_reliability.py",
+               "test_notebook.py", "test_consistency.py", "test_jacobians.py", "test_augment.py", "test_noise.py")
 
 
 def pytest_configure(config):
@@ -58,7 +60,41 @@ def _free_compiled_programs():
     that added the fused-products tests, one worker died with a segmentation fault inside XLA's
     compiler, at the same test each time; the test passes in fresh processes (BENCHMARKS.md, run J)."""
     yield
+    _release_memory()
+
+
+#: resident size [MB] above which a test's worker drops its in-memory programs after the test
+RSS_LIMIT_MB = float(os.environ.get("JAXNAV_TEST_RSS_MB", "1500"))
+
+
+def _rss_mb() -> float:
+    """This process's resident size [MB] (0 where ``/proc`` is missing)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError):
+        return 0.0
+
+
+def _release_memory() -> None:
+    """Drop JAX's compiled programs and hand the freed heap back to the system (glibc keeps it
+    otherwise, and the resident size would not fall)."""
     jax.clear_caches()
+    gc.collect()
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+@pytest.fixture(autouse=True)
+def _bound_memory():
+    """Within a module too: after any test that leaves the worker above :data:`RSS_LIMIT_MB`,
+    drop its compiled programs (the next tests reload theirs from the persistent cache).  One
+    module's programs alone took a worker to 2.9 GB."""
+    yield
+    if _rss_mb() > RSS_LIMIT_MB:
+        _release_memory()
 
 
 def data_root() -> Path:
