@@ -14,6 +14,7 @@ Converts each recording to the canonical layout in a temporary directory, runs e
 the one preset of its sensor kind (nothing tuned per flight, nothing taken from truth), and prints a
 markdown table of mean 3-D error [m] (and, with ``--json``, one JSON object with everything).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -65,8 +66,11 @@ def flights(root: Path, tmp: Path):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--out", default=str(RESULTS / "accuracy.json"),
-                    help="write the JSON object to this file (default benchmarks/results/accuracy.json; '-': none)")
+    ap.add_argument(
+        "--out",
+        default=str(RESULTS / "accuracy.json"),
+        help="write the JSON object to this file (default benchmarks/results/accuracy.json; '-': none)",
+    )
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--flights", default="", help="only flights whose name contains this")
     ap.add_argument("--set", default="{}", help="JSON object of RunConfig fields to override (ablations)")
@@ -84,16 +88,28 @@ def main(argv=None) -> int:
             kind = kind_of(ds.meta)
             res, info = run_methods(fl, methods, preset(kind)._replace(**override))
             s = summarize(fl, res)
-            rows[name] = {"kind": kind, "latency_s": info.latency_s, "delays": info.delays,
-                          "range_offset_m": info.calibration.bias0,
-                          "seconds": time.perf_counter() - t0, "methods": s}
+            rows[name] = {
+                "kind": kind,
+                "latency_s": info.latency_s,
+                "delays": info.delays,
+                "range_offset_m": info.calibration.bias0,
+                "seconds": time.perf_counter() - t0,
+                "methods": s,
+            }
             print(f"{name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    obj = {"command": "python benchmarks/accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "flights": rows, "override": override,
-           "machine": {"python": platform.python_version(), "jax": jax.__version__,
-                       "platform": platform.platform(), "cpus": os.cpu_count(),
-                       "load_avg_1_5_15min": [round(x, 2) for x in os.getloadavg()],
-                       "device": str(jax.devices()[0])}}
+    obj = {
+        "command": "python benchmarks/accuracy.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "flights": rows,
+        "override": override,
+        "machine": {
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load_avg_1_5_15min": [round(x, 2) for x in os.getloadavg()],
+            "device": str(jax.devices()[0]),
+        },
+    }
     obj = finite_json(obj)
     if args.out and args.out != "-":
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ Usage::
     python benchmarks/denoise_table.py [--n 2048] [--wavelet sym8] [--levels 5]
                                        [--snr 3 5 7 10] [--reps 20] [--seed 0] [--json]
 """
+
 from __future__ import annotations
 
 import argparse

@@ -32,6 +32,7 @@ and eskf on both (about 3 min).
 
 Reads ``../shared/data`` (or ``$JAXNAV_DATA``) like ``benchmarks/accuracy.py``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,9 +88,15 @@ def grid(dss: dict) -> dict:
     e0, e1 = np.asarray(out["no_height"]["mean_error_m"]), np.asarray(out["height"]["mean_error_m"])
     n1 = np.asarray(out["height"]["nll"])
     best = int(np.argmin(n1.mean(1)))
-    out.update(points=values.tolist(), names=list(GRID), robots=list(dss),
-               height_better_fraction=(e1 < e0).mean(0).tolist(), all_better_fraction=float(np.all(e1 < e0, 1).mean()),
-               median_ratio=np.median(e1 / e0, 0).tolist(), nll_best_point=values[best].tolist())
+    out.update(
+        points=values.tolist(),
+        names=list(GRID),
+        robots=list(dss),
+        height_better_fraction=(e1 < e0).mean(0).tolist(),
+        all_better_fraction=float(np.all(e1 < e0, 1).mean()),
+        median_ratio=np.median(e1 / e0, 0).tolist(),
+        nll_best_point=values[best].tolist(),
+    )
     return out
 
 
@@ -135,11 +142,23 @@ def nlos(dss: dict) -> dict:
         cfg = preset("px4")._replace(**MIXTURE)
         off = cfg._replace(**OFF)
         keep = ~bad
-        runs = {"gated": (off, ds), "no_gate": (off._replace(gate=float("inf"), recover_after=float("inf")), ds),
-                "huber2": (off._replace(huber_k=2.0), ds), "mixture": (cfg, ds),
-                "clean": (off, ds._replace(range_m=clean)), "clean_mixture": (cfg, ds._replace(range_m=clean)),
-                "dropped": (off, ds._replace(range_t=ds.range_t[keep], range_anchor=ds.range_anchor[keep],
-                                             range_m=ds.range_m[keep], range_tag=ds.range_tag[keep]))}
+        runs = {
+            "gated": (off, ds),
+            "no_gate": (off._replace(gate=float("inf"), recover_after=float("inf")), ds),
+            "huber2": (off._replace(huber_k=2.0), ds),
+            "mixture": (cfg, ds),
+            "clean": (off, ds._replace(range_m=clean)),
+            "clean_mixture": (cfg, ds._replace(range_m=clean)),
+            "dropped": (
+                off,
+                ds._replace(
+                    range_t=ds.range_t[keep],
+                    range_anchor=ds.range_anchor[keep],
+                    range_m=ds.range_m[keep],
+                    range_tag=ds.range_tag[keep],
+                ),
+            ),
+        }
         ref = to_flight(ds)
         row = {"n_ranges": int(err.size), "n_nlos": int(bad.sum()), "max_error_m": float(err.max())}
         for name, (c, d) in runs.items():
@@ -188,11 +207,18 @@ def coop(dss: dict) -> dict:
             row = {"kappa": res.inflate, "nll": {str(k): v for k, v in res.nll.items()}}
             for r in d:
                 ref = to_flight(dss[r])
-                ev = lambda p: position_errors(np.asarray(p), np.asarray(ref.truth_pos), np.asarray(ref.truth_valid))["mean_error_m"]  # noqa: E731
-                row[r] = {"solo": [ev(res.solo[r].est.position), ev(res.solo[r].smoothed.position)],
-                          "peer": [ev(res.peer[r].est.position), ev(res.peer[r].smoothed.position)],
-                          "kept": res.chosen[r],
-                          "anchor_nll": [res.solo[r].anchor_nll, res.peer[r].anchor_nll]}
+
+                def ev(p, ref=ref):
+                    return position_errors(np.asarray(p), np.asarray(ref.truth_pos), np.asarray(ref.truth_valid))[
+                        "mean_error_m"
+                    ]
+
+                row[r] = {
+                    "solo": [ev(res.solo[r].est.position), ev(res.solo[r].smoothed.position)],
+                    "peer": [ev(res.peer[r].est.position), ev(res.peer[r].smoothed.position)],
+                    "kept": res.chosen[r],
+                    "anchor_nll": [res.solo[r].anchor_nll, res.peer[r].anchor_nll],
+                }
             out[f"{cname}_{vname}"] = row
             print(cname, vname, {k: v for k, v in row.items() if k != "nll"}, file=sys.stderr)
     return out
@@ -213,7 +239,12 @@ def tune_nlos(dss: dict, steps: int = 25) -> dict:
         train = [r for r in dss if r != held]
         res = tn.tune(sw.make_batch([prep[r] for r in train]), names, "nll", steps=steps)
         cfg = preset("px4")._replace(**res.final)
-        row = {"trained_on": train, "final": res.final, "nll": [res.history[0], res.history[-1]], "seconds": res.seconds}
+        row = {
+            "trained_on": train,
+            "final": res.final,
+            "nll": [res.history[0], res.history[-1]],
+            "seconds": res.seconds,
+        }
         for r, ds in dss.items():
             ref = to_flight(ds)
             for vname, d in (("recorded", ds), ("clean", clean[r])):
@@ -229,7 +260,9 @@ def nlos_window(ds, bad, window: float = 12.0) -> dict:
     (:func:`clean_ranges`; ties: more NLOS ranges): ``{"start_s", "n_nlos", "n"}``, times from the
     first range (evaluation only)."""
     t = ds.range_t - ds.range_t[0]
-    rows = [(int(bad[(t >= a) & (t < a + window)].sum()), int(((t >= a) & (t < a + window)).sum()), float(a)) for a in t]
+    rows = [
+        (int(bad[(t >= a) & (t < a + window)].sum()), int(((t >= a) & (t < a + window)).sum()), float(a)) for a in t
+    ]
     k, n, a = max(rows, key=lambda r: (r[0] / max(r[1], 1), r[0]))
     return {"start_s": a, "n_nlos": k, "n": n}
 
@@ -252,11 +285,18 @@ def profile(dss: dict, step: float = 10.0) -> dict:
             row[vname] = {m: s[m]["mean_error_m"] for m in methods}
             for m in ("eskf", "eskf_smoothed"):
                 e = np.linalg.norm(res[m].position - truth, axis=1)
-                row[vname][m + "_profile"] = [float(e[(t >= a) & (t < b) & tv].mean()) if ((t >= a) & (t < b) & tv).any()
-                                              else None for a, b in zip(edges[:-1], edges[1:])]
+                row[vname][m + "_profile"] = [
+                    float(e[(t >= a) & (t < b) & tv].mean()) if ((t >= a) & (t < b) & tv).any() else None
+                    for a, b in zip(edges[:-1], edges[1:])
+                ]
         out[r] = row
-        print(r, row["window"], {v: {m: round(row[v][m], 3) for m in methods} for v in ("recorded", "clean")},
-              file=sys.stderr, flush=True)
+        print(
+            r,
+            row["window"],
+            {v: {m: round(row[v][m], 3) for m in methods} for v in ("recorded", "clean")},
+            file=sys.stderr,
+            flush=True,
+        )
     return out
 
 
@@ -288,20 +328,28 @@ def main(argv=None) -> int:
         print("| σ_w,a | σ_b,a | eskf error, no height | eskf error, height | NLL/range (height) |")
         print("|---|---|---|---|---|")
         for k, v in enumerate(g["points"]):
-            print(f"| {v[0]:g} | {v[1]:g} | {np.round(e0[k], 2).tolist()} | {np.round(e1[k], 2).tolist()} | {n1[k]:.3f} |")
-        print(f"height better: {g['height_better_fraction']} of the points per robot, all three at "
-              f"{g['all_better_fraction']:.2f}; median ratio {np.round(g['median_ratio'], 2).tolist()}; "
-              f"NLL-best point {g['nll_best_point']}")
+            print(
+                f"| {v[0]:g} | {v[1]:g} | {np.round(e0[k], 2).tolist()} | {np.round(e1[k], 2).tolist()} | {n1[k]:.3f} |"
+            )
+        print(
+            f"height better: {g['height_better_fraction']} of the points per robot, all three at "
+            f"{g['all_better_fraction']:.2f}; median ratio {np.round(g['median_ratio'], 2).tolist()}; "
+            f"NLL-best point {g['nll_best_point']}"
+        )
     if "nlos" in obj:
-        print("| robot | NLOS | gated | no gate | Huber 2 | mixture (preset) | clean (oracle), gated | clean, mixture "
-              "| dropped (oracle) | gated / clean | mixture / clean, mixture |")
+        print(
+            "| robot | NLOS | gated | no gate | Huber 2 | mixture (preset) | clean (oracle), gated | clean, mixture "
+            "| dropped (oracle) | gated / clean | mixture / clean, mixture |"
+        )
         print("|---|---|---|---|---|---|---|---|---|---|---|")
         for r, row in obj["nlos"].items():
             f = lambda k: "{:.3f} / {:.3f}".format(*row[k])  # noqa: E731
             q = lambda k: "{:.2f} / {:.2f}".format(*(np.asarray(row[k]) / np.asarray(row["clean"])))  # noqa: E731
             qm = "{:.2f} / {:.2f}".format(*(np.asarray(row["mixture"]) / np.asarray(row["clean_mixture"])))
-            print(f"| {r} | {row['n_nlos']}/{row['n_ranges']} | {f('gated')} | {f('no_gate')} | {f('huber2')} | "
-                  f"{f('mixture')} | {f('clean')} | {f('clean_mixture')} | {f('dropped')} | {q('gated')} | {qm} |")
+            print(
+                f"| {r} | {row['n_nlos']}/{row['n_ranges']} | {f('gated')} | {f('no_gate')} | {f('huber2')} | "
+                f"{f('mixture')} | {f('clean')} | {f('clean_mixture')} | {f('dropped')} | {q('gated')} | {qm} |"
+            )
     if "coop" in obj:
         c = obj["coop"]
         print("| robot | peer rows (NLOS) | " + " | ".join(f"{k} solo | {k} peers" for k in c if k != "robots") + " |")
@@ -313,21 +361,34 @@ def main(argv=None) -> int:
                     cells += ["{:.3f} / {:.3f}".format(*row[r]["solo"]), "{:.3f} / {:.3f}".format(*row[r]["peer"])]
             print("| " + " | ".join(cells) + " |")
         print("κ chosen by the NLL: " + ", ".join(f"{k} {row['kappa']:g}" for k, row in c.items() if k != "robots"))
-        print("pass kept by the anchor-range NLL: " + "; ".join(
-            f"{k} " + ", ".join(f"{r} {row[r]['kept']}" for r in c["robots"]) for k, row in c.items() if k != "robots"))
+        print(
+            "pass kept by the anchor-range NLL: "
+            + "; ".join(
+                f"{k} " + ", ".join(f"{r} {row[r]['kept']}" for r in c["robots"])
+                for k, row in c.items()
+                if k != "robots"
+            )
+        )
     if "tune_nlos" in obj:
         print("| tuned on | π | μ [m] | s [m] | " + " | ".join(f"{r}: recorded | clean | ratio" for r in ROBOTS) + " |")
         print("|---|---|---|---|" + "---|---|---|" * len(ROBOTS))
         for row in obj["tune_nlos"].values():
             f = row["final"]
-            cells = [", ".join(row["trained_on"]), f"{f['nlos_prob']:.3f}", f"{f['nlos_mean']:.2f}", f"{f['nlos_sd']:.2f}"]
+            cells = [
+                ", ".join(row["trained_on"]),
+                f"{f['nlos_prob']:.3f}",
+                f"{f['nlos_mean']:.2f}",
+                f"{f['nlos_sd']:.2f}",
+            ]
             for r in ROBOTS:
                 a, b = row[r]["recorded"], row[r]["clean"]
                 cells += ["{:.3f} / {:.3f}".format(*a), "{:.3f} / {:.3f}".format(*b), f"{a[0] / b[0]:.2f}"]
             print("| " + " | ".join(cells) + " |")
     if "profile" in obj:
         p = obj["profile"]
-        print("| robot | most NLOS in 12 s | basic rec / clean | denoised rec / clean | eskf rec / clean | eskf ratio | basic ratio |")
+        print(
+            "| robot | most NLOS in 12 s | basic rec / clean | denoised rec / clean | eskf rec / clean | eskf ratio | basic ratio |"
+        )
         print("|---|---|---|---|---|---|---|")
         for r, row in p.items():
             w, a, b = row["window"], row["recorded"], row["clean"]
@@ -340,8 +401,10 @@ def main(argv=None) -> int:
             print(f"{r} per {e[1] - e[0]:g} s, eskf / eskf_smoothed, recorded → clean:")
             for k in range(len(e) - 1):
                 f = lambda v, m: "—" if row[v][m + "_profile"][k] is None else f"{row[v][m + '_profile'][k]:.3f}"  # noqa: E731
-                print(f"  {e[k]:4.0f}–{e[k + 1]:4.0f} s: {f('recorded', 'eskf')} / {f('recorded', 'eskf_smoothed')} → "
-                      f"{f('clean', 'eskf')} / {f('clean', 'eskf_smoothed')}")
+                print(
+                    f"  {e[k]:4.0f}–{e[k + 1]:4.0f} s: {f('recorded', 'eskf')} / {f('recorded', 'eskf_smoothed')} → "
+                    f"{f('clean', 'eskf')} / {f('clean', 'eskf_smoothed')}"
+                )
     return 0
 
 

@@ -20,6 +20,7 @@ Usage::
 
     python benchmarks/noise_id.py [--records 20] [--hours 3] [--seed 0] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -115,22 +116,38 @@ def summarize(res: dict) -> dict:
         out[est] = {}
         for q in PARAMS:
             e = np.array([abs(r[est][q] / r["true"][q] - 1.0) for r in rows])
-            out[est][q] = {"median_abs_rel_err": float(np.median(e)), "p90_abs_rel_err": float(np.quantile(e, 0.9)),
-                           "max_abs_rel_err": float(np.max(e))}
+            out[est][q] = {
+                "median_abs_rel_err": float(np.median(e)),
+                "p90_abs_rel_err": float(np.quantile(e, 0.9)),
+                "max_abs_rel_err": float(np.max(e)),
+            }
     for q in PARAMS:
         cov = [abs(r["ml"][q] - r["true"][q]) <= r["ml_sd"][q] for r in rows if r["ml_sd"][q] is not None]
-        out["ml"][q]["coverage_1sd_log"] = float(np.mean(
-            [abs(math.log(r["ml"][q] / r["true"][q])) <= r["ml_sd"][q] / r["ml"][q] for r in rows if r["ml_sd"][q] is not None]))
+        out["ml"][q]["coverage_1sd_log"] = float(
+            np.mean(
+                [
+                    abs(math.log(r["ml"][q] / r["true"][q])) <= r["ml_sd"][q] / r["ml"][q]
+                    for r in rows
+                    if r["ml_sd"][q] is not None
+                ]
+            )
+        )
         out["ml"][q]["coverage_1sd"] = float(np.mean(cov))
         out["ml"][q]["n_intervals"] = len(cov)
     for est in ("allan", "ml"):
         worst = []
         for r in range(res["records"]):
             worst.append(max(abs(x[est]["tau_b"] / x["true"]["tau_b"] - 1.0) for x in rows if x["record"] == r))
-        out[est]["worst_axis_tau_b"] = {"median": float(np.median(worst)), "max": float(np.max(worst)),
-                                        "per_record": [float(w) for w in worst]}
+        out[est]["worst_axis_tau_b"] = {
+            "median": float(np.median(worst)),
+            "max": float(np.max(worst)),
+            "per_record": [float(w) for w in worst],
+        }
     out["ml"]["converged"] = int(sum(r["ml_converged"] for r in rows))
-    out["negligible"] = {"allan": int(sum(r["allan_negligible"] for r in rows)), "ml": int(sum(r["ml_negligible"] for r in rows))}
+    out["negligible"] = {
+        "allan": int(sum(r["allan_negligible"] for r in rows)),
+        "ml": int(sum(r["ml_negligible"] for r in rows)),
+    }
     return out
 
 

@@ -64,6 +64,7 @@ likewise sets XLA's loop-kernel threshold for the whole process
 sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
 each jitted program costs 5–25 s of XLA compilation on a 2-core CPU, which is most of its time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -134,10 +135,13 @@ def np_qright(q):
 
 def np_rotmat(q):
     q0, q1, q2, q3 = q
-    return np.array([
-        [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q0 * q2 + q1 * q3)],
-        [2 * (q0 * q3 + q1 * q2), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
-        [2 * (q1 * q3 - q0 * q2), 2 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3]])
+    return np.array(
+        [
+            [q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3, 2 * (q1 * q2 - q0 * q3), 2 * (q0 * q2 + q1 * q3)],
+            [2 * (q0 * q3 + q1 * q2), q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3, 2 * (q2 * q3 - q0 * q1)],
+            [2 * (q1 * q3 - q0 * q2), 2 * (q0 * q1 + q2 * q3), q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3],
+        ]
+    )
 
 
 def np_drot(q, a):
@@ -185,10 +189,16 @@ class NumpyTwoLevel:
     """The sound two-level model in NumPy (same equations as ``jaxnav.models.two_level``)."""
 
     def __init__(self, noise, g0):
-        self.sw_a, self.sb_a, self.tau_a = (np.asarray(noise.sigma_w_acc), np.asarray(noise.sigma_b_acc),
-                                            np.asarray(noise.tau_b_acc))
-        self.sw_g, self.sb_g, self.tau_g = (np.asarray(noise.sigma_w_gyr), np.asarray(noise.sigma_b_gyr),
-                                            np.asarray(noise.tau_b_gyr))
+        self.sw_a, self.sb_a, self.tau_a = (
+            np.asarray(noise.sigma_w_acc),
+            np.asarray(noise.sigma_b_acc),
+            np.asarray(noise.tau_b_acc),
+        )
+        self.sw_g, self.sb_g, self.tau_g = (
+            np.asarray(noise.sigma_w_gyr),
+            np.asarray(noise.sigma_b_gyr),
+            np.asarray(noise.tau_b_gyr),
+        )
         self.g = np.array([0.0, 0.0, -float(g0)])
 
     def raw(self, x, u, dt):
@@ -272,8 +282,7 @@ class NumpyTwoLevel:
         return T @ F, T @ G
 
     def process_cov(self, dt):
-        return np.diag(np.concatenate([self.sw_a ** 2 / dt, self.sw_g ** 2 / dt, dt * self.sb_a ** 2,
-                                       dt * self.sb_g ** 2]))
+        return np.diag(np.concatenate([self.sw_a**2 / dt, self.sw_g**2 / dt, dt * self.sb_a**2, dt * self.sb_g**2]))
 
     @staticmethod
     def measure(x, anchor):
@@ -343,8 +352,12 @@ def filterpy_ekf(m: NumpyTwoLevel, flight, x0, P0, sigma_r):
         used = False
         for j in np.flatnonzero(mask[k]):
             a = anchors[j]
-            ekf.update(np.array([z[k, j]]), HJacobian=lambda x, a=a: m.measure(x, a)[1][None, :],
-                       Hx=lambda x, a=a: np.array([m.measure(x, a)[0]]), R=R)
+            ekf.update(
+                np.array([z[k, j]]),
+                HJacobian=lambda x, a=a: m.measure(x, a)[1][None, :],
+                Hx=lambda x, a=a: np.array([m.measure(x, a)[0]]),
+                R=R,
+            )
             used = True
         if used:
             ekf.x, ekf.P = m.inject(ekf.x, ekf.P)
@@ -368,7 +381,7 @@ def dense_run(model, params, flight, x0, P0):
     n = x0.shape[0]
     eye = jnp.eye(n, dtype=dtype)
     sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (anchors.shape[0],))
-    R = jnp.diag(sig ** 2)
+    R = jnp.diag(sig**2)
     zero3 = jnp.zeros(3, dtype)
     hx = lambda x: jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)  # noqa: E731
     inj = lambda x: model.inject(x, eye)[0]  # noqa: E731
@@ -426,7 +439,7 @@ def dynamax_setup(model, params, flight, x0, P0, ref_post):
 
     def h(x, inp):
         r = jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)
-        return jnp.where(inp[7:7 + M] > 0, r, 0.0)
+        return jnp.where(inp[7 : 7 + M] > 0, r, 0.0)
 
     y = jnp.where(flight.range_mask, flight.ranges.astype(dtype), 0.0)
     sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (M,))
@@ -438,7 +451,7 @@ def dynamax_setup(model, params, flight, x0, P0, ref_post):
 
     Qs = jax.jit(jax.vmap(gqg))(ref_post, u, dt)
     Qs = jnp.concatenate([Qs[:1], Qs[:-1]])
-    return (f, h), (x0, P0, Qs, jnp.diag(sig ** 2), y, inputs)
+    return (f, h), (x0, P0, Qs, jnp.diag(sig**2), y, inputs)
 
 
 def dynamax_run_fn(fns):
@@ -448,8 +461,14 @@ def dynamax_run_fn(fns):
     f, h = fns
 
     def run(m0, S0, Qs, R, y, inputs):
-        dparams = ParamsNLGSSM(initial_mean=m0, initial_covariance=S0, dynamics_function=f,
-                               dynamics_covariance=Qs, emission_function=h, emission_covariance=R)
+        dparams = ParamsNLGSSM(
+            initial_mean=m0,
+            initial_covariance=S0,
+            dynamics_function=f,
+            dynamics_covariance=Qs,
+            emission_function=h,
+            emission_covariance=R,
+        )
         post = extended_kalman_filter(dparams, y, inputs=inputs, output_fields=["filtered_means"])
         xm = post.filtered_means
         return xm[:, 0:3] + xm[:, 10:13]  # the injected position p + δp
@@ -509,30 +528,54 @@ def machine_info():
         load = [round(x, 2) for x in os.getloadavg()]
     except OSError:
         load = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "load_avg_1_5_15min": load, "platform": platform.platform(), "python": platform.python_version(),
-            "devices": [str(d) for d in jax.devices()], "backend": jax.default_backend(), "versions": vers,
-            "xla_cpu_threads": os.environ.get("PJRT_NPROC", "default (one per core)"),
-            "xla_flags": os.environ.get("XLA_FLAGS", "")}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "load_avg_1_5_15min": load,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "devices": [str(d) for d in jax.devices()],
+        "backend": jax.default_backend(),
+        "versions": vers,
+        "xla_cpu_threads": os.environ.get("PJRT_NPROC", "default (one per core)"),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "throughput.json"),
-                    help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)")
+    ap.add_argument(
+        "--out",
+        default=str(Path(__file__).resolve().parent / "results" / "throughput.json"),
+        help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)",
+    )
     ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
     ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
-    ap.add_argument("--threads", type=int, default=1,
-                    help="XLA CPU threads for every JAX implementation (PJRT_NPROC; 0: one per core; default 1)")
-    ap.add_argument("--loop-kernels", type=int, default=None, metavar="BYTES",
-                    help="XLA's loop-kernel threshold for every JAX implementation (jaxnav.runtime."
-                         "set_cpu_loop_kernels; 0: XLA's default of 1 kB; default 1000000)")
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="XLA CPU threads for every JAX implementation (PJRT_NPROC; 0: one per core; default 1)",
+    )
+    ap.add_argument(
+        "--loop-kernels",
+        type=int,
+        default=None,
+        metavar="BYTES",
+        help="XLA's loop-kernel threshold for every JAX implementation (jaxnav.runtime."
+        "set_cpu_loop_kernels; 0: XLA's default of 1 kB; default 1000000)",
+    )
     ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 10)")
-    ap.add_argument("--batch-steps", type=int, default=None,
-                    help="steps per run in the batched timings (default 1000, quick 100)")
-    ap.add_argument("--cache", default=os.environ.get("JAX_COMPILATION_CACHE_DIR"),
-                    help="persistent XLA compilation cache directory (default $JAX_COMPILATION_CACHE_DIR; "
-                         "timings never include compilation, the cache only shortens the wall time)")
+    ap.add_argument(
+        "--batch-steps", type=int, default=None, help="steps per run in the batched timings (default 1000, quick 100)"
+    )
+    ap.add_argument(
+        "--cache",
+        default=os.environ.get("JAX_COMPILATION_CACHE_DIR"),
+        help="persistent XLA compilation cache directory (default $JAX_COMPILATION_CACHE_DIR; "
+        "timings never include compilation, the cache only shortens the wall time)",
+    )
     args = ap.parse_args(argv)
     if args.cache:
         jax.config.update("jax_compilation_cache_dir", args.cache)
@@ -551,9 +594,19 @@ def main(argv=None):
     x0, P0 = sw.initial(model, model.dim, "none", params, prep.start)
     T = int(flight.t.shape[0])
     sigma_r = float(np.asarray(params.sigma_r).ravel()[0])
-    res = {"problem": {"duration_s": duration, "steps": T, "anchors": int(flight.anchors.shape[0]), "imu_hz": 100,
-                       "range_hz": 10, "model": "two_level (26 states)", "batch_steps": batch_steps,
-                       "repeat": repeat, "quick": quick}}
+    res = {
+        "problem": {
+            "duration_s": duration,
+            "steps": T,
+            "anchors": int(flight.anchors.shape[0]),
+            "imu_hz": 100,
+            "range_hz": 10,
+            "model": "two_level (26 states)",
+            "batch_steps": batch_steps,
+            "repeat": repeat,
+            "quick": quick,
+        }
+    }
     single, pos = {}, {}
 
     npm = NumpyTwoLevel(params.noise, float(params.g0))
@@ -593,7 +646,9 @@ def main(argv=None):
     log("dense jacfwd EKF ...")
     dense = jax.jit(dense_run, static_argnums=0)
     warm("dense_jax_f64", lambda: dense(model, params, flight, x0, P0))
-    t, pos["dense_jax_f64"] = best_time(lambda: dense(model, params, flight, x0, P0), repeat, key="single/dense_jax_f64")
+    t, pos["dense_jax_f64"] = best_time(
+        lambda: dense(model, params, flight, x0, P0), repeat, key="single/dense_jax_f64"
+    )
     single["dense_jax_f64"] = T / t
 
     log("dynamax ...")
@@ -610,33 +665,53 @@ def main(argv=None):
     res["single"] = single
 
     ref = pos["numpy"]
-    res["max_position_diff_m"] = {k: float(np.max(np.abs(np.asarray(v, float) - ref))) for k, v in pos.items()
-                                  if k != "numpy"}
+    res["max_position_diff_m"] = {
+        k: float(np.max(np.abs(np.asarray(v, float) - ref))) for k, v in pos.items() if k != "numpy"
+    }
     late = np.asarray(flight.t) >= 5.0  # after the start-up transient
     if late.any():
-        res["max_position_diff_after_5s_m"] = {k: float(np.max(np.abs(np.asarray(v, float)[late] - ref[late])))
-                                               for k, v in pos.items() if k != "numpy"}
-    res["mean_error_m"] = {k: float(np.mean(np.linalg.norm(np.asarray(v, float) - np.asarray(truth.pos), axis=1)))
-                           for k, v in pos.items()}
+        res["max_position_diff_after_5s_m"] = {
+            k: float(np.max(np.abs(np.asarray(v, float)[late] - ref[late]))) for k, v in pos.items() if k != "numpy"
+        }
+    res["mean_error_m"] = {
+        k: float(np.mean(np.linalg.norm(np.asarray(v, float) - np.asarray(truth.pos), axis=1))) for k, v in pos.items()
+    }
 
     # batches: B runs of `batch_steps` steps, σ_r spread around its value
     log("batches ...")
     fb = jax.tree_util.tree_map(lambda a: a, flight)
     short = fb._replace(**{k: getattr(fb, k)[:batch_steps] for k in sw.time_leaves(fb)})
     # --quick skips B = 16, 128 and the float32 batches (reported as null): compilation dominates
-    batch_total = {"jaxnav_f64": dict.fromkeys(("1", "16", "128", "1024")),
-                   "jaxnav_f32": dict.fromkeys(("1", "16", "128", "1024")),
-                   "dense_vmap_f64": {"1024": None}, "dense_vmap_f32": {"1024": None}}
+    batch_total = {
+        "jaxnav_f64": dict.fromkeys(("1", "16", "128", "1024")),
+        "jaxnav_f32": dict.fromkeys(("1", "16", "128", "1024")),
+        "dense_vmap_f64": {"1024": None},
+        "dense_vmap_f32": {"1024": None},
+    }
     sizes = (1, 1024) if quick else (1, 16, 128, 1024)
     for dname, dt_ in (("f64", jnp.float64),) if quick else (("f64", jnp.float64), ("f32", jnp.float32)):
         pr = sw.prepare(short, "two_level_raw", dtype=dt_)
         b = sw.make_batch([pr])
         for B in sizes:
             vals = (sigma_r * np.exp(np.linspace(-0.5, 0.5, B)))[:, None].astype(np.dtype(dt_))
-            fn = lambda: sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), jnp.asarray(vals),  # noqa: E731
-                                           b.params, b.flights, b.starts, inner=INNER_CHUNK)["mean_error_m"]
+
+            def fn(b=b, vals=vals):
+                return sw._batch_metrics(
+                    b.model,
+                    b.base_dim,
+                    b.bias,
+                    ("sigma_r",),
+                    jnp.asarray(vals),
+                    b.params,
+                    b.flights,
+                    b.starts,
+                    inner=INNER_CHUNK,
+                )["mean_error_m"]
+
             warm(f"jaxnav_{dname}_B{B}", fn)
-            t, _ = best_time(fn, repeat, key=f"batch/jaxnav_{dname}/{B}")  # B = 1024 too: one timing of it is at the mercy of the load
+            t, _ = best_time(
+                fn, repeat, key=f"batch/jaxnav_{dname}/{B}"
+            )  # B = 1024 too: one timing of it is at the mercy of the load
             batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t
             log(f"  jaxnav {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
         # dense vmap at B = 1024
@@ -662,8 +737,11 @@ def main(argv=None):
     bt = sw.make_batch([prep])
     names = ("sigma_r", "sigma_w_acc")
     th = jnp.zeros(2)
-    vg = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_: tn.objective(
-        th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_)))
+    vg = jax.jit(
+        jax.value_and_grad(
+            lambda th_, p_, fl_, st_: tn.objective(th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_)
+        )
+    )
     t0 = time.perf_counter()
     vg_c = vg.lower(th, bt.params, bt.flights, bt.starts).compile()
     COMPILE_S["value_and_grad"] = time.perf_counter() - t0
@@ -676,8 +754,13 @@ def main(argv=None):
     res["grad_seconds"] = t_g
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
-        vg0 = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_: tn.objective(
-            th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, block=0)))
+        vg0 = jax.jit(
+            jax.value_and_grad(
+                lambda th_, p_, fl_, st_: tn.objective(
+                    th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, block=0
+                )
+            )
+        )
         mem0 = vg0.lower(th, bt.params, bt.flights, bt.starts).compile().memory_analysis()
         res["grad_temp_mb_unchecked"] = None if mem0 is None else mem0.temp_size_in_bytes / 2**20
         # the memory of an hour of data: a 1 h, 100 Hz flight (compiled only, XLA's temporary buffers)
@@ -686,8 +769,13 @@ def main(argv=None):
         b1h = sw.make_batch([sw.prepare(f1h, "two_level_raw")])
         res["grad_temp_mb_1h"] = {}
         for key, blk in (("checkpointed", None), ("unchecked", 0)):
-            vgh = jax.jit(jax.value_and_grad(lambda th_, p_, fl_, st_, blk=blk: tn.objective(
-                th_, b1h.model, b1h.base_dim, b1h.bias, names, "truth", p_, fl_, st_, block=blk)))
+            vgh = jax.jit(
+                jax.value_and_grad(
+                    lambda th_, p_, fl_, st_, blk=blk: tn.objective(
+                        th_, b1h.model, b1h.base_dim, b1h.bias, names, "truth", p_, fl_, st_, block=blk
+                    )
+                )
+            )
             m1h = vgh.lower(th, b1h.params, b1h.flights, b1h.starts).compile().memory_analysis()
             res["grad_temp_mb_1h"][key] = None if m1h is None else m1h.temp_size_in_bytes / 2**20
     res["compile_s"] = dict(COMPILE_S)
@@ -702,8 +790,10 @@ def main(argv=None):
     if args.json:
         print(json.dumps(res))
         return 0
-    print(f"problem: {T} steps ({duration:g} s, 100 Hz IMU, 4 anchors at 10 Hz), two_level 26 states; "
-          f"batches of {batch_steps}-step runs")
+    print(
+        f"problem: {T} steps ({duration:g} s, 100 Hz IMU, 4 anchors at 10 Hz), two_level 26 states; "
+        f"batches of {batch_steps}-step runs"
+    )
     print(f"{'single run':<16}{'steps/s':>12}{'max |Δp| vs numpy [m]':>26}")
     for k, v in single.items():
         d = res["max_position_diff_m"].get(k)
@@ -711,9 +801,11 @@ def main(argv=None):
     print("batched (total steps/s):")
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
-    print(f"value_and_grad / forward: {res['grad_over_forward']:.2f}, "
-          f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
-          + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else ""))
+    print(
+        f"value_and_grad / forward: {res['grad_over_forward']:.2f}, "
+        f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
+        + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else "")
+    )
     if "grad_temp_mb_1h" in res:
         print("grad temp, 1 h flight: " + ", ".join(f"{k} {v:.1f} MB" for k, v in res["grad_temp_mb_1h"].items()))
     print(f"total {res['seconds_total']:.1f} s on {res['machine']['cpu']} ({res['machine']['cores']} cores)")

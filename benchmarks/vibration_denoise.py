@@ -15,6 +15,7 @@ Usage::
 
     python benchmarks/vibration_denoise.py [--seeds 5] [--duration 120] [--freq 170] [--json PATH]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,8 +49,12 @@ def run(seeds: int, duration: float, freq: float) -> dict:
             sp = default_sim_params(vib_acc=jnp.full(3, va), vib_gyr=jnp.full(3, vg), vib_freq=jnp.asarray(freq))
             dt = 1.0 / 100.0
             nz = base_cfg.noise
-            inflated = base_cfg._replace(noise=nz._replace(
-                sigma_w_acc=jnp.sqrt(nz.sigma_w_acc**2 + va**2 * dt), sigma_w_gyr=jnp.sqrt(nz.sigma_w_gyr**2 + vg**2 * dt)))
+            inflated = base_cfg._replace(
+                noise=nz._replace(
+                    sigma_w_acc=jnp.sqrt(nz.sigma_w_acc**2 + va**2 * dt),
+                    sigma_w_gyr=jnp.sqrt(nz.sigma_w_gyr**2 + vg**2 * dt),
+                )
+            )
             acc: dict[str, list] = {}
             for seed in range(seeds):
                 flight, _ = simulate(jax.random.PRNGKey(seed), SimConfig(trajectory=traj, duration=duration), sp)
@@ -62,7 +67,11 @@ def run(seeds: int, duration: float, freq: float) -> dict:
             row = {"trajectory": traj, "vibration": name, "vib_acc_rms": va, "vib_gyr_rms": vg}
             for m, v in acc.items():
                 a = np.asarray(v)
-                row[m] = {"mean": float(a[:, 0].mean()), "rmse": float(a[:, 1].mean()), "per_seed_mean": a[:, 0].tolist()}
+                row[m] = {
+                    "mean": float(a[:, 0].mean()),
+                    "rmse": float(a[:, 1].mean()),
+                    "per_seed_mean": a[:, 0].tolist(),
+                }
             rows.append(row)
             print(f"{traj} {name}: " + ", ".join(f"{m} {row[m]['mean']:.3f}" for m in acc), file=sys.stderr, flush=True)
     return {"seeds": seeds, "duration_s": duration, "rotor_freq_hz": freq, "imu_rate_hz": 100.0, "rows": rows}

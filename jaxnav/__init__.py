@@ -9,6 +9,7 @@ io, flight, calibrate, config, pipeline      data, start-up calibration, presets
 sweep, tune                                  vmapped sweeps, gradient tuning
 metrics, report, plots, cli                  evaluation and the command line
 """
+
 from importlib.metadata import PackageNotFoundError, version
 
 try:

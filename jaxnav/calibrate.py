@@ -11,6 +11,7 @@
 * the UWB latency by profile likelihood: the filter is run (vmapped) on copies of the flight with
   the ranges moved earlier by each candidate delay, and the delay of least innovation NLL wins.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -90,7 +91,7 @@ def static_duration(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, window_s
     w = max(2, int(round(window_s / float(np.median(np.diff(t))))))
     n = 0
     for i in range(0, t.shape[0] - w + 1, w):
-        if not is_static(accel[i:i + w], gyro[i:i + w]):
+        if not is_static(accel[i : i + w], gyro[i : i + w]):
             break
         n = i + w
     return float(t[n - 1] - t[0]) if n else 0.0
@@ -111,8 +112,11 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
         if valid.any():
             break
     if not valid.any():
-        raise InputError("no 5 s window holds ranges to 4 distinct anchors: cannot initialise the position; "
-                         "check that ranges.csv names at least 4 anchors", field="ranges")
+        raise InputError(
+            "no 5 s window holds ranges to 4 distinct anchors: cannot initialise the position; "
+            "check that ranges.csv names at least 4 anchors",
+            field="ranges",
+        )
     t1 = t[valid][0]
     sel = valid & (t <= t1 + window_s)
     pos = np.asarray(fx.position)
@@ -155,12 +159,23 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
             mad = 1.4826 * np.median(np.abs(res - np.median(res)))
             sigma[j] = max(mad * inflate, cfg.sigma_r_floor)
     rest = at_rest_prefix(t, np.asarray(flight.gyro), t_still)
-    return Calibration(np.asarray(p0, float), np.asarray(v0, float), np.asarray(q0, float), sigma, bias0,
-                       static, int(sel.sum()), fx, rest, *static_gyro_bias(t, np.asarray(flight.gyro), rest))
+    return Calibration(
+        np.asarray(p0, float),
+        np.asarray(v0, float),
+        np.asarray(q0, float),
+        sigma,
+        bias0,
+        static,
+        int(sel.sum()),
+        fx,
+        rest,
+        *static_gyro_bias(t, np.asarray(flight.gyro), rest),
+    )
 
 
-def at_rest_prefix(t: np.ndarray, gyro: np.ndarray, t_still: float, onset_s: float = 1.0,
-                   max_rate: float = 0.03) -> float:
+def at_rest_prefix(
+    t: np.ndarray, gyro: np.ndarray, t_still: float, onset_s: float = 1.0, max_rate: float = 0.03
+) -> float:
     """``t_still`` (a :func:`static_duration`) if that prefix can be taken as *at rest*, else 0.
 
     A low spread of the IMU readings also holds in smooth flight (a simulated circle at constant
@@ -206,7 +221,8 @@ def mixture_loglik(y, S, m, nlos_prob, nlos_mean, nlos_sd) -> jax.Array:
     S1 = S + jnp.asarray(nlos_sd, S.dtype) ** 2
     l0 = jnp.log1p(-pi) - 0.5 * (jnp.log(2 * jnp.pi * S) + y * y / S)
     l1 = jnp.where(pi > 0, jnp.log(jnp.where(pi > 0, pi, 1.0)), -jnp.inf) - 0.5 * (
-        jnp.log(2 * jnp.pi * S1) + (y - nlos_mean) ** 2 / S1)
+        jnp.log(2 * jnp.pi * S1) + (y - nlos_mean) ** 2 / S1
+    )
     return jnp.where(m, jnp.logaddexp(l0, l1), 0.0)
 
 
@@ -258,8 +274,7 @@ def head(flight: Flight, n: int) -> Flight:
     return flight._replace(**cut)
 
 
-def gyro_unit_likelihoods(model, params, flight: Flight, x0, P0, window_s: float = 60.0,
-                          gate: float = 16.0) -> dict:
+def gyro_unit_likelihoods(model, params, flight: Flight, x0, P0, window_s: float = 60.0, gate: float = 16.0) -> dict:
     """Which gyro unit the ranges support: the robust innovation NLL per range
     (:func:`innovation_nll`) of ``model`` over the first ``window_s`` of the flight with the gyro
     as logged (``"rad/s"``) and multiplied by π/180 (``"deg/s"``).  A gyro in deg/s read as rad/s
@@ -288,8 +303,9 @@ def gyro_unit_error(gyro: np.ndarray, likelihoods, margin: float = 0.5) -> str |
     nll = likelihoods()
     if not nll["deg/s"] < nll["rad/s"] - margin:
         return None
-    return (f"the gyro reads like deg/s: |gyro| median {med:.3g}, 95th percentile {p95:.3g} would be rad/s rates "
-            f"few vehicles reach, and the ranges agree far better with gx,gy,gz x pi/180 (innovation NLL "
-            f"{nll['deg/s']:.2f} against {nll['rad/s']:.2f} nats per range); gyro must be rad/s: multiply "
-            'gx,gy,gz by pi/180 = 0.0174533, or declare {"units": {"gyro": "deg/s"}} in meta.json')
-
+    return (
+        f"the gyro reads like deg/s: |gyro| median {med:.3g}, 95th percentile {p95:.3g} would be rad/s rates "
+        f"few vehicles reach, and the ranges agree far better with gx,gy,gz x pi/180 (innovation NLL "
+        f"{nll['deg/s']:.2f} against {nll['rad/s']:.2f} nats per range); gyro must be rad/s: multiply "
+        'gx,gy,gz by pi/180 = 0.0174533, or declare {"units": {"gyro": "deg/s"}} in meta.json'
+    )

@@ -4,6 +4,7 @@ Each sub-command lives in ``jaxnav/commands/<name>.py`` and exposes ``add_parser
 (registering itself with ``set_defaults(func=run)``) and ``run(args) -> int``.  Any
 :class:`jaxnav.errors.JaxnavError` becomes one line on stderr and exit status 2.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,15 +34,25 @@ def default_threads(command: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxnav", description="INS + UWB fusion positioning in JAX")
-    parser.add_argument("--threads", type=int, default=None, metavar="N",
-                        help="threads of XLA's CPU runtime (PJRT_NPROC; 0: one per core).  Default: 1, except "
-                             "0 for tune and with several CPU devices; an explicit PJRT_NPROC in the "
-                             "environment wins")
-    parser.add_argument("--loop-kernels", type=int, default=None, metavar="BYTES",
-                        help="let XLA's CPU compiler turn loops whose buffers total under BYTES into one "
-                             "kernel each (jaxnav.runtime.set_cpu_loop_kernels; 0: XLA's default of 1 kB).  "
-                             "Default: 1000000, about 3x faster single runs; a threshold already in "
-                             "XLA_FLAGS wins")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="threads of XLA's CPU runtime (PJRT_NPROC; 0: one per core).  Default: 1, except "
+        "0 for tune and with several CPU devices; an explicit PJRT_NPROC in the "
+        "environment wins",
+    )
+    parser.add_argument(
+        "--loop-kernels",
+        type=int,
+        default=None,
+        metavar="BYTES",
+        help="let XLA's CPU compiler turn loops whose buffers total under BYTES into one "
+        "kernel each (jaxnav.runtime.set_cpu_loop_kernels; 0: XLA's default of 1 kB).  "
+        "Default: 1000000, about 3x faster single runs; a threshold already in "
+        "XLA_FLAGS wins",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"jaxnav.commands.{name}").add_parser(sub)

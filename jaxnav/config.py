@@ -19,6 +19,7 @@ A noise file identified from a static log (``jaxnav allan IMU.csv --method ml --
 :mod:`jaxnav.noise_ml`) replaces a preset's ``noise`` with ``jaxnav run DIR --kind KIND --noise
 noise.json`` (or ``jaxnav demo --noise``); the rest of the preset is kept.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -131,44 +132,91 @@ def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
 
 PRESETS = {
     "sim": RunConfig(
-        kind="sim", noise=table1_mpu6000(), sigma_r=0.1, calibrate_sigma_r=False, sigma_r_floor=0.02,
-        bias="none", range_bias0=0.3, range_bias_dev=0.1, gate=float("inf"), huber_k=float("inf"),
-        recover_after=float("inf"), latency_grid=(), init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01)),
+        kind="sim",
+        noise=table1_mpu6000(),
+        sigma_r=0.1,
+        calibrate_sigma_r=False,
+        sigma_r_floor=0.02,
+        bias="none",
+        range_bias0=0.3,
+        range_bias_dev=0.1,
+        gate=float("inf"),
+        huber_k=float("inf"),
+        recover_after=float("inf"),
+        latency_grid=(),
+        init=_init(0.5, 0.2, 0.087, 0.35, 0.1, 0.01),
+    ),
     # crazyflie: no UWB latency search or delay state (the ranges keep the IMU's time to ±20 ms; the
     # likelihood's "latency" is a model artefact, docs/design_notes.md); a ToF height delay state with
     # a 50 ± 30 ms prior (ranging time + flow-deck logging; observable in vertical motion);
     # accelerometer samples beyond 2.5 g (touchdown shocks) clipped.
     "crazyflie": RunConfig(
-        kind="crazyflie", noise=_noise(0.05, 1e-3, 5e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
-        sigma_r_floor=0.03, bias="common", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
-        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01), sigma_h=0.03, accel_limit=2.5 * 9.81,
-        latency_h=(0.05, 0.03)),
+        kind="crazyflie",
+        noise=_noise(0.05, 1e-3, 5e-3, 1e-4),
+        sigma_r=0.15,
+        calibrate_sigma_r=True,
+        sigma_r_floor=0.03,
+        bias="common",
+        range_bias0=0.1,
+        range_bias_dev=0.1,
+        gate=16.0,
+        huber_k=float("inf"),
+        recover_after=2.0,
+        latency_grid=(),
+        init=_init(0.3, 0.05, 0.03, 0.5, 0.1, 0.01),
+        sigma_h=0.03,
+        accel_limit=2.5 * 9.81,
+        latency_h=(0.05, 0.03),
+    ),
     # px4: the accelerometer's in-flight white density 0.14 m/s²/√Hz and bias drive 0.01 m/s³/√Hz
     # (τ_b = 100 s) are the least innovation NLL (truth-free) of a 6 × 4 grid over σ_w,a
     # 0.03–0.2 and σ_b,a 3e-4–1e-2 on the three MILUV robots (docs/design_notes.md); the datasheet-like
     # values (0.05, 1e-3) are 0.22 nats per range worse and leave 0.1 m/s² of in-flight error unexplained.
     "px4": RunConfig(
-        kind="px4", noise=_noise(0.14, 1e-2, 3e-3, 1e-4), sigma_r=0.15, calibrate_sigma_r=True,
-        sigma_r_floor=0.05, bias="shared", range_bias0=0.1, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
+        kind="px4",
+        noise=_noise(0.14, 1e-2, 3e-3, 1e-4),
+        sigma_r=0.15,
+        calibrate_sigma_r=True,
+        sigma_r_floor=0.05,
+        bias="shared",
+        range_bias0=0.1,
+        range_bias_dev=0.1,
+        gate=16.0,
+        huber_k=float("inf"),
+        recover_after=2.0,
+        latency_grid=(),
         # initial accelerometer-bias 1-σ 0.01 m/s²: the least mixture NLL of 0.003, 0.01, 0.03 and
         # 0.1, averaged over the three MILUV robots with and without height (docs/design_notes.md)
         init=_init(0.3, 0.1, 0.03, 0.5, 0.01, 0.01),
         # the LOS / NLOS mixture with the simulator's NLOS model (20 % of the ranges longer by
         # 0.5…2 m, uniform: μ 1.25 m, 1-σ 1.5/√12 m), not fitted to MILUV; it beats the gate alone
         # on all three MILUV robots (docs/design_notes.md)
-        nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.4330127018922193),
+        nlos_prob=0.2,
+        nlos_mean=1.25,
+        nlos_sd=0.4330127018922193,
+    ),
     # generic: the fewest assumptions about an unknown UWB system — one range offset common to all
     # anchors (per-anchor deviation states fit the ranges better and place the vehicle worse:
     # docs/design_notes.md) and NLOS admitted as a LOS / NLOS mixture rather than cut by the gate
     # alone (a hard gate starves a sparse-ranging filter once it drifts)
     "generic": RunConfig(
-        kind="generic", noise=_noise(0.1, 1e-3, 0.01, 1e-4), sigma_r=0.2, calibrate_sigma_r=True,
-        sigma_r_floor=0.05, bias="common", range_bias0=0.2, range_bias_dev=0.1, gate=16.0,
-        huber_k=float("inf"), recover_after=2.0, latency_grid=(),
+        kind="generic",
+        noise=_noise(0.1, 1e-3, 0.01, 1e-4),
+        sigma_r=0.2,
+        calibrate_sigma_r=True,
+        sigma_r_floor=0.05,
+        bias="common",
+        range_bias0=0.2,
+        range_bias_dev=0.1,
+        gate=16.0,
+        huber_k=float("inf"),
+        recover_after=2.0,
+        latency_grid=(),
         init=_init(0.5, 0.2, 0.05, 0.5, 0.2, 0.02),
-        nlos_prob=0.2, nlos_mean=1.25, nlos_sd=0.4330127018922193),
+        nlos_prob=0.2,
+        nlos_mean=1.25,
+        nlos_sd=0.4330127018922193,
+    ),
 }
 
 

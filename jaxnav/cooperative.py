@@ -29,6 +29,7 @@ without truth: the value of a grid with the least innovation NLL per range (all 
 summed over the robots (:func:`run_team`).  All the engine's options apply to the peer columns
 too (gate, Huber, the LOS / NLOS mixture).
 """
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple, Optional, Sequence
@@ -112,16 +113,22 @@ def track_of(model, t, smoothed: SmoothedEstimates, tags: dict) -> Track:
     if smoothed.P is None:
         raise ValueError("track_of needs the smoothed covariances: rts_smooth(..., full_cov=True)")
     att = np.asarray(jax.vmap(model.attitude)(smoothed.x))
-    return Track(np.asarray(t, float), np.asarray(smoothed.position), att, np.asarray(smoothed.P)[:, :3, :3],
-                 {str(k): np.asarray(v, float) for k, v in tags.items()})
+    return Track(
+        np.asarray(t, float),
+        np.asarray(smoothed.position),
+        att,
+        np.asarray(smoothed.P)[:, :3, :3],
+        {str(k): np.asarray(v, float) for k, v in tags.items()},
+    )
 
 
 def tag_track(track: Track, tag: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Position (N, 3) [m] of ``tag`` at times ``t`` (linear interpolation of ``p + C(q) l`` between
     the track's steps, held at its ends) and the position covariance (N, 3, 3) of the nearest step."""
     lever = jnp.asarray(track.tags[str(tag)])
-    pos = np.asarray(jax.vmap(lambda p, q: p + rot.rotate(q, lever))(jnp.asarray(track.position),
-                                                                     jnp.asarray(track.attitude)))
+    pos = np.asarray(
+        jax.vmap(lambda p, q: p + rot.rotate(q, lever))(jnp.asarray(track.position), jnp.asarray(track.attitude))
+    )
     out = np.stack([np.interp(t, track.t, pos[:, j]) for j in range(3)], -1)
     i = np.clip(np.searchsorted(track.t, t), 0, track.t.size - 1)
     return out, track.pos_cov[i]
@@ -129,12 +136,20 @@ def tag_track(track: Track, tag: str, t: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def peer_columns(peers: PeerRanges, tracks: dict) -> list[tuple[str, str, str]]:
     """The sorted (own tag, peer robot, peer tag) columns of the rows whose peer has a track."""
-    return sorted({(str(a), str(q), str(b)) for a, q, b in zip(peers.tag, peers.peer, peers.peer_tag)
-                   if str(q) in tracks})
+    return sorted(
+        {(str(a), str(q), str(b)) for a, q, b in zip(peers.tag, peers.peer, peers.peer_tag) if str(q) in tracks}
+    )
 
 
-def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, own_position: np.ndarray,
-               sigma_r: float, inflate: float = 1.0) -> tuple[Flight, list]:
+def with_peers(
+    flight: Flight,
+    peers: PeerRanges,
+    tracks: dict,
+    own_tags: dict,
+    own_position: np.ndarray,
+    sigma_r: float,
+    inflate: float = 1.0,
+) -> tuple[Flight, list]:
     """The flight with one range column per (own tag, peer, peer tag) appended (module docstring).
 
     flight : the robot's (prepared) flight with its M anchor columns.  peers : its robot-to-robot
@@ -147,12 +162,14 @@ def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, 
     for name in ("t", "range_m"):
         v = np.asarray(getattr(peers, name), float)
         if not np.all(np.isfinite(v)):
-            raise InputError(f"{int((~np.isfinite(v)).sum())} robot-to-robot row(s) have a non-finite {name}; "
-                             "drop those rows (miluv_peer_ranges does)", field=f"peers.{name}")
+            raise InputError(
+                f"{int((~np.isfinite(v)).sum())} robot-to-robot row(s) have a non-finite {name}; "
+                "drop those rows (miluv_peer_ranges does)",
+                field=f"peers.{name}",
+            )
     cols = peer_columns(peers, tracks)
     if not cols:
-        raise InputError("no robot-to-robot range has a peer with a track; give the peers' tracks",
-                         field="tracks")
+        raise InputError("no robot-to-robot range has a peer with a track; give the peers' tracks", field="tracks")
     missing = sorted({a for a, _, _ in cols} - set(map(str, own_tags)))
     if missing:
         raise InputError(f"own tag(s) {missing} have no lever arm; add them to own_tags", field="own_tags")
@@ -160,8 +177,10 @@ def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, 
     T, M, C = t.size, int(flight.anchors.shape[0]), len(cols)
     index = {c: k for k, c in enumerate(cols)}
     keep = np.asarray([str(q) in tracks for q in peers.peer], bool)
-    col = np.asarray([index[(str(a), str(q), str(b))] for a, q, b in
-                      zip(peers.tag[keep], peers.peer[keep], peers.peer_tag[keep])], int)
+    col = np.asarray(
+        [index[(str(a), str(q), str(b))] for a, q, b in zip(peers.tag[keep], peers.peer[keep], peers.peer_tag[keep])],
+        int,
+    )
     rng, msk, _ = place_ranges(t, np.asarray(peers.t, float)[keep], col, np.asarray(peers.range_m, float)[keep], C)
     track = np.zeros((T, C, 3))
     sd = np.zeros((T, C))
@@ -182,7 +201,8 @@ def with_peers(flight: Flight, peers: PeerRanges, tracks: dict, own_tags: dict, 
         anchors=jnp.concatenate([jnp.asarray(flight.anchors), jnp.asarray(track.mean(0), flight.anchors.dtype)]),
         lever_arm=jnp.asarray(lever, dtype),
         anchor_track=jnp.asarray(np.concatenate([fixed, track], 1), dtype),
-        range_sd=jnp.asarray(np.concatenate([old_sd, sd], 1), dtype))
+        range_sd=jnp.asarray(np.concatenate([old_sd, sd], 1), dtype),
+    )
     return fl, cols
 
 
@@ -214,9 +234,16 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
     ok = bool(np.all(np.asarray(est.healthy)) and np.all(np.isfinite(np.asarray(sm.position))))
     anchors_only = jnp.asarray(flight.range_mask) & (jnp.arange(flight.range_mask.shape[1]) < n_anchor_cols)
-    return RobotRun(flight, est, sm._replace(P=None), n_anchor_cols,
-                    nll_per_range(est, flight.range_mask, params), *att, ok,
-                    nll_per_range(est, anchors_only, params)), track
+    return RobotRun(
+        flight,
+        est,
+        sm._replace(P=None),
+        n_anchor_cols,
+        nll_per_range(est, flight.range_mask, params),
+        *att,
+        ok,
+        nll_per_range(est, anchors_only, params),
+    ), track
 
 
 def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None):
@@ -238,9 +265,16 @@ def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int 
     return fl, model, white_sigma_r(cfg, params), x0, P0, np.broadcast_to(np.asarray(cal.sigma_r, float), (M,))
 
 
-def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = None,
-             inflate: float | Sequence[float] = (1.0, 2.0, 4.0, 8.0), model_name: str = "eskf",
-             nis_scale: bool = True, progress: Optional[Callable[[str], None]] = None) -> TeamResult:
+def run_team(
+    flights: dict,
+    peers: dict,
+    tags: dict,
+    cfg: RunConfig | None = None,
+    inflate: float | Sequence[float] = (1.0, 2.0, 4.0, 8.0),
+    model_name: str = "eskf",
+    nis_scale: bool = True,
+    progress: Optional[Callable[[str], None]] = None,
+) -> TeamResult:
     """Both passes (module docstring) for a team of robots on one time base.
 
     flights : robot → :class:`~jaxnav.flight.Flight` (raw, as :func:`jaxnav.io.dataset.to_flight`
@@ -260,8 +294,11 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
         raise InputError(f"peer ranges for robot(s) {unknown} without a flight", field="peers")
     no_tags = sorted(set(flights) - set(tags))
     if no_tags:
-        raise InputError(f"robot(s) {no_tags} have no tag lever arms; give tags[robot] = {{tag id: (3,) m}} "
-                         "(MILUV: the dataset's meta['tags'])", field="tags")
+        raise InputError(
+            f"robot(s) {no_tags} have no tag lever arms; give tags[robot] = {{tag id: (3,) m}} "
+            "(MILUV: the dataset's meta['tags'])",
+            field="tags",
+        )
     solo_runs, tracks, scale = {}, {}, {}
     for r, f in flights.items():
         if progress is not None:
@@ -275,7 +312,7 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
         if r in peers:
             others = {q: tr for q, tr in tracks.items() if q != r}
             fl, model, params, x0, P0, sr = solo(f, cfg, model_name, len(peer_columns(peers[r], others)))
-            sw = float(np.median(np.asarray(params.sigma_r)[:sr.size]))
+            sw = float(np.median(np.asarray(params.sigma_r)[: sr.size]))
             setup[r] = (others, fl, model, params, x0, P0, sr.size, sw)
     best, best_runs, nll = None, None, {}
     for k in grid:
@@ -288,6 +325,10 @@ def run_team(flights: dict, peers: dict, tags: dict, cfg: RunConfig | None = Non
             nll[k][r] = runs[r].nll_per_range
         if best is None or sum(nll[k].values()) < sum(nll[best].values()):
             best, best_runs = k, runs
-    chosen = {r: "peers" if r in best_runs and best_runs[r].healthy and best_runs[r].anchor_nll < solo_runs[r].anchor_nll
-              else "solo" for r in flights}
+    chosen = {
+        r: "peers"
+        if r in best_runs and best_runs[r].healthy and best_runs[r].anchor_nll < solo_runs[r].anchor_nll
+        else "solo"
+        for r in flights
+    }
     return TeamResult(solo_runs, best_runs, best, nll, scale, chosen)

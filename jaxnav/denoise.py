@@ -49,6 +49,7 @@ untouched.
 Every function is NaN-safe: a zero noise level (a constant or noise-free signal) gives zero
 thresholds and returns the input (to rounding), never NaN.
 """
+
 from __future__ import annotations
 
 import math
@@ -74,6 +75,7 @@ BASELINES = ("visu", "bayes", "universal_hard")
 # --------------------------------------------------------------------------------------------
 # Thresholding functions (eqs 7, 8) and noise level (eq 14)
 # --------------------------------------------------------------------------------------------
+
 
 def _enable_x64():
     """Context manager turning float64 on: ``jax.enable_x64(True)`` where jax has it, else the older

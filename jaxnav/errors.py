@@ -3,6 +3,7 @@
 Messages name the file, the field (row/column) and the fix.  The CLI turns any
 :class:`JaxnavError` into one line on stderr and exit status 2.
 """
+
 from __future__ import annotations
 
 import os

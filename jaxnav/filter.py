@@ -33,6 +33,7 @@ the covariance chain on them; any other block runs its steps one by one.  Same e
 Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
 and ``jax.grad`` through :func:`run` work unchanged.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -120,8 +121,11 @@ def held_params(params: FilterParams, held) -> FilterParams:
 
     n = params.noise
     h = jnp.asarray(held, n.sigma_w_acc.dtype)
-    return params._replace(noise=n._replace(sigma_w_acc=jnp.maximum(n.sigma_w_acc, h),
-                                            sigma_w_gyr=jnp.maximum(n.sigma_w_gyr, h * HOLD_GYRO_PER_ACCEL)))
+    return params._replace(
+        noise=n._replace(
+            sigma_w_acc=jnp.maximum(n.sigma_w_acc, h), sigma_w_gyr=jnp.maximum(n.sigma_w_gyr, h * HOLD_GYRO_PER_ACCEL)
+        )
+    )
 
 
 def joseph(P, K, b, S):
@@ -153,8 +157,8 @@ def reset_cov(model: Model, x, dx, P):
     k = Jb.shape[0]
     # k × k products as multiply-reduces: a dot here would keep XLA from compiling the step loop
     # into one kernel (see ``products`` in :func:`run`)
-    P = P.at[s:s + k, :].set(rot.matmul_small(Jb, P[s:s + k, :]))
-    P = P.at[:, s:s + k].set(rot.matmul_small(P[:, s:s + k], Jb.T))
+    P = P.at[s : s + k, :].set(rot.matmul_small(Jb, P[s : s + k, :]))
+    P = P.at[:, s : s + k].set(rot.matmul_small(P[:, s : s + k], Jb.T))
     return _sym(P)
 
 
@@ -285,6 +289,7 @@ def prediction_factors(model: Model, params: FilterParams, red=None):
     def dense(x, u, dt):
         F, G = model.jacobians(x, u, dt, params)
         return F, jnp.zeros((0,), x.dtype), G @ model.process_cov(params, dt) @ G.T
+
     return dense
 
 
@@ -381,15 +386,29 @@ def run(
         raise ValueError(f"products must be one of {PRODUCTS} (got {products!r})")
     if products == "auto":
         products = "dots" if _batched(params, flight, x0, P0, since0, t_next) else "fused"
-    return _run(model, params, flight, x0, P0, full_cov=full_cov, store_predictions=store_predictions,
-                since0=since0, t_next=t_next, return_carry=return_carry, unroll=unroll, block=block,
-                fused=products == "fused")
+    return _run(
+        model,
+        params,
+        flight,
+        x0,
+        P0,
+        full_cov=full_cov,
+        store_predictions=store_predictions,
+        since0=since0,
+        t_next=t_next,
+        return_carry=return_carry,
+        unroll=unroll,
+        block=block,
+        fused=products == "fused",
+    )
 
 
-@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "block",
-                                   "fused"))
-def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, block,
-         fused):
+@partial(
+    jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "block", "fused")
+)
+def _run(
+    model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, block, fused
+):
     """:func:`run`, jitted; ``fused`` (static) is its ``products == "fused"``."""
     if t_next is None:
         dt = step_lengths(flight.t).astype(x0.dtype)
@@ -431,20 +450,40 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
 
             def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
                 x, P, since = xPs
-                x, P, y, S, nis, ok = update(model, params, x, P, zk.astype(x.dtype), mk, ak if moving else anchors, lever, red,
-                                                sdk if use_sd else None)
+                x, P, y, S, nis, ok = update(
+                    model,
+                    params,
+                    x,
+                    P,
+                    zk.astype(x.dtype),
+                    mk,
+                    ak if moving else anchors,
+                    lever,
+                    red,
+                    sdk if use_sd else None,
+                )
                 h_ok = jnp.zeros((), bool)
                 h_nis = jnp.zeros((), x.dtype)
                 if use_height:  # the height sensor, after the ranges (static switch: no cost when absent)
                     sh = jnp.asarray(params.sigma_h, x.dtype)
-                    x, P, _, _, h_nis, h_ok = scalar_update(model, params, x, P, hk, hmk, model.measure_height(x),
-                                                            model.measure_height_jac(x), sh * sh, red)
+                    x, P, _, _, h_nis, h_ok = scalar_update(
+                        model, params, x, P, hk, hmk, model.measure_height(x), model.measure_height_jac(x), sh * sh, red
+                    )
                 if use_zupt:  # at rest: v = 0, one scalar update per axis (static switch)
                     sz = jnp.asarray(params.sigma_zupt, x.dtype)
                     for i in range(3):  # sequential: each axis at the state the previous one left
-                        x, P, *_ = scalar_update(model, zparams, x, P, jnp.zeros((), x.dtype), sk,
-                                                 model.measure_velocity(x)[i], model.measure_velocity_jac(x)[i],
-                                                 sz * sz, red)
+                        x, P, *_ = scalar_update(
+                            model,
+                            zparams,
+                            x,
+                            P,
+                            jnp.zeros((), x.dtype),
+                            sk,
+                            model.measure_velocity(x)[i],
+                            model.measure_velocity_jac(x)[i],
+                            sz * sz,
+                            red,
+                        )
                 xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
                 any_ok = (jnp.any(ok) | h_ok | sk) if use_zupt else (jnp.any(ok) | h_ok)
                 x = jnp.where(any_ok, xi, x)
@@ -455,21 +494,42 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
             def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
                 x, P, since = xPs
                 z = jnp.zeros(mk.shape, x.dtype)
-                return (x, P, since + dtk, z, z, z, jnp.zeros(mk.shape, bool), jnp.zeros((), x.dtype),
-                        jnp.zeros((), bool))
+                return (
+                    x,
+                    P,
+                    since + dtk,
+                    z,
+                    z,
+                    z,
+                    jnp.zeros(mk.shape, bool),
+                    jnp.zeros((), x.dtype),
+                    jnp.zeros((), bool),
+                )
 
             # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
             # real branch for one flight or a vmap over parameters only; where the flights (so the
             # masks) are batched, vmap turns it into a select of both branches.
             return jax.lax.cond(anything_at(mk, hmk, sk), measured, quiet, (x, P, since))
+
         return correct
 
     def outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F):
-        full, P_diag = ((lambda M: M), jnp.diagonal(P)) if red is None else (red.expand_cov, red.expand(jnp.diagonal(P)))
+        full, P_diag = (
+            ((lambda M: M), jnp.diagonal(P)) if red is None else (red.expand_cov, red.expand(jnp.diagonal(P)))
+        )
         healthy = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P))
-        out = dict(x=x, P_diag=P_diag, position=model.position(x), innovation=y,
-                   innovation_var=S, nis=nis, accepted=ok, healthy=healthy, height_nis=h_nis,
-                   height_accepted=h_ok)
+        out = dict(
+            x=x,
+            P_diag=P_diag,
+            position=model.position(x),
+            innovation=y,
+            innovation_var=S,
+            nis=nis,
+            accepted=ok,
+            healthy=healthy,
+            height_nis=h_nis,
+            height_accepted=h_ok,
+        )
         if full_cov is True:
             out["P"] = full(P)
         elif full_cov:
@@ -507,6 +567,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
                 Pp = _sym(red.predict_cov(x, uk, dtk, params, P))
                 F = model.jacobians(x, uk, dtk, params)[0] if store_predictions else None
             return xp, Pp, F
+
         # reverse mode: rematerialise each step's intermediates from its carry (saving only the
         # small dots) instead of stacking them for the whole scan.  No effect on a forward run;
         # the gradient is the same and ~30 % faster on a CPU, the residuals staying in cache
@@ -534,10 +595,24 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
 
             xp = jnp.concatenate([xb[1:], xL[None]])
             Pp = jnp.concatenate([Pb[1:], PL[None]])
-            F = jax.vmap(lambda a, b, c: model.jacobians(a, b, c, params)[0])(xb, ub, dtb) if store_predictions else None
+            F = (
+                jax.vmap(lambda a, b, c: model.jacobians(a, b, c, params)[0])(xb, ub, dtb)
+                if store_predictions
+                else None
+            )
             out = jax.vmap(lambda *a: outputs(red, *a), in_axes=(0,) * 10 + (None if F is None else 0,))(
-                xb, Pb, first_row(y), first_row(S), first_row(nis), first_row(ok), first_row(h_nis), first_row(h_ok),
-                xp, Pp, F)
+                xb,
+                Pb,
+                first_row(y),
+                first_row(S),
+                first_row(nis),
+                first_row(ok),
+                first_row(h_nis),
+                first_row(h_ok),
+                xp,
+                Pp,
+                F,
+            )
             return (xL, PL, since), out
 
         fast = jax.checkpoint(fast, policy=_STEP_REMAT)  # as the steps (see make_step)
@@ -548,6 +623,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         def blk(carry, inp):
             quiet_after = ~jnp.any(anything_at(inp[3], inp[5], inp[6])[1:])
             return jax.lax.cond(quiet_after, fast, slow, carry, inp)
+
         return blk
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
@@ -574,7 +650,7 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
             if first > k:  # the steps before the first block, one by one
                 carry, out = jax.lax.scan(make_step(red), carry, tm(lambda a: a[k:first], xs), unroll=unroll)
                 pieces.append(out)
-            bx = tm(lambda a: a[first:first + nb * L].reshape((nb, L) + a.shape[1:]), xs)
+            bx = tm(lambda a: a[first : first + nb * L].reshape((nb, L) + a.shape[1:]), xs)
             carry, out = jax.lax.scan(make_block(red), carry, bx)
             pieces.append(tm(lambda a: a.reshape((nb * L,) + a.shape[2:]), out))
             k = first + nb * L
@@ -614,7 +690,7 @@ def auto_block(flight: Flight, min_len: int = 4, min_fast: float = 0.75) -> tupl
         if extra is not None:
             m |= np.asarray(extra, bool).reshape(T)
     nb = (T - first) // L
-    rel = np.flatnonzero(m[first:first + nb * L])
+    rel = np.flatnonzero(m[first : first + nb * L])
     slow = np.unique(rel[rel % L != 0] // L).size
     return (L, first) if 1.0 - slow / nb >= min_fast else None
 

@@ -34,6 +34,7 @@ Conventions
   gyro densities raised to it (:func:`jaxnav.filter.held_params`) and follow the ranges across the
   gap.  None: every step is measured.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple, Optional
@@ -90,8 +91,15 @@ HOLD_ACCEL_SD = 3.0
 HOLD_GYRO_PER_ACCEL = 0.5 / 3.0
 
 
-def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_s: float = 0.25,
-                    min_gap_steps: float = 20.0, side_s: float = 0.1, accel_sd: float = HOLD_ACCEL_SD):
+def bridge_imu_gaps(
+    t: np.ndarray,
+    accel: np.ndarray,
+    gyro: np.ndarray,
+    min_gap_s: float = 0.25,
+    min_gap_steps: float = 20.0,
+    side_s: float = 0.1,
+    accel_sd: float = HOLD_ACCEL_SD,
+):
     """Fill the gaps of an IMU log with held steps at its median rate.
 
     A gap longer than ``max(min_gap_s, min_gap_steps × median step)`` gets grid steps at the
@@ -121,7 +129,7 @@ def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_
         held_run = np.zeros(g + 1 - start)
         # the sample before the gap predicts into the first held step: its interval is unmeasured too
         held_run[-1] = accel_sd
-        pieces.append((t[start:g + 1], accel[start:g + 1], gyro[start:g + 1], held_run))
+        pieces.append((t[start : g + 1], accel[start : g + 1], gyro[start : g + 1], held_run))
         n = int(np.ceil((t[g + 1] - t[g]) / step)) - 1
         tf = t[g] + (t[g + 1] - t[g]) * np.arange(1, n + 1) / (n + 1)
         before = (t >= t[g] - side_s) & (t <= t[g])
@@ -130,9 +138,11 @@ def bridge_imu_gaps(t: np.ndarray, accel: np.ndarray, gyro: np.ndarray, min_gap_
         a0, a1 = accel[before].mean(0), accel[after].mean(0)
         g0, g1 = gyro[before].mean(0), gyro[after].mean(0)
         pieces.append((tf, (1 - w) * a0 + w * a1, (1 - w) * g0 + w * g1, np.full(n, accel_sd)))
-        msgs.append(f"IMU gap of {t[g + 1] - t[g]:.3g} s after t = {t[g]:.3f} s bridged with {n} held step(s) at "
-                    f"{1 / step:.3g} Hz (IMU interpolated between its two sides; motion unknown there, "
-                    f"acceleration noise {accel_sd:g} m/s²/√Hz): the readings inside keep their own times")
+        msgs.append(
+            f"IMU gap of {t[g + 1] - t[g]:.3g} s after t = {t[g]:.3f} s bridged with {n} held step(s) at "
+            f"{1 / step:.3g} Hz (IMU interpolated between its two sides; motion unknown there, "
+            f"acceleration noise {accel_sd:g} m/s²/√Hz): the readings inside keep their own times"
+        )
         start = g + 1
     pieces.append((t[start:], accel[start:], gyro[start:], np.zeros(t.shape[0] - start)))
     ts, As, Gs, Hs = (list(p) for p in zip(*pieces))

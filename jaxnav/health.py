@@ -30,6 +30,7 @@ Policies (:data:`POLICIES`), chosen by the caller (``run_methods(..., health=...
 A re-run keeps the flight length (the tail is padded with masked steps) so that it reuses the
 compiled filter.  The re-acquisition clock of ``FilterParams.recover_after`` restarts at a split.
 """
+
 from __future__ import annotations
 
 from typing import Any, Optional
@@ -90,9 +91,10 @@ def step_flags(est: kf.Estimates, model=None) -> dict[str, np.ndarray]:
     tol = tolerance(pd.dtype, n)
     with np.errstate(all="ignore"):
         scale = np.nanmax(np.where(np.isfinite(pd), np.abs(pd), np.nan), axis=1, initial=0.0)
-        flags = {"finite": ~healthy,
-                 "variance": healthy & (np.nanmin(np.where(np.isfinite(pd), pd, 0.0), axis=1, initial=0.0)
-                                        < -tol * scale)}
+        flags = {
+            "finite": ~healthy,
+            "variance": healthy & (np.nanmin(np.where(np.isfinite(pd), pd, 0.0), axis=1, initial=0.0) < -tol * scale),
+        }
     if model is not None:
         q = np.asarray(jax.vmap(model.attitude)(jnp.asarray(est.x)))
         if q.ndim == 2 and q.shape[1] == 4:
@@ -115,14 +117,14 @@ def covariance_flags(P: np.ndarray, tol: Optional[float] = None) -> tuple[np.nda
     not_psd = np.zeros(T, bool)
     block = max(1, 2**22 // max(n * n, 1))  # ~32 MB of float64 per block
     for a in range(0, T, block):
-        P64 = P[a:a + block].astype(np.float64)
+        P64 = P[a : a + block].astype(np.float64)
         finite = np.array(np.isfinite(P64).all(axis=(1, 2)), dtype=bool)
         P64 = np.where(finite[:, None, None], P64, 0.0)
         scale = np.abs(P64).max(axis=(1, 2))
         PT = np.swapaxes(P64, 1, 2)
-        asym[a:a + block] = finite & (np.abs(P64 - PT).max(axis=(1, 2)) > tol * scale)
+        asym[a : a + block] = finite & (np.abs(P64 - PT).max(axis=(1, 2)) > tol * scale)
         ev = np.linalg.eigvalsh(0.5 * (P64 + PT))
-        not_psd[a:a + block] = finite & (ev[:, 0] < -tol * np.maximum(ev[:, -1], 0.0))
+        not_psd[a : a + block] = finite & (ev[:, 0] < -tol * np.maximum(ev[:, -1], 0.0))
     return asym, not_psd
 
 
@@ -140,8 +142,14 @@ def _describe(flags: dict, k: int, est: kf.Estimates) -> str:
     return text
 
 
-def check(est: kf.Estimates, flight: Optional[Flight] = None, model=None, *, name: str = "filter",
-          extra: Optional[dict] = None) -> dict:
+def check(
+    est: kf.Estimates,
+    flight: Optional[Flight] = None,
+    model=None,
+    *,
+    name: str = "filter",
+    extra: Optional[dict] = None,
+) -> dict:
     """The health report of one run (``report`` policy): a JSON-serialisable dict.
 
     Keys: ``method``, ``healthy``, ``n_steps``, ``first_bad`` (step index, −1 if none),
@@ -178,9 +186,11 @@ def check(est: kf.Estimates, flight: Optional[Flight] = None, model=None, *, nam
 def health_error(report: dict) -> FilterHealthError:
     """The one-line :class:`FilterHealthError` of an unhealthy report."""
     when = "" if report.get("time_s") is None else f" (t = {report['time_s']:.6g} s)"
-    msg = (f"{report['method']}: filter unhealthy at step {report['first_bad']}{when}: {report['problem']}; "
-           f"{report['n_bad_steps']} of {report['n_steps']} steps affected. Check the inputs near that time, "
-           "or run with health='repair' to reset the covariance there and continue")
+    msg = (
+        f"{report['method']}: filter unhealthy at step {report['first_bad']}{when}: {report['problem']}; "
+        f"{report['n_bad_steps']} of {report['n_steps']} steps affected. Check the inputs near that time, "
+        "or run with health='repair' to reset the covariance there and continue"
+    )
     if report.get("repairs"):
         msg += f" ({len(report['repairs'])} repair(s) tried)"
     return FilterHealthError(msg)
@@ -274,13 +284,13 @@ def check_covariance(model, params, flight: Flight, x0, P0, *, chunk: int = 4096
         n_real = min(chunk, T - a)
         Ps = np.asarray(est.P[:n_real])
         s, p = covariance_flags(Ps)
-        sym[a:a + n_real], psd[a:a + n_real] = s, p
+        sym[a : a + n_real], psd[a : a + n_real] = s, p
         P64 = Ps.astype(np.float64)
         ok = np.isfinite(P64).all(axis=(1, 2))
         if ok.any():
             ev = np.linalg.eigvalsh(0.5 * (P64[ok] + np.swapaxes(P64[ok], 1, 2)))
             with np.errstate(all="ignore"):
-                rel[a:a + n_real][ok] = ev[:, 0] / np.abs(ev[:, -1])
+                rel[a : a + n_real][ok] = ev[:, 0] / np.abs(ev[:, -1])
         if a + n_real < T:
             u, dt = _u_dt(flight, a + n_real - 1, x0.dtype)
             x, P, _ = _predict(model, params, est.x[n_real - 1], est.P[n_real - 1], u, dt)
@@ -316,9 +326,21 @@ def _concat(pieces: list, T: int):
     return est
 
 
-def run_checked(model, params, flight: Flight, x0, P0, *, policy: str = "report", name: str = "filter",
-                full_check: bool = False, max_repairs: int = 10, chunk: int = 4096,
-                full_cov=False, store_predictions: bool = False) -> tuple[kf.Estimates, dict]:
+def run_checked(
+    model,
+    params,
+    flight: Flight,
+    x0,
+    P0,
+    *,
+    policy: str = "report",
+    name: str = "filter",
+    full_check: bool = False,
+    max_repairs: int = 10,
+    chunk: int = 4096,
+    full_cov=False,
+    store_predictions: bool = False,
+) -> tuple[kf.Estimates, dict]:
     """:func:`jaxnav.filter.run` with the health check and a policy.
 
     Parameters
@@ -379,14 +401,21 @@ def run_checked(model, params, flight: Flight, x0, P0, *, policy: str = "report"
         K = start + k
         problem = _describe(flags, k, cur)
         if len(repairs) >= max_repairs:
-            raise health_error({**report, "first_bad": K, "time_s": float(t[K]),
-                                "problem": f"{problem} (still, after {len(repairs)} repairs)"})
+            raise health_error(
+                {
+                    **report,
+                    "first_bad": K,
+                    "time_s": float(t[K]),
+                    "problem": f"{problem} (still, after {len(repairs)} repairs)",
+                }
+            )
         if k > 0:
             pieces.append((start, cur, k))
             last_x = cur.x[k - 1]
         if not bool(jnp.all(jnp.isfinite(last_x))):
-            raise health_error({**report, "problem": f"{report['problem']} (the initial state is not finite: "
-                                "nothing to restart from)"})
+            raise health_error(
+                {**report, "problem": f"{report['problem']} (the initial state is not finite: nothing to restart from)"}
+            )
         mask = False
         if k > 0:  # restart at K from the healthy posterior at K-1, P reset to P0
             u, dt = _u_dt(flight, K - 1, x0.dtype)
@@ -400,8 +429,14 @@ def run_checked(model, params, flight: Flight, x0, P0, *, policy: str = "report"
             F = jnp.eye(P0.shape[0], dtype=P0.dtype)
             how = "held at the last healthy state with P = P0, the measurements of this step left out"
         else:
-            raise health_error({**report, "first_bad": K, "time_s": float(t[K]),
-                                "problem": f"{problem} (even with P = P0 and the step's measurements left out)"})
+            raise health_error(
+                {
+                    **report,
+                    "first_bad": K,
+                    "time_s": float(t[K]),
+                    "problem": f"{problem} (even with P = P0 and the step's measurements left out)",
+                }
+            )
         repairs.append({"step": K, "time_s": float(t[K]), "problem": problem, "restart": how})
         if K > 0:
             links[K - 1] = (xs, Ps, F)
@@ -416,9 +451,11 @@ def run_checked(model, params, flight: Flight, x0, P0, *, policy: str = "report"
         xp = jnp.stack([links[k][0] for k in sorted(links)])
         Pp = jnp.stack([links[k][1] for k in sorted(links)])
         Fk = jnp.stack([links[k][2] for k in sorted(links)])
-        out = out._replace(x_pred=out.x_pred.at[ks].set(xp.astype(out.x_pred.dtype)),
-                           P_pred=out.P_pred.at[ks].set(Pp.astype(out.P_pred.dtype)),
-                           F=out.F.at[ks].set(Fk.astype(out.F.dtype)))
+        out = out._replace(
+            x_pred=out.x_pred.at[ks].set(xp.astype(out.x_pred.dtype)),
+            P_pred=out.P_pred.at[ks].set(Pp.astype(out.P_pred.dtype)),
+            F=out.F.at[ks].set(Fk.astype(out.F.dtype)),
+        )
     after = check(out, flight, model, name=name)
     report.update(healthy=after["healthy"], healthy_after_repair=after["healthy"])
     if not after["healthy"]:
@@ -430,8 +467,9 @@ def run_checked(model, params, flight: Flight, x0, P0, *, policy: str = "report"
 # the methods of jaxnav.pipeline
 
 
-def run_filter(model, params, flight: Flight, x0, P0, *, policy: str = "report", name: str = "filter",
-               smoothed: bool = False):
+def run_filter(
+    model, params, flight: Flight, x0, P0, *, policy: str = "report", name: str = "filter", smoothed: bool = False
+):
     """One filter method of :func:`jaxnav.pipeline.run_methods` under a health policy.
 
     Returns ``(estimates, position (T, 3) ndarray, first_bad, report, attitude (T, 4) ndarray)``;
@@ -444,8 +482,18 @@ def run_filter(model, params, flight: Flight, x0, P0, *, policy: str = "report",
     if smoothed:
         from jaxnav.smooth import rts_smooth
 
-        est, report = run_checked(model, params, flight, x0, P0, policy=policy, name=name, full_cov=True,
-                                  store_predictions=True, full_check=True)
+        est, report = run_checked(
+            model,
+            params,
+            flight,
+            x0,
+            P0,
+            policy=policy,
+            name=name,
+            full_cov=True,
+            store_predictions=True,
+            full_check=True,
+        )
         sm = rts_smooth(model, est)
         pos, xs = np.asarray(sm.position), sm.x
     else:
@@ -456,14 +504,20 @@ def run_filter(model, params, flight: Flight, x0, P0, *, policy: str = "report",
     if bad < 0 and not np.all(np.isfinite(pos)):
         bad = int(np.argmax(~np.all(np.isfinite(pos), axis=1)))
         if report["healthy"]:
-            report.update(healthy=False, first_bad=bad, problem="non-finite smoothed position",
-                          time_s=float(np.asarray(flight.t)[bad]), n_bad_steps=int((~np.isfinite(pos).all(1)).sum()))
+            report.update(
+                healthy=False,
+                first_bad=bad,
+                problem="non-finite smoothed position",
+                time_s=float(np.asarray(flight.t)[bad]),
+                n_bad_steps=int((~np.isfinite(pos).all(1)).sum()),
+            )
             enforce(report, policy)
     return est, pos, bad, report, att
 
 
-def check_positions(position: np.ndarray, valid: np.ndarray, t=None, *, policy: str = "report",
-                    name: str = "uwb_only") -> tuple[np.ndarray, dict]:
+def check_positions(
+    position: np.ndarray, valid: np.ndarray, t=None, *, policy: str = "report", name: str = "uwb_only"
+) -> tuple[np.ndarray, dict]:
     """Health of a position-only method (multilateration): non-finite positions where ``valid``.
 
     Under ``repair`` those steps are marked invalid.  Returns ``(valid, report)``.
@@ -473,16 +527,30 @@ def check_positions(position: np.ndarray, valid: np.ndarray, t=None, *, policy: 
     valid = np.asarray(valid, bool)
     bad = valid & ~np.isfinite(pos).all(axis=1)
     k = _first(bad)
-    report: dict[str, Any] = {"method": name, "healthy": k < 0, "n_steps": int(pos.shape[0]), "first_bad": k,
-              "time_s": None if (k < 0 or t is None) else float(np.asarray(t)[k]),
-              "problem": None if k < 0 else "non-finite position where a fix is marked valid",
-              "n_bad_steps": int(bad.sum()), "checks": {"finite": k}, "min_variance": None, "repairs": []}
+    report: dict[str, Any] = {
+        "method": name,
+        "healthy": k < 0,
+        "n_steps": int(pos.shape[0]),
+        "first_bad": k,
+        "time_s": None if (k < 0 or t is None) else float(np.asarray(t)[k]),
+        "problem": None if k < 0 else "non-finite position where a fix is marked valid",
+        "n_bad_steps": int(bad.sum()),
+        "checks": {"finite": k},
+        "min_variance": None,
+        "repairs": [],
+    }
     if k >= 0 and policy == "raise":
         raise health_error(report)
     if k >= 0 and policy == "repair":
         valid = valid & ~bad
-        report["repairs"].append({"step": k, "time_s": report["time_s"], "problem": report["problem"],
-                                  "restart": f"{int(bad.sum())} fix(es) marked invalid"})
+        report["repairs"].append(
+            {
+                "step": k,
+                "time_s": report["time_s"],
+                "problem": report["problem"],
+                "restart": f"{int(bad.sum())} fix(es) marked invalid",
+            }
+        )
         report["healthy"] = True
         report["healthy_after_repair"] = True
     return valid, report

@@ -1,5 +1,6 @@
 """Initial state from the data itself (never from truth): position and velocity from the first
 multilateration fixes, roll and pitch from gravity in the first accelerometer samples."""
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -34,8 +35,7 @@ def gravity_alignment(accel: np.ndarray, yaw: float = 0.0) -> np.ndarray:
     return np.asarray(rot.quat_from_euler(jnp.asarray(roll), jnp.asarray(pitch), jnp.asarray(yaw)))
 
 
-def initial_guess(flight: Flight, align_s: float = 0.5, vel_window_s: float = 2.0,
-                  yaw: float = 0.0) -> InitialGuess:
+def initial_guess(flight: Flight, align_s: float = 0.5, vel_window_s: float = 2.0, yaw: float = 0.0) -> InitialGuess:
     """Initial p, v, q for a filter started at ``flight.t[0]``.
 
     Position: the fixes of the first ``vel_window_s`` seconds, fitted by a straight line evaluated
@@ -46,8 +46,7 @@ def initial_guess(flight: Flight, align_s: float = 0.5, vel_window_s: float = 2.
     t = np.asarray(flight.t)
     valid = np.asarray(fx.valid)
     if not valid.any():
-        raise InputError("no epoch with ranges to at least 4 anchors: cannot initialise the position",
-                         field="ranges")
+        raise InputError("no epoch with ranges to at least 4 anchors: cannot initialise the position", field="ranges")
     t_first = t[valid][0]
     sel = valid & (t <= t_first + vel_window_s)
     tt = t[sel] - t[0]

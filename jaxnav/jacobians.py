@@ -5,6 +5,7 @@ and large time steps), the analytic ``F = ∂f/∂x``, ``G = ∂f/∂w`` (the no
 model says: through the IMU inputs or the bias increments), the range Jacobian ``H`` and the
 injection Jacobian ``T`` are compared with forward-mode autodiff of the model's own functions.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -114,8 +115,13 @@ def sample_points(key, model: Model, n_states: int):
     return jnp.stack(xs), jnp.stack(us)
 
 
-def check_model(model: Model, params: FilterParams | None = None, n_states: int = 64, seed: int = 0,
-                dts: Iterable[float] = (1e-3, 0.01, 0.1)) -> dict:
+def check_model(
+    model: Model,
+    params: FilterParams | None = None,
+    n_states: int = 64,
+    seed: int = 0,
+    dts: Iterable[float] = (1e-3, 0.01, 0.1),
+) -> dict:
     """Compare analytic F, G, H and injection Jacobians of ``model`` with ``jax.jacfwd``.
 
     G is compared with ``∂/∂w`` of ``model.transition_noise`` (the noise entering where the
@@ -134,7 +140,9 @@ def check_model(model: Model, params: FilterParams | None = None, n_states: int 
     rows = model.blocks
     batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad = batched(model, params, xs, us, dt, anchor, lever)
+        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad = batched(
+            model, params, xs, us, dt, anchor, lever
+        )
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
         _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))

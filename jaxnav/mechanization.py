@@ -10,6 +10,7 @@ One step from ``t_{k−1}`` to ``t_k`` with specific force ``a`` [m/s²] and rat
 * ``p_k = p + ½ (v + v_k) Δt``                        (eq 70, trapezoid)
 * ``q_k = q ⊗ q{w Δt}``                              (eq 72)
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple

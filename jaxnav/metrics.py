@@ -1,4 +1,5 @@
 """Errors against truth and filter consistency statistics (NEES, NIS)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,8 +16,7 @@ def position_errors(est: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> di
     est, truth, valid = np.asarray(est), np.asarray(truth), np.asarray(valid, bool)
     if not valid.any():
         nan = float("nan")
-        return dict(mean_error_m=nan, rmse_m=nan, max_error_m=nan, median_error_m=nan,
-                    mean_abs_axis_m=[nan] * 3, n=0)
+        return dict(mean_error_m=nan, rmse_m=nan, max_error_m=nan, median_error_m=nan, mean_abs_axis_m=[nan] * 3, n=0)
     d = est[valid] - truth[valid]
     e = np.linalg.norm(d, axis=1)
     return dict(

@@ -5,6 +5,7 @@ At every IMU step where a new range arrives, the latest range of each anchor no 
 ``Σ_i ρ(|p − a_i| − r_i)`` (ρ: Cauchy loss, robust to NLOS ranges) by damped, iteratively
 reweighted Gauss–Newton started from the previous fix.  Pure JAX (one ``lax.scan``), so it jits, vmaps and differentiates like the filters.
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -65,9 +66,16 @@ def _solve(p, anchors, r, w, iters: int, damping: float, cauchy: float = jnp.inf
 
 
 @partial(jax.jit, static_argnames=("min_anchors", "iters", "common_bias"))
-def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float = 0.15,
-                  min_anchors: int = 4, iters: int = 15, damping: float = 1e-6,
-                  cauchy: float = 0.3, common_bias: bool = False) -> Fixes:
+def multilaterate(
+    flight: Flight,
+    p_start: Array | None = None,
+    max_age: float = 0.15,
+    min_anchors: int = 4,
+    iters: int = 15,
+    damping: float = 1e-6,
+    cauchy: float = 0.3,
+    common_bias: bool = False,
+) -> Fixes:
     """Least-squares fixes over a flight (see module docstring).
 
     Parameters
@@ -125,13 +133,15 @@ def multilaterate(flight: Flight, p_start: Array | None = None, max_age: float =
         return (p, b, last_r, last_t), (p, ok, n, jnp.where(ok, rms, 0.0), b)
 
     init = (p_start.astype(dtype), jnp.zeros((), dtype), jnp.zeros(M, dtype), jnp.full(M, -jnp.inf, dtype))
-    _, (pos, ok, n, rms, b) = jax.lax.scan(step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype),
-                                                         flight.range_mask))
+    _, (pos, ok, n, rms, b) = jax.lax.scan(
+        step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype), flight.range_mask)
+    )
     return Fixes(pos, ok, n, rms, b)
 
 
-def static_fix(flight: Flight, t_end: float, p_start: Array | None = None, iters: int = 30,
-               cauchy: float = 0.3) -> tuple[np.ndarray, int, int]:
+def static_fix(
+    flight: Flight, t_end: float, p_start: Array | None = None, iters: int = 30, cauchy: float = 0.3
+) -> tuple[np.ndarray, int, int]:
     """One robust position fix from every range taken while the vehicle stands still.
 
     Sparse ranging (MILUV: about one range per second in all) never holds four fresh ranges in
@@ -193,6 +203,8 @@ def mirror_note(flight: Flight, uses_height: bool) -> str | None:
     f = anchor_flatness(flight.anchors)
     if not f < FLAT_ANCHORS:
         return None
-    return (f"note: the anchors lie nearly in one plane (flatness {f:.3f} < {FLAT_ANCHORS}) and this run has no "
-            "height readings, so the height across that plane is weakly observed and a filter can settle on its "
-            "mirror image (docs/reliability.md §4); height aiding or anchors at different heights remove it")
+    return (
+        f"note: the anchors lie nearly in one plane (flatness {f:.3f} < {FLAT_ANCHORS}) and this run has no "
+        "height readings, so the height across that plane is weakly observed and a filter can settle on its "
+        "mirror image (docs/reliability.md §4); height aiding or anchors at different heights remove it"
+    )

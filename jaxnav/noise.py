@@ -31,6 +31,7 @@ instability [rad/s].  The Allan deviation itself has the unit of the signal (m/s
 
 Everything here is offline analysis in NumPy/SciPy; nothing is differentiated or jitted.
 """
+
 from __future__ import annotations
 
 import json

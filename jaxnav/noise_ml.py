@@ -38,6 +38,7 @@ delta method, sd(θ_i) = θ_i·sd(log θ_i).
 Units as :mod:`jaxnav.noise`: accelerometer σ_w [m/s²/√Hz], σ_b [m/s³/√Hz], K [m/s³/√Hz],
 τ_b [s]; gyroscope σ_w [rad/s/√Hz], σ_b [rad/s²/√Hz], K [rad/s²/√Hz].
 """
+
 from __future__ import annotations
 
 import math
@@ -353,7 +354,9 @@ def maximize_likelihood(
         done |= finished
         if ok.any():
             f2, g2, h2 = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dt, chunk))
-            f, g, h = (np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v2, v) for v, v2 in ((f, f2), (g, g2), (h, h2)))
+            f, g, h = (
+                np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v2, v) for v, v2 in ((f, f2), (g, g2), (h, h2))
+            )
     return {"logp": x, "nll": f, "grad": g, "hess": h, "iterations": its, "converged": done}
 
 
@@ -448,7 +451,11 @@ def identify_imu_ml(
 
     y = np.concatenate([np.asarray(accel, float), np.asarray(gyro, float)], axis=1).T
     start = np.array(
-        [[allan[s][ax][k] for k in ("sigma_w_fit", "sigma_b_fit", "tau_b_fit")] for s in ("accel", "gyro") for ax in AXES]
+        [
+            [allan[s][ax][k] for k in ("sigma_w_fit", "sigma_b_fit", "tau_b_fit")]
+            for s in ("accel", "gyro")
+            for ax in AXES
+        ]
     )
     fits = identify_axes_ml(y, rate_hz, start, include_rrw=include_rrw)
     return {s: {ax: fits[3 * j + i] for i, ax in enumerate(AXES)} for j, s in enumerate(("accel", "gyro"))}

@@ -9,6 +9,7 @@ Units (eqs 19–21), per axis:
 * ``tau_b`` — correlation time [s] of the first-order Gauss–Markov bias; ``inf`` gives a random walk.
   The discrete bias obeys b_{k+1} = (1 − Δt/τ_b)·b_k + w_k (eqs 18, 22, 76–77).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple

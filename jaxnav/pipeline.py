@@ -16,6 +16,7 @@ two-level gain on top of the denoising gain), so both two-level methods take den
 calibration (:mod:`jaxnav.calibrate`) and, on real data, the same range-bias model and gate of the
 sensor kind's :class:`~jaxnav.config.RunConfig` — the comparison differs only in the model.
 """
+
 from __future__ import annotations
 
 import time
@@ -183,11 +184,18 @@ def _delay_estimates(model: Model, est, name: str) -> dict:
 def build_params(cfg: RunConfig, cal: Calibration, dtype) -> FilterParams:
     """Filter parameters of a configuration, with the calibrated per-column range noise."""
     p = default_params(sigma_r=cfg.sigma_r, noise=cfg.noise, gate=cfg.gate, init=cfg.init)
-    p = p._replace(sigma_r=jnp.asarray(cal.sigma_r), range_bias0=cfg.range_bias0,
-                   range_bias_dev=cfg.range_bias_dev, huber_k=cfg.huber_k, recover_after=cfg.recover_after,
-                   sigma_h=cfg.sigma_h, sigma_zupt=cfg.sigma_zupt,
-                   nlos_prob=cfg.nlos_prob if cfg.nlos_prob > 0 else None,
-                   nlos_mean=cfg.nlos_mean, nlos_sd=cfg.nlos_sd)
+    p = p._replace(
+        sigma_r=jnp.asarray(cal.sigma_r),
+        range_bias0=cfg.range_bias0,
+        range_bias_dev=cfg.range_bias_dev,
+        huber_k=cfg.huber_k,
+        recover_after=cfg.recover_after,
+        sigma_h=cfg.sigma_h,
+        sigma_zupt=cfg.sigma_zupt,
+        nlos_prob=cfg.nlos_prob if cfg.nlos_prob > 0 else None,
+        nlos_mean=cfg.nlos_mean,
+        nlos_sd=cfg.nlos_sd,
+    )
     import jax
 
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), p)
@@ -208,6 +216,7 @@ def check_gyro_units(flight: Flight, cfg: RunConfig, cal: Calibration, params: F
     """Raise an :class:`~jaxnav.errors.InputError` (exit 2) when the gyro reads like deg/s: rates few
     vehicles reach, which the ranges contradict (:func:`jaxnav.calibrate.gyro_unit_error`, an
     ``eskf`` run of the first minute under both units, only for such rates)."""
+
     def likelihoods():
         model = MODELS["eskf"]
         dtype = flight.accel.dtype
@@ -244,7 +253,9 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
     params = build_params(cfg, cal, dtype)
     check_gyro_units(flight, cfg, cal, params)
     if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found:
-        flight = flight._replace(gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype))
+        flight = flight._replace(
+            gyro=(flight.gyro - jnp.asarray(cal.gyro_bias0, flight.gyro.dtype)).astype(flight.gyro.dtype)
+        )
         sd = np.sqrt(cal.gyro_bias_sem**2 + cfg.static_gyro_bias_sd**2)
         params = params._replace(init=params.init._replace(gyr_bias=jnp.asarray(sd, dtype)))
     latency = 0.0
@@ -262,8 +273,9 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
     return Prepared(flight, cal, params, latency, profile, tuple(repairs))
 
 
-def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
-                progress=None, health: str = "report") -> tuple[dict[str, MethodResult], RunInfo]:
+def run_methods(
+    flight: Flight, methods=METHODS, cfg: RunConfig | None = None, progress=None, health: str = "report"
+) -> tuple[dict[str, MethodResult], RunInfo]:
     """Run each method on ``flight`` with one configuration (default: the simulator's preset).
 
     ``progress`` is an optional callable ``progress(method_name)`` called before each method.
@@ -291,8 +303,7 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
         if name == "uwb_only":
             fx = multilaterate(flight, common_bias=cfg.bias != "none" and M >= 5)
             valid, hrep = _health.check_positions(fx.position, fx.valid, flight.t, policy=health, name=name)
-            out[name] = MethodResult(np.asarray(fx.position), valid, None,
-                                     time.perf_counter() - t0, -1, hrep)
+            out[name] = MethodResult(np.asarray(fx.position), valid, None, time.perf_counter() - t0, -1, hrep)
             continue
         model_name, use_denoised, smoothed = _FILTER_METHODS[name]
         model = build_model(model_name, cfg, M, heights=True, sigma_r=cal.sigma_r)
@@ -300,8 +311,9 @@ def run_methods(flight: Flight, methods=METHODS, cfg: RunConfig | None = None,
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised and denoised is not None else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
-        est, pos, bad, hrep, att = _health.run_filter(model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name,
-                                                 smoothed=smoothed)
+        est, pos, bad, hrep, att = _health.run_filter(
+            model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name, smoothed=smoothed
+        )
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
         if (not delays or name == "eskf") and est is not None and bad < 0:
             delays = _delay_estimates(model, est, name) or delays

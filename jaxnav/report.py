@@ -1,4 +1,5 @@
 """Tables, JSON objects and figure sets shared by ``jaxnav demo`` and ``jaxnav run``."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -23,8 +24,10 @@ def table(summary: dict) -> str:
     for name, s in summary.items():
         ax = s["mean_abs_axis_m"]
         flag = "" if s.get("healthy", True) else f"  DIVERGED at step {s.get('first_bad_step')}"
-        lines.append(f"{name:<20}{s['mean_error_m']:>8.3f}{s['rmse_m']:>8.3f}{s['max_error_m']:>8.3f}"
-                     f"{ax[0]:>8.3f}{ax[1]:>8.3f}{ax[2]:>8.3f}{s['seconds']:>9.2f}{flag}")
+        lines.append(
+            f"{name:<20}{s['mean_error_m']:>8.3f}{s['rmse_m']:>8.3f}{s['max_error_m']:>8.3f}"
+            f"{ax[0]:>8.3f}{ax[1]:>8.3f}{ax[2]:>8.3f}{s['seconds']:>9.2f}{flag}"
+        )
     return "\n".join(lines)
 
 
@@ -68,13 +71,20 @@ def write_trajectories(out: Path, t, results: dict, truth=None) -> dict[str, Pat
     paths = {}
     for name, r in results.items():
         note = "" if r.attitude is not None else "; position only (identity quaternion)"
-        paths[name] = write_tum(out / f"{name}.tum", t, r.position, r.attitude, r.valid,
-                                header=f"jaxnav {name}: t x y z qx qy qz qw (body -> navigation){note}")
+        paths[name] = write_tum(
+            out / f"{name}.tum",
+            t,
+            r.position,
+            r.attitude,
+            r.valid,
+            header=f"jaxnav {name}: t x y z qx qy qz qw (body -> navigation){note}",
+        )
     if truth is not None:
         tt, tp, tq = truth
         note = "" if tq is not None else "; no attitude recorded (identity quaternion)"
-        paths["truth"] = write_tum(out / "truth.tum", tt, tp, tq,
-                                   header=f"truth: t x y z qx qy qz qw (body -> navigation){note}")
+        paths["truth"] = write_tum(
+            out / "truth.tum", tt, tp, tq, header=f"truth: t x y z qx qy qz qw (body -> navigation){note}"
+        )
     return paths
 
 
@@ -92,7 +102,7 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
         for s in shifts.tolist():
             a = slice(max(0, s), len(t) + min(0, s))
             b = slice(max(0, -s), len(t) + min(0, -s))
-            v = (r.valid[b] & tv[a])
+            v = r.valid[b] & tv[a]
             if v.sum() < 10:
                 continue
             e = np.linalg.norm(r.position[b][v] - truth[a][v], axis=1).mean()
@@ -107,18 +117,27 @@ def _rest_line(info) -> str:
     cal, cfg = info.calibration, info.config
     if cal.static_s <= 0:
         return "- at rest at the start: not detected (no zero-velocity updates, no static gyro bias)"
-    zupt = (f"zero-velocity updates (σ {cfg.sigma_zupt:g} m/s) on its first {cal.rest_s:.2f} s"
-            if cfg.zupt and cal.rest_s > 0 else "no zero-velocity updates")
-    gyro = (f"gyro bias removed {np.round(np.asarray(cal.gyro_bias0) * 1e3, 3).tolist()} mrad/s"
-            if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found else "gyro bias not removed")
+    zupt = (
+        f"zero-velocity updates (σ {cfg.sigma_zupt:g} m/s) on its first {cal.rest_s:.2f} s"
+        if cfg.zupt and cal.rest_s > 0
+        else "no zero-velocity updates"
+    )
+    gyro = (
+        f"gyro bias removed {np.round(np.asarray(cal.gyro_bias0) * 1e3, 3).tolist()} mrad/s"
+        if cfg.static_gyro_bias_sd is not None and cal.gyro_bias_found
+        else "gyro bias not removed"
+    )
     return f"- at rest at the start for {cal.static_s:.2f} s: {zupt}; {gyro}"
 
 
 def _latency_line(info) -> str:
     """How the UWB latency was obtained: profile search, delay state, or neither."""
     if info.latency_profile:
-        return (f"- UWB latency {info.latency_s * 1e3:.0f} ms (profile innovation NLL per range: "
-                + ", ".join(f"{k * 1e3:.0f} ms → {v:.4f}" for k, v in info.latency_profile.items()) + ")")
+        return (
+            f"- UWB latency {info.latency_s * 1e3:.0f} ms (profile innovation NLL per range: "
+            + ", ".join(f"{k * 1e3:.0f} ms → {v:.4f}" for k, v in info.latency_profile.items())
+            + ")"
+        )
     if "latency_r" in getattr(info, "delays", {}):
         return f"- UWB latency {info.latency_s * 1e3:.0f} ms (range-delay state, see below)"
     return "- UWB latency: not estimated by this sensor kind's preset (ranges used at their stamps)"
@@ -127,8 +146,10 @@ def _latency_line(info) -> str:
 def _delay_lines(info) -> list[str]:
     """The delay states estimated online (final filter estimate ± 1σ)."""
     names = {"latency_r": "UWB range delay", "latency_h": "height-sensor delay"}
-    return [f"- {names.get(k, k)} state: {d['s'] * 1e3:+.0f} ± {d['sd'] * 1e3:.0f} ms "
-            f"(final estimate of `{d['method']}`)" for k, d in getattr(info, "delays", {}).items()]
+    return [
+        f"- {names.get(k, k)} state: {d['s'] * 1e3:+.0f} ± {d['sd'] * 1e3:.0f} ms (final estimate of `{d['method']}`)"
+        for k, d in getattr(info, "delays", {}).items()
+    ]
 
 
 def repairs(reader: list | None, info=None, results: dict | None = None) -> list[str]:
@@ -141,9 +162,11 @@ def repairs(reader: list | None, info=None, results: dict | None = None) -> list
     if info is not None:
         out += list(getattr(info, "repairs", ()))
     for name, r in (results or {}).items():
-        for rep in ((r.health or {}).get("repairs") or []):
-            out.append(f"{name}: covariance reset at step {rep.get('step')} (t = {float(rep.get('time_s', 0.0)):.3f} s): "
-                       f"{rep.get('problem')}; {rep.get('restart')}")
+        for rep in (r.health or {}).get("repairs") or []:
+            out.append(
+                f"{name}: covariance reset at step {rep.get('step')} (t = {float(rep.get('time_s', 0.0)):.3f} s): "
+                f"{rep.get('problem')}; {rep.get('restart')}"
+            )
     return out
 
 
@@ -152,42 +175,62 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
     figures; it states that the metrics use no alignment (no time shift, no transform)."""
     path = Path(path)
     cfg = info.config
-    lines = [f"# jaxnav run: {ds.name}", "",
-             f"Source: {(ds.meta or {}).get('source', 'unknown')}", "",
-             f"IMU steps: {flight.t.shape[0]}, range columns: {flight.anchors.shape[0]}, "
-             f"duration {float(flight.t[-1] - flight.t[0]):.1f} s", "",
-             "## Configuration (one per sensor kind, nothing tuned per flight)", "",
-             f"- sensor kind: `{cfg.kind}`; range-bias model: `{cfg.bias}`; χ² gate {cfg.gate:g}; "
-             f"re-acquisition after {cfg.recover_after:g} s",
-             f"- IMU white noise σ_w: accel {float(cfg.noise.sigma_w_acc[0]):g} m/s²/√Hz, gyro "
-             f"{float(cfg.noise.sigma_w_gyr[0]):g} rad/s/√Hz; τ_b {float(cfg.noise.tau_b_acc[0]):g} s", "",
-             "## Calibrated from the data itself (never from truth)", "",
-             f"- initial position {np.round(info.calibration.p0, 3).tolist()} m, static start: "
-             f"{info.calibration.static_start}",
-             f"- common range offset {info.calibration.bias0:+.3f} m; per-column σ_r "
-             f"{np.round(info.calibration.sigma_r, 3).tolist()} m",
-             _rest_line(info), _latency_line(info), *_delay_lines(info), "",
-             "## Errors against truth [m]", "",
-             "Metrics use **no alignment**: no time offset and no rigid transform are applied. "
-             "The constant truth–estimate time offset that would minimise each method's error is "
-             "reported for information only.", "",
-             "| method | mean 3-D | RMSE | max | x | y | z | best time offset [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# jaxnav run: {ds.name}",
+        "",
+        f"Source: {(ds.meta or {}).get('source', 'unknown')}",
+        "",
+        f"IMU steps: {flight.t.shape[0]}, range columns: {flight.anchors.shape[0]}, "
+        f"duration {float(flight.t[-1] - flight.t[0]):.1f} s",
+        "",
+        "## Configuration (one per sensor kind, nothing tuned per flight)",
+        "",
+        f"- sensor kind: `{cfg.kind}`; range-bias model: `{cfg.bias}`; χ² gate {cfg.gate:g}; "
+        f"re-acquisition after {cfg.recover_after:g} s",
+        f"- IMU white noise σ_w: accel {float(cfg.noise.sigma_w_acc[0]):g} m/s²/√Hz, gyro "
+        f"{float(cfg.noise.sigma_w_gyr[0]):g} rad/s/√Hz; τ_b {float(cfg.noise.tau_b_acc[0]):g} s",
+        "",
+        "## Calibrated from the data itself (never from truth)",
+        "",
+        f"- initial position {np.round(info.calibration.p0, 3).tolist()} m, static start: "
+        f"{info.calibration.static_start}",
+        f"- common range offset {info.calibration.bias0:+.3f} m; per-column σ_r "
+        f"{np.round(info.calibration.sigma_r, 3).tolist()} m",
+        _rest_line(info),
+        _latency_line(info),
+        *_delay_lines(info),
+        "",
+        "## Errors against truth [m]",
+        "",
+        "Metrics use **no alignment**: no time offset and no rigid transform are applied. "
+        "The constant truth–estimate time offset that would minimise each method's error is "
+        "reported for information only.",
+        "",
+        "| method | mean 3-D | RMSE | max | x | y | z | best time offset [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     offs = obj.get("truth_time_offset_s", {})
     for name, s in summary.items():
         if "mean_error_m" not in s:
             continue
         ax = s["mean_abs_axis_m"]
-        lines.append(f"| {name} | {s['mean_error_m']:.3f} | {s['rmse_m']:.3f} | {s['max_error_m']:.3f} | "
-                     f"{ax[0]:.3f} | {ax[1]:.3f} | {ax[2]:.3f} | {offs.get(name, float('nan')):+.2f} |")
+        lines.append(
+            f"| {name} | {s['mean_error_m']:.3f} | {s['rmse_m']:.3f} | {s['max_error_m']:.3f} | "
+            f"{ax[0]:.3f} | {ax[1]:.3f} | {ax[2]:.3f} | {offs.get(name, float('nan')):+.2f} |"
+        )
     tum = obj.get("trajectories")
     if tum:
-        lines += ["", "## Trajectories (TUM format, for evo)", "",
-                  "Each method's trajectory is in `<method>.tum` (`t x y z qx qy qz qw`, the dataset's own "
-                  "time stamps); `truth.tum` holds the truth samples at their own rate (not interpolated). "
-                  "`evo_ape tum truth.tum eskf.tum` without `-a`/`-s` applies no alignment either, so it "
-                  "reproduces the table above up to evo's timestamp association (nearest pose within 10 ms).",
-                  "", ", ".join(f"`{Path(v).name}`" for v in tum.values())]
+        lines += [
+            "",
+            "## Trajectories (TUM format, for evo)",
+            "",
+            "Each method's trajectory is in `<method>.tum` (`t x y z qx qy qz qw`, the dataset's own "
+            "time stamps); `truth.tum` holds the truth samples at their own rate (not interpolated). "
+            "`evo_ape tum truth.tum eskf.tum` without `-a`/`-s` applies no alignment either, so it "
+            "reproduces the table above up to evo's timestamp association (nearest pose within 10 ms).",
+            "",
+            ", ".join(f"`{Path(v).name}`" for v in tum.values()),
+        ]
     lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
     fixes = obj.get("repairs", ds.report)
     if fixes:

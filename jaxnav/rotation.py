@@ -5,6 +5,7 @@ into the navigation frame, ``v_n = C(q) v_b``, and the kinematics are ``q̇ = ½
 (eq 27) with ω the body angular rate.  Every function is NaN-safe at zero rotation, for values and
 for gradients (the ``where``-twice idiom keeps the unused branch finite).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -18,9 +19,7 @@ def skew(v: Array) -> Array:
     """Cross-product matrix ``[v]×`` (eq 30), shape (..., 3, 3): ``skew(a) @ b == a × b``."""
     v1, v2, v3 = v[..., 0], v[..., 1], v[..., 2]
     z = jnp.zeros_like(v1)
-    return jnp.stack(
-        [jnp.stack([z, -v3, v2], -1), jnp.stack([v3, z, -v1], -1), jnp.stack([-v2, v1, z], -1)], -2
-    )
+    return jnp.stack([jnp.stack([z, -v3, v2], -1), jnp.stack([v3, z, -v1], -1), jnp.stack([-v2, v1, z], -1)], -2)
 
 
 def quat_mul(p: Array, q: Array) -> Array:
@@ -110,8 +109,12 @@ def d_rotate_dq(q: Array, a: Array) -> Array:
     c0 = 2.0 * (q0[..., None] * a + jnp.cross(qv, a))
     eye = jnp.eye(3, dtype=q.dtype)
     dot = jnp.sum(qv * a, -1)[..., None, None]
-    cv = 2.0 * (dot * eye + qv[..., :, None] * a[..., None, :] - a[..., :, None] * qv[..., None, :]
-                - q0[..., None, None] * skew(a))
+    cv = 2.0 * (
+        dot * eye
+        + qv[..., :, None] * a[..., None, :]
+        - a[..., :, None] * qv[..., None, :]
+        - q0[..., None, None] * skew(a)
+    )
     return jnp.concatenate([c0[..., :, None], cv], -1)
 
 

@@ -27,6 +27,7 @@ Known limitation (jaxlib 0.10.2): a long-lived process that compiles many differ
 programs has been seen to crash inside XLA's compiler, with this setting on or off; the same
 programs compile in fresh processes.  The cause is not known.
 """
+
 from __future__ import annotations
 
 import os
@@ -72,8 +73,11 @@ def set_cpu_threads(n: int | None, warn: bool = True) -> bool:
     if backend_started():
         if not warn:
             return False
-        warnings.warn(f"jaxnav: JAX's backend has already started; {ENV}={n} would take effect only "
-                      f"in a new process (set it in the environment before running Python)", stacklevel=2)
+        warnings.warn(
+            f"jaxnav: JAX's backend has already started; {ENV}={n} would take effect only "
+            f"in a new process (set it in the environment before running Python)",
+            stacklevel=2,
+        )
         return False
     os.environ[ENV] = str(int(n))
     return True
@@ -120,9 +124,12 @@ def set_cpu_loop_kernels(max_bytes: int | None = LOOP_KERNEL_BYTES, warn: bool =
         return have == n
     if backend_started():
         if warn:
-            warnings.warn(f"jaxnav: JAX's backend has already started; the loop-kernel setting would take "
-                          f"effect only in a new process (set XLA_FLAGS=--xla_backend_extra_options="
-                          f"{LOOP_OPTION}={n} before running Python)", stacklevel=2)
+            warnings.warn(
+                f"jaxnav: JAX's backend has already started; the loop-kernel setting would take "
+                f"effect only in a new process (set XLA_FLAGS=--xla_backend_extra_options="
+                f"{LOOP_OPTION}={n} before running Python)",
+                stacklevel=2,
+            )
         return False
     flags = os.environ.get(XLA_ENV, "").split()
     opt = f"{LOOP_OPTION}={n}"

@@ -18,6 +18,7 @@ and ``k = 4`` the bound is ``floor_m + 0.4 s · v_max``).  Where a column has fe
 
 Every dropped range is counted per column and reported; nothing is dropped silently.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -42,8 +43,15 @@ class Screening(NamedTuple):
     messages: list
 
 
-def gross_outliers(t: np.ndarray, r: np.ndarray, k: int = 4, min_neighbours: int = 4, floor_m: float = 3.0,
-                   v_max: float = 5.0, iterations: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def gross_outliers(
+    t: np.ndarray,
+    r: np.ndarray,
+    k: int = 4,
+    min_neighbours: int = 4,
+    floor_m: float = 3.0,
+    v_max: float = 5.0,
+    iterations: int = 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Flag the gross outliers of one range column.
 
     Parameters
@@ -96,8 +104,9 @@ def _nanmedian_rows(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return out
 
 
-def screen_ranges(flight: Flight, k: int = 4, min_neighbours: int = 4, floor_m: float = 3.0,
-                  v_max: float = 5.0) -> tuple[Flight, Screening]:
+def screen_ranges(
+    flight: Flight, k: int = 4, min_neighbours: int = 4, floor_m: float = 3.0, v_max: float = 5.0
+) -> tuple[Flight, Screening]:
     """The flight with its gross-outlier ranges unmasked (see the module docstring).
 
     Columns with moving anchors (``flight.anchor_track``) are left as they are (their ranges
@@ -122,9 +131,11 @@ def screen_ranges(flight: Flight, k: int = 4, min_neighbours: int = 4, floor_m: 
             tol_med[j] = float(np.median(tol[tested]))
         if bad.any():
             new_mask[idx[bad], j] = False
-            msgs.append(f"screen_ranges: range column {j}: dropped {int(bad.sum())} of {idx.size} ranges as gross "
-                        f"outliers (more than {tol_med[j]:.2g} m from the median of their neighbours; median "
-                        f"excess {float(np.median(np.abs(dev[bad]))):.3g} m; first at t = {t[idx[bad][0]]:.3f} s)")
+            msgs.append(
+                f"screen_ranges: range column {j}: dropped {int(bad.sum())} of {idx.size} ranges as gross "
+                f"outliers (more than {tol_med[j]:.2g} m from the median of their neighbours; median "
+                f"excess {float(np.median(np.abs(dev[bad]))):.3g} m; first at t = {t[idx[bad][0]]:.3f} s)"
+            )
     if not dropped.any():
         return flight, Screening(dropped, checked, tol_med, msgs)
     return flight._replace(range_mask=jnp.asarray(new_mask)), Screening(dropped, checked, tol_med, msgs)

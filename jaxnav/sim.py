@@ -10,6 +10,7 @@ slowly varying yaw), sampled at mid-step, and the true p, v, q are the discrete 
 (eqs 70–72) of those samples.  The IMU reads the truth plus errors, ``a_m = a + b_a + n_a`` (so the
 paper's δa = a − a_m of eq 34 is ``−(b_a + n_a)``).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -131,10 +132,20 @@ def rotor_vibration(key: Array, t: Array, rms: Array, f0: Array) -> Array:
     sp = jax.random.uniform(k_sp, (2,), maxval=2 * jnp.pi)
     # rotor phase θ(t) = 2π ∫ f: integral of the two speed sinusoids in closed form
     w1, w2 = 2 * jnp.pi / 7.0, 2 * jnp.pi / 2.3
-    theta = 2 * jnp.pi * f0 * (t - 0.03 / w1 * (jnp.cos(w1 * t + sp[0]) - jnp.cos(sp[0]))
-                               - 0.02 / w2 * (jnp.cos(w2 * t + sp[1]) - jnp.cos(sp[1])))
+    theta = (
+        2
+        * jnp.pi
+        * f0
+        * (
+            t
+            - 0.03 / w1 * (jnp.cos(w1 * t + sp[0]) - jnp.cos(sp[0]))
+            - 0.02 / w2 * (jnp.cos(w2 * t + sp[1]) - jnp.cos(sp[1]))
+        )
+    )
     ph = jax.random.uniform(k_ph, (3, c.size), maxval=2 * jnp.pi)
-    tone = jnp.einsum("h,tah->ta", c, jnp.sin(jnp.arange(1, c.size + 1)[None, None, :] * theta[:, None, None] + ph[None]))
+    tone = jnp.einsum(
+        "h,tah->ta", c, jnp.sin(jnp.arange(1, c.size + 1)[None, None, :] * theta[:, None, None] + ph[None])
+    )
     fm = jax.random.uniform(k_mod, (3, 3), minval=0.05, maxval=0.5)  # modulation frequencies [Hz]
     pm = jax.random.uniform(jax.random.fold_in(k_mod, 1), (3, 3), maxval=2 * jnp.pi)
     mod = 0.1 * jnp.sum(jnp.sin(2 * jnp.pi * fm[None] * t[:, None, None] + pm[None]), axis=-1)
@@ -178,8 +189,9 @@ def true_imu(kind: str, t, g0=GRAVITY):
     return f_b, w
 
 
-def simulate(key: Array, cfg: SimConfig = SimConfig(), sp: SimParams | None = None,
-             g0: float = GRAVITY) -> tuple[Flight, SimTruth]:
+def simulate(
+    key: Array, cfg: SimConfig = SimConfig(), sp: SimParams | None = None, g0: float = GRAVITY
+) -> tuple[Flight, SimTruth]:
     """Simulate one flight (jitted; ``cfg`` and ``g0`` are static).  See :func:`_simulate`."""
     sp = default_sim_params() if sp is None else sp
     return _simulate_jit(key, cfg, sp, g0)

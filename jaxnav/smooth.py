@@ -22,6 +22,7 @@ dimensions (δp, δv, δq rows identically zero, and no variance along q itself)
 i.e. the smoother restricted to the range of ``P̄``) is what ``"auto"`` picks for additive models —
 see docs/eskf.md.  The basic model's P̄ is singular too (rank 9: no variance along q).
 """
+
 from __future__ import annotations
 
 from functools import partial
@@ -68,8 +69,9 @@ def _gain(P: Array, F: Array, Pp: Array, solver: str, rtol: float) -> Array:
     raise ValueError(f"unknown solver {solver!r}; use one of {SOLVERS}")
 
 
-def rts_smooth(model: Model, est: Estimates, solver: str = "auto", full_cov: bool = False,
-               pinv_rtol: float = 1e-12) -> SmoothedEstimates:
+def rts_smooth(
+    model: Model, est: Estimates, solver: str = "auto", full_cov: bool = False, pinv_rtol: float = 1e-12
+) -> SmoothedEstimates:
     """RTS smoother of a filter run (see the module docstring for the equations).
 
     Parameters
@@ -134,8 +136,9 @@ def _smooth(model, xs, Ps, xps, Pps, Fs, solver, full_cov, rtol):
     )
 
 
-def run_and_smooth(model: Model, params, flight, x0: Array, P0: Array, solver: str = "auto",
-                   full_cov: bool = False) -> tuple[Estimates, SmoothedEstimates]:
+def run_and_smooth(
+    model: Model, params, flight, x0: Array, P0: Array, solver: str = "auto", full_cov: bool = False
+) -> tuple[Estimates, SmoothedEstimates]:
     """:func:`jaxnav.filter.run` with everything the smoother needs, then :func:`rts_smooth`.
 
     Returns ``(filter estimates, smoothed estimates)``.  Memory: 3 · T · n_err² floats.

@@ -79,6 +79,7 @@ The chunk size is rounded up to a multiple of the device count (the last chunk i
 repeating its last point, whose results are dropped), so every chunk has the same shape and
 compiles once.
 """
+
 from __future__ import annotations
 
 import itertools
@@ -190,8 +191,11 @@ def scale_param(params: FilterParams, name: str, factor) -> FilterParams:
     for path in PARAM_PATHS[name]:
         leaf = _get_path(params, path)
         if leaf is None:
-            raise InputError(f"{name} is off (None) in these parameters: give it a base value to scale "
-                             f"(e.g. jaxnav run --nlos, or RunConfig.{name})", field=name)
+            raise InputError(
+                f"{name} is off (None) in these parameters: give it a base value to scale "
+                f"(e.g. jaxnav run --nlos, or RunConfig.{name})",
+                field=name,
+            )
         old = jnp.asarray(leaf)
         params = _set_path(params, path, old * jnp.asarray(factor, old.dtype))
     return params
@@ -207,8 +211,9 @@ def parse_param(spec: str) -> tuple[str, list[float]]:
     try:
         values = [float(v) for v in vals.split(",") if v.strip()]
     except ValueError:
-        raise InputError(f"values of {name} must be numbers separated by commas, got {vals!r}",
-                         field="--param") from None
+        raise InputError(
+            f"values of {name} must be numbers separated by commas, got {vals!r}", field="--param"
+        ) from None
     if not values:
         raise InputError(f"no values given for {name}", field="--param")
     if not all(math.isfinite(v) and v > 0 for v in values):
@@ -266,8 +271,9 @@ def method_model(method: str) -> tuple[str, bool]:
     return name, den
 
 
-def prepare(flight: Flight, method: str = "two_level", cfg: RunConfig | None = None, name: str = "flight",
-            dtype=None) -> Prepared:
+def prepare(
+    flight: Flight, method: str = "two_level", cfg: RunConfig | None = None, name: str = "flight", dtype=None
+) -> Prepared:
     """Calibrate a flight exactly as :func:`jaxnav.pipeline.run_methods` does for ``method``
     (:func:`jaxnav.pipeline.prepare_flight`: heights on/off, start-up calibration, shock clipping,
     configuration parameters, UWB latency if the preset searches one, height transform), then
@@ -283,13 +289,18 @@ def prepare(flight: Flight, method: str = "two_level", cfg: RunConfig | None = N
     flight, cal, params, latency, *_ = prepare_flight(flight, cfg)
     if denoised:
         flight = denoise_flight(flight)
-    start = Start(jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype),
-                  jnp.asarray(cal.bias0, dtype))
+    start = Start(
+        jnp.asarray(cal.p0, dtype),
+        jnp.asarray(cal.v0, dtype),
+        jnp.asarray(cal.q0, dtype),
+        jnp.asarray(cal.bias0, dtype),
+    )
     return Prepared(name, flight, params, start, cfg, model_name, float(latency))
 
 
-def load_flight(spec: str, *, kind: str | None = None, seed: int = 0, duration: float = 60.0,
-                trajectory: str = "circle") -> tuple[Flight, RunConfig, str]:
+def load_flight(
+    spec: str, *, kind: str | None = None, seed: int = 0, duration: float = 60.0, trajectory: str = "circle"
+) -> tuple[Flight, RunConfig, str]:
     """``"demo"`` (the simulator's flight; preset ``sim``) or a dataset directory (canonical
     layout; preset from ``--kind`` or ``meta.json``).  Returns (flight, configuration, name)."""
     if spec == "demo":
@@ -320,8 +331,14 @@ def time_leaves(flight: Flight) -> tuple:
     return tuple(k for k in flight._fields if k not in STATIC_LEAVES and getattr(flight, k) is not None)
 
 
-def _filled(flight: Flight, height: bool = False, stationary: bool = False, range_sd: bool = False,
-            anchor_track: bool = False, held: bool = False) -> Flight:
+def _filled(
+    flight: Flight,
+    height: bool = False,
+    stationary: bool = False,
+    range_sd: bool = False,
+    anchor_track: bool = False,
+    held: bool = False,
+) -> Flight:
     """The flight with its optional leaves present (no truth → zeros, invalid; no lever → 0;
     with ``height``, no height → zeros with the mask False; with ``stationary``, no stationary
     mask → all False; with ``range_sd``, none → zeros, i.e. ``sigma_r`` everywhere; with
@@ -353,9 +370,16 @@ def _filled(flight: Flight, height: bool = False, stationary: bool = False, rang
     return fl
 
 
-def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: bool = False,
-               stationary: bool = False, range_sd: bool = False, anchor_track: bool = False,
-               held: bool = False) -> Flight:
+def pad_flight(
+    flight: Flight,
+    n_steps: int,
+    n_cols: int | None = None,
+    height: bool = False,
+    stationary: bool = False,
+    range_sd: bool = False,
+    anchor_track: bool = False,
+    held: bool = False,
+) -> Flight:
     """Pad a flight to ``n_steps`` IMU steps (and ``n_cols`` range columns) with steps that change
     nothing (see the module docstring).  Optional leaves are filled in (truth invalid, lever 0;
     with ``height``, an absent height sensor becomes one that never reads; with ``stationary``, an
@@ -385,8 +409,12 @@ def pad_flight(flight: Flight, n_steps: int, n_cols: int | None = None, height: 
         k = n_cols - M
         cols = lambda a: jnp.concatenate([a, jnp.zeros(a.shape[:-1] + (k,), a.dtype)], axis=-1)  # noqa: E731
         rows = lambda a: jnp.concatenate([a, jnp.zeros((k,) + a.shape[1:], a.dtype)])  # noqa: E731
-        fl = fl._replace(ranges=cols(fl.ranges), range_mask=cols(fl.range_mask), anchors=rows(fl.anchors),
-                         lever_arm=rows(fl.lever_arm))
+        fl = fl._replace(
+            ranges=cols(fl.ranges),
+            range_mask=cols(fl.range_mask),
+            anchors=rows(fl.anchors),
+            lever_arm=rows(fl.lever_arm),
+        )
         if fl.range_sd is not None:
             fl = fl._replace(range_sd=cols(fl.range_sd))
         if fl.anchor_track is not None:
@@ -445,8 +473,17 @@ def make_batch(prepared: Sequence[Prepared]) -> Batch:
     flights = stack([pad_flight(p.flight, T, M, height, still, rsd, trk, held) for p in prepared])
     params = stack([_pad_params(p.params, M, cfg.sigma_r) for p in prepared])
     starts = stack([p.start for p in prepared])
-    return Batch(tuple(p.name for p in prepared), model, MODELS[prepared[0].model_name].dim, cfg.bias,
-                 flights, params, starts, tuple(p.flight.t.shape[0] for p in prepared), cfg)
+    return Batch(
+        tuple(p.name for p in prepared),
+        model,
+        MODELS[prepared[0].model_name].dim,
+        cfg.bias,
+        flights,
+        params,
+        starts,
+        tuple(p.flight.t.shape[0] for p in prepared),
+        cfg,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,21 +522,32 @@ def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0, params: Fil
     m = flight.range_mask
     S = jnp.where(m, est.innovation_var, 1.0)
     if params is not None and params.nlos_prob is not None:
-        nll = -jnp.sum(mixture_loglik(est.innovation, est.innovation_var, m, params.nlos_prob, params.nlos_mean,
-                                      params.nlos_sd), axis=-1)
+        nll = -jnp.sum(
+            mixture_loglik(est.innovation, est.innovation_var, m, params.nlos_prob, params.nlos_mean, params.nlos_sd),
+            axis=-1,
+        )
     else:
         nll = 0.5 * jnp.sum(jnp.where(m, jnp.log(2 * jnp.pi * S) + jnp.minimum(est.nis, cap), 0.0), axis=-1)
-    return dict(err=err, n_truth=valid.astype(err.dtype), nll=nll, n_ranges=jnp.sum(m, -1).astype(err.dtype),
-                healthy=est.healthy)
+    return dict(
+        err=err,
+        n_truth=valid.astype(err.dtype),
+        nll=nll,
+        n_ranges=jnp.sum(m, -1).astype(err.dtype),
+        healthy=est.healthy,
+    )
 
 
 def reduce_stats(s: dict) -> dict:
     """Totals → ``mean_error_m`` (NaN without truth), ``nll`` per range, counts, ``healthy``."""
     n_t = jnp.sum(s["n_truth"])
     n_r = jnp.sum(s["n_ranges"])
-    return dict(mean_error_m=jnp.where(n_t > 0, jnp.sum(s["err"]) / jnp.maximum(n_t, 1), jnp.nan),
-                nll=jnp.sum(s["nll"]) / jnp.maximum(n_r, 1), n_truth=n_t, n_ranges=n_r,
-                healthy=jnp.all(s["healthy"]))
+    return dict(
+        mean_error_m=jnp.where(n_t > 0, jnp.sum(s["err"]) / jnp.maximum(n_t, 1), jnp.nan),
+        nll=jnp.sum(s["nll"]) / jnp.maximum(n_r, 1),
+        n_truth=n_t,
+        n_ranges=n_r,
+        healthy=jnp.all(s["healthy"]),
+    )
 
 
 def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap=16.0) -> dict:
@@ -522,16 +570,18 @@ def _batch_metrics(model, base_dim, bias, names, values, params, flights, starts
     C = values.shape[0]
     if inner is not None and C > inner and C % inner == 0:
         chunks = values.reshape((C // inner, inner) + values.shape[1:])
-        out = jax.lax.map(lambda v: _batch_metrics(model, base_dim, bias, names, v, params, flights, starts, cap),
-                          chunks)
+        out = jax.lax.map(
+            lambda v: _batch_metrics(model, base_dim, bias, names, v, params, flights, starts, cap), chunks
+        )
         return jax.tree_util.tree_map(lambda a: a.reshape((C,) + a.shape[2:]), out)
     if flights.t.shape[0] == 1:
         one = lambda t: jax.tree_util.tree_map(lambda a: a[0], t)  # noqa: E731
         p1, f1, s1 = one(params), one(flights), one(starts)
         out = jax.vmap(lambda v: run_metrics(model, base_dim, bias, names, v, p1, f1, s1, cap))(values)
         return jax.tree_util.tree_map(lambda a: a[:, None], out)
-    per_flight = jax.vmap(lambda v, p, f, s: run_metrics(model, base_dim, bias, names, v, p, f, s, cap),
-                          in_axes=(None, 0, 0, 0))
+    per_flight = jax.vmap(
+        lambda v, p, f, s: run_metrics(model, base_dim, bias, names, v, p, f, s, cap), in_axes=(None, 0, 0, 0)
+    )
     return jax.vmap(per_flight, in_axes=(0, None, None, None))(values, params, flights, starts)
 
 
@@ -583,9 +633,18 @@ class SweepResult(NamedTuple):
     chunk: int
 
 
-def sweep(batch: Batch, names: Sequence[str], values: np.ndarray, chunk: int = 64, shard: bool = True,
-          progress: bool = True, cap: float = 16.0, devices=None, spec: dict | None = None,
-          grid: bool = True) -> SweepResult:
+def sweep(
+    batch: Batch,
+    names: Sequence[str],
+    values: np.ndarray,
+    chunk: int = 64,
+    shard: bool = True,
+    progress: bool = True,
+    cap: float = 16.0,
+    devices=None,
+    spec: dict | None = None,
+    grid: bool = True,
+) -> SweepResult:
     """Run the batch's flights at every parameter point ``values`` (G, K) of ``names``.
 
     ``chunk`` points run per device call (rounded up to a multiple of the device count);
@@ -619,7 +678,7 @@ def sweep(batch: Batch, names: Sequence[str], values: np.ndarray, chunk: int = 6
     outs = []
     t0 = time.perf_counter()
     for i in range(0, G, C):
-        v = values[i:i + C]
+        v = values[i : i + C]
         k = v.shape[0]
         if k < C:
             v = np.concatenate([v, np.repeat(v[-1:], C - k, axis=0)])
@@ -632,8 +691,9 @@ def sweep(batch: Batch, names: Sequence[str], values: np.ndarray, chunk: int = 6
     if bar is not None:
         bar.close()
     metrics = {key: np.concatenate([o[key] for o in outs]) for key in outs[0]}
-    return SweepResult(names, values, metrics, batch.names, batch.n_steps, grid, dict(spec or {}),
-                       time.perf_counter() - t0, n_dev, C)
+    return SweepResult(
+        names, values, metrics, batch.names, batch.n_steps, grid, dict(spec or {}), time.perf_counter() - t0, n_dev, C
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -676,9 +736,19 @@ def to_json(res: SweepResult) -> dict:
     """The one JSON object of ``jaxnav sweep --json``."""
     rs = rows(res)
     by = "mean_error_m" if any(r["mean_error_m"] is not None for r in rs) else "nll"
-    return {"params": list(res.names), "mode": "grid" if res.grid else "samples", "flights": list(res.flights),
-            "n_steps": list(res.n_steps), "n_points": len(rs), "objective": by, "best": best(res, by),
-            "rows": rs, "seconds": res.seconds, "devices": res.n_devices, "chunk": res.chunk}
+    return {
+        "params": list(res.names),
+        "mode": "grid" if res.grid else "samples",
+        "flights": list(res.flights),
+        "n_steps": list(res.n_steps),
+        "n_points": len(rs),
+        "objective": by,
+        "best": best(res, by),
+        "rows": rs,
+        "seconds": res.seconds,
+        "devices": res.n_devices,
+        "chunk": res.chunk,
+    }
 
 
 def write_csv(res: SweepResult, path) -> None:
@@ -689,8 +759,9 @@ def write_csv(res: SweepResult, path) -> None:
         w = csv.writer(fh)
         w.writerow(list(res.names) + ["mean_error_m", "nll", "healthy"] + [f"error_m[{n}]" for n in res.flights])
         for r in rows(res):
-            w.writerow([r[n] for n in res.names] + [r["mean_error_m"], r["nll"], int(r["healthy"])]
-                       + r["per_flight_error_m"])
+            w.writerow(
+                [r[n] for n in res.names] + [r["mean_error_m"], r["nll"], int(r["healthy"])] + r["per_flight_error_m"]
+            )
 
 
 def table(res: SweepResult, limit: int = 40) -> str:
@@ -743,8 +814,15 @@ def plot(res: SweepResult, path, title: str = ""):
         for i in range(len(b)):
             for j in range(len(a)):
                 if np.isfinite(Z[i, j]):
-                    ax.text(j, i, f"{Z[i, j]:.3g}", ha="center", va="center", fontsize=8,
-                            color="k" if Z[i, j] > mid else "w")
+                    ax.text(
+                        j,
+                        i,
+                        f"{Z[i, j]:.3g}",
+                        ha="center",
+                        va="center",
+                        fontsize=8,
+                        color="k" if Z[i, j] > mid else "w",
+                    )
         ax.set_xlabel(names[0])
         ax.set_ylabel(names[1])
         fig.colorbar(im, ax=ax, label=label + (" (best over other params)" if len(names) > 2 else ""))
@@ -756,8 +834,7 @@ def plot(res: SweepResult, path, title: str = ""):
         ax.set_ylabel(names[1])
         fig.colorbar(sc, ax=ax, label=label)
     bst = best(res, by)
-    ax.set_title((title + "\n" if title else "") + "best: " + ", ".join(f"{n}={bst[n]:.3g}" for n in names),
-                 fontsize=9)
+    ax.set_title((title + "\n" if title else "") + "best: " + ", ".join(f"{n}={bst[n]:.3g}" for n in names), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -36,6 +36,7 @@ its last prediction spans the true step.  The chain therefore equals the single 
 rounding (``tests/test_fast_paths.py``).  The flight is padded to ``B·L + 1`` steps with
 :func:`jaxnav.sweep.pad_flight` (the padded steps measure nothing and count in no metric).
 """
+
 from __future__ import annotations
 
 import math
@@ -88,8 +89,16 @@ def _blocks(flight: Flight, L: int) -> tuple[Flight, jnp.ndarray, int]:
     return fl._replace(**blk), fl.t[(np.arange(B) + 1) * L], B
 
 
-def blocked_stats(model: Model, params: FilterParams, flight: Flight, x0, P0, block: int | None = None,
-                  cap: float = 16.0, checkpoint: bool = True) -> dict:
+def blocked_stats(
+    model: Model,
+    params: FilterParams,
+    flight: Flight,
+    x0,
+    P0,
+    block: int | None = None,
+    cap: float = 16.0,
+    checkpoint: bool = True,
+) -> dict:
     """Totals of :func:`jaxnav.sweep.step_stats` over the flight, computed block by block with
     ``jax.checkpoint`` (see the module docstring).  ``block`` steps per block (default ≈ √T);
     ``block=0`` is the plain single run (no blocks); ``checkpoint=False`` keeps the blocks but
@@ -138,7 +147,7 @@ def split_theta(names: Sequence[str], sizes: Sequence[int], theta) -> dict:
     th = np.asarray(theta, float).reshape(-1)
     out, i = {}, 0
     for n, k in zip(names, sizes):
-        out[n] = float(th[i]) if k == 1 and n not in PER_COLUMN else th[i:i + k].tolist()
+        out[n] = float(th[i]) if k == 1 and n not in PER_COLUMN else th[i : i + k].tolist()
         i += k
     return out
 
@@ -157,7 +166,7 @@ def apply_theta(params: FilterParams, names: Sequence[str], theta) -> FilterPara
             b = jnp.asarray(get_param(params, n))
             params = set_param(params, n, jax.nn.sigmoid(jnp.log(b) - jnp.log1p(-b) + theta[i]))
         else:
-            f = jnp.exp(theta[i]) if k == 1 and n not in PER_COLUMN else jnp.exp(theta[i:i + k])
+            f = jnp.exp(theta[i]) if k == 1 and n not in PER_COLUMN else jnp.exp(theta[i : i + k])
             params = scale_param(params, n, f)
         i += k
     return params
@@ -169,10 +178,10 @@ def objective_value(stats: dict, objective: str):
     return r["nll"] if objective == "nll" else r["mean_error_m"]
 
 
-@partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "objective", "block", "cap",
-                                   "checkpoint"))
-def objective(theta, model, base_dim, bias, names, objective, params, flights, starts, block=None,
-              cap=16.0, checkpoint=True):
+@partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "objective", "block", "cap", "checkpoint"))
+def objective(
+    theta, model, base_dim, bias, names, objective, params, flights, starts, block=None, cap=16.0, checkpoint=True
+):
     """Objective at θ averaged over the batch's flights (a Python loop inside jit: F is small)."""
     F = flights.t.shape[0]
     vals = []
@@ -189,8 +198,14 @@ def _batch_args(batch: Batch):
     return dict(model=batch.model, base_dim=batch.base_dim, bias=batch.bias)
 
 
-def make_objective(batch: Batch, names: Sequence[str], objective_kind: str = "nll", block: int | None = None,
-                   cap: float = 16.0, checkpoint: bool = True):
+def make_objective(
+    batch: Batch,
+    names: Sequence[str],
+    objective_kind: str = "nll",
+    block: int | None = None,
+    cap: float = 16.0,
+    checkpoint: bool = True,
+):
     """``f(θ)`` and ``jax.value_and_grad(f)`` for a batch (both jitted)."""
     names = tuple(names)
     if objective_kind not in OBJECTIVES:
@@ -199,8 +214,9 @@ def make_objective(batch: Batch, names: Sequence[str], objective_kind: str = "nl
     data = (batch.params, batch.flights, batch.starts)
 
     def f(theta):
-        return objective(jnp.asarray(theta, batch.flights.accel.dtype), params=data[0], flights=data[1],
-                         starts=data[2], **kw)
+        return objective(
+            jnp.asarray(theta, batch.flights.accel.dtype), params=data[0], flights=data[1], starts=data[2], **kw
+        )
 
     vg = jax.jit(jax.value_and_grad(lambda th, p, fl, st: objective(th, params=p, flights=fl, starts=st, **kw)))
 
@@ -230,9 +246,18 @@ def _values(params: FilterParams, names) -> dict:
     return {n: np.asarray(get_param(params, n)).tolist() for n in names}
 
 
-def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: str = "nll", steps: int = 50,
-         lr: float = 0.3, block: int | None = None, cap: float = 16.0, progress: bool = False,
-         decay: bool = True, b1: float = 0.5) -> TuneResult:
+def tune(
+    batch: Batch,
+    names: Sequence[str] = DEFAULT_PARAMS,
+    objective_kind: str = "nll",
+    steps: int = 50,
+    lr: float = 0.3,
+    block: int | None = None,
+    cap: float = 16.0,
+    progress: bool = False,
+    decay: bool = True,
+    b1: float = 0.5,
+) -> TuneResult:
     """Adam (optax) on θ = log-multipliers of ``names`` from the batch's base parameters.
 
     ``lr`` is the step size on the log-multipliers (0.3 ≈ 35 % per step at first); with ``decay``
@@ -254,9 +279,12 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
         if n in LOGIT:
             b = get_param(p0, n)
             if b is None or not bool(np.all((np.asarray(b) > 0) & (np.asarray(b) < 1))):
-                raise InputError(f"{n} is tuned on the logit scale and needs a start strictly between 0 and 1 "
-                                 f"(got {None if b is None else np.asarray(b).tolist()}); start it with "
-                                 f"jaxnav tune --start {n}=0.2 (or RunConfig.{n})", field="--params")
+                raise InputError(
+                    f"{n} is tuned on the logit scale and needs a start strictly between 0 and 1 "
+                    f"(got {None if b is None else np.asarray(b).tolist()}); start it with "
+                    f"jaxnav tune --start {n}=0.2 (or RunConfig.{n})",
+                    field="--params",
+                )
     _, f_and_grad = make_objective(batch, names, objective_kind, block, cap)
     theta = jnp.zeros(sum(theta_sizes(p0, names)), batch.flights.accel.dtype)
     sched = optax.cosine_decay_schedule(lr, max(int(steps), 1), alpha=0.05) if decay else lr
@@ -286,8 +314,16 @@ def tune(batch: Batch, names: Sequence[str] = DEFAULT_PARAMS, objective_kind: st
     hist.append(float(v))
     if bar is not None:
         bar.close()
-    return TuneResult(names, objective_kind, _values(p0, names), _values(apply_theta(p0, names, theta), names),
-                      np.asarray(theta), hist, gn, time.perf_counter() - t0)
+    return TuneResult(
+        names,
+        objective_kind,
+        _values(p0, names),
+        _values(apply_theta(p0, names, theta), names),
+        np.asarray(theta),
+        hist,
+        gn,
+        time.perf_counter() - t0,
+    )
 
 
 def tuned_params(params: FilterParams, res: TuneResult) -> FilterParams:

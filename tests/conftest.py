@@ -1,4 +1,5 @@
 """Shared test set-up: float64 everywhere unless a test asks for float32; real-data location."""
+
 import ctypes
 import gc
 import os
@@ -20,7 +21,9 @@ _runtime.set_cpu_loop_kernels(1024, warn=False)
 # run time.  Every program is kept (no minimum compile time): after the per-module clear below,
 # the small programs of eager operations, which each module compiles again, load from the cache
 # in about half the time their compilation takes.
-_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "jaxnav-xla-cache"))
+_CACHE = os.environ.setdefault(
+    "JAX_COMPILATION_CACHE_DIR", str(Path(os.environ.get("TMPDIR", "/tmp")) / "jaxnav-xla-cache")
+)
 _MIN_S = float(os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", _MIN_S)
@@ -32,8 +35,21 @@ matplotlib.use("Agg")
 
 #: the modules that compile the most, heaviest first: scheduled before the rest, so that the last
 #: module handed to an xdist worker is a short one and the two workers finish together
-HEAVY_FIRST = ("test_fast_paths.py", "test_pipeline.py", "test_eskf.py", "test_batch.py", "test_reliability.py",
-               "test_notebook.py", "test_consistency.py", "test_jacobians.py", "test_augment.py", "test_noise.py")
+HEAVY_FIRST = (
+    "test_noise_ml.py",
+    "test_fast_paths.py",
+    "test_pipeline.py",
+    "test_eskf.py",
+    "test_batch.py",
+    "test_reliability.py",
+    "test_notebook.py",
+    "test_faults.py",
+    "test_consistency.py",
+    "test_rosbag.py",
+    "test_jacobians.py",
+    "test_augment.py",
+    "test_noise.py",
+)
 
 
 def pytest_configure(config):
@@ -56,9 +72,8 @@ def pytest_collection_modifyitems(config, items):
 def _free_compiled_programs():
     """Drop JAX's in-memory caches of compiled programs after each test module (the persistent
     cache on disk keeps them).  A worker otherwise keeps every program it compiled loaded for the
-    whole suite (a resident size of 3.7 GB was seen).  In three of six suite runs of the change
-    that added the fused-products tests, one worker died with a segmentation fault inside XLA's
-    compiler, at the same test each time; the test passes in fresh processes (BENCHMARKS.md, run J)."""
+    whole suite (a resident size of 3.7 GB was seen), and long-lived workers that compile many
+    programs have been seen to crash inside XLA's compiler (docs/design_notes.md)."""
     yield
     _release_memory()
 

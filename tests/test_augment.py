@@ -1,5 +1,6 @@
 """Model combinators of :mod:`jaxnav.models.augment` beyond the range biases: the sensor-delay
 states, the Gauss–Markov range errors and the height noise that grows with the reading."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -57,8 +58,12 @@ def test_height_transform_stabilises_a_noise_that_grows_with_the_reading():
 def test_one_delay_alone_keeps_the_other_sensor_model_as_it_was(ranges, height):
     base = with_range_bias(MODELS["eskf"], 8, common_only=True)
     m = with_latency(base, ranges, height)
-    x0, _ = base.init(__import__("jaxnav.models.base", fromlist=["default_params"]).default_params(),
-                      jnp.array([0.3, 0.2, 1.0]), jnp.array([0.5, -0.4, 0.3]), jnp.array([1.0, 0, 0, 0]))
+    x0, _ = base.init(
+        __import__("jaxnav.models.base", fromlist=["default_params"]).default_params(),
+        jnp.array([0.3, 0.2, 1.0]),
+        jnp.array([0.5, -0.4, 0.3]),
+        jnp.array([1.0, 0, 0, 0]),
+    )
     x = jnp.concatenate([x0, jnp.array([0.07])])
     a = jnp.array([3.0, -2.0, 1.8])
     r, z = m.measure(x, a, jnp.zeros(3), 2), m.measure_height(x)

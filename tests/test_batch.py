@@ -1,4 +1,5 @@
 """Batched and differentiable runs: vmapped sweeps, padding, sharding, gradients, tuning, CLI."""
+
 import json
 import os
 import subprocess
@@ -86,9 +87,12 @@ def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_s
     off = sw.prepare(fl, "eskf", preset("sim"), name="gauss")
     assert off.params.nlos_prob is None
     r_off = sw.sweep(sw.make_batch([off]), ("sigma_r",), np.array([[0.1]]), progress=False)
-    est0 = kf.run(batch.model, off.params._replace(sigma_r=jnp.full_like(off.params.sigma_r, 0.1)),
-                  sw.pad_flight(fl, fl.t.shape[0]), *sw.initial(batch.model, batch.base_dim, batch.bias, off.params,
-                                                                off.start))
+    est0 = kf.run(
+        batch.model,
+        off.params._replace(sigma_r=jnp.full_like(off.params.sigma_r, 0.1)),
+        sw.pad_flight(fl, fl.t.shape[0]),
+        *sw.initial(batch.model, batch.base_dim, batch.bias, off.params, off.start),
+    )
     s = sw.reduce_stats(sw.step_stats(est0, sw.pad_flight(fl, fl.t.shape[0])))
     np.testing.assert_allclose(float(r_off.metrics["nll"][0, 0]), float(s["nll"]), rtol=1e-10)
 
@@ -207,8 +211,9 @@ _SHARD_SCRIPT = textwrap.dedent("""
 @pytest.mark.slow
 def test_sharded_equals_unsharded_on_two_host_devices():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", _SHARD_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=300)
+    out = subprocess.run(
+        [sys.executable, "-c", _SHARD_SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "SHARDED_EQUAL" in out.stdout
 
@@ -235,8 +240,7 @@ def test_gradients_match_central_finite_differences(sim30):
     # blocks (⌈√300⌉ = 18 steps) reproduce the single run
     np.testing.assert_allclose(np.asarray(f(theta)), np.asarray(jax.jit(lambda t: both(t, 0))(theta)), rtol=1e-12)
     h = 1e-5
-    fd = np.stack([(np.asarray(f(theta + h * e)) - np.asarray(f(theta - h * e))) / (2 * h)
-                   for e in np.eye(3)], axis=1)
+    fd = np.stack([(np.asarray(f(theta + h * e)) - np.asarray(f(theta - h * e))) / (2 * h) for e in np.eye(3)], axis=1)
     assert np.all(np.abs(J) > 0)
     np.testing.assert_allclose(J, fd, rtol=1e-4, atol=0)
 
@@ -275,8 +279,7 @@ def test_tuning_sigma_r_col_by_nll_learns_each_anchors_noise():
     from jaxnav.sim import default_sim_params
 
     sig = np.array([0.05, 0.1, 0.2, 0.3])
-    flight = simulate(jax.random.PRNGKey(3), SimConfig(duration=30.0),
-                      default_sim_params(sigma_r=jnp.asarray(sig)))[0]
+    flight = simulate(jax.random.PRNGKey(3), SimConfig(duration=30.0), default_sim_params(sigma_r=jnp.asarray(sig)))[0]
     prep = sw.prepare(flight, "two_level_raw")
     batch = tn.prepare_batch([prep])
     res = tn.tune(batch, ("sigma_r_col",), "nll", steps=20)
@@ -296,33 +299,87 @@ def _one_json(capsys):
 
 def test_cli_sweep_and_tune_json(capsys, tmp_path):
     csv, png = tmp_path / "s.csv", tmp_path / "s.png"
-    rc = main(["sweep", "demo", "--duration", "3", "--method", "basic", "--param", "sigma_r=0.05,0.2",
-               "--param", "tau_b=10,100", "--chunk", "3", "--json", "--csv", str(csv), "--plot", str(png)])
+    rc = main(
+        [
+            "sweep",
+            "demo",
+            "--duration",
+            "3",
+            "--method",
+            "basic",
+            "--param",
+            "sigma_r=0.05,0.2",
+            "--param",
+            "tau_b=10,100",
+            "--chunk",
+            "3",
+            "--json",
+            "--csv",
+            str(csv),
+            "--plot",
+            str(png),
+        ]
+    )
     assert rc == 0
     obj = _one_json(capsys)
     assert obj["n_points"] == 4 and obj["params"] == ["sigma_r", "tau_b"] and obj["mode"] == "grid"
     assert obj["best"]["mean_error_m"] is not None
     assert csv.read_text().count("\n") == 5 and png.stat().st_size > 1000
-    rc = main(["sweep", "demo", "--duration", "3", "--method", "basic", "--param", "sigma_r=0.05,0.2",
-               "--param", "tau_b=10,100", "--chunk", "3", "--samples", "5", "--json"])
+    rc = main(
+        [
+            "sweep",
+            "demo",
+            "--duration",
+            "3",
+            "--method",
+            "basic",
+            "--param",
+            "sigma_r=0.05,0.2",
+            "--param",
+            "tau_b=10,100",
+            "--chunk",
+            "3",
+            "--samples",
+            "5",
+            "--json",
+        ]
+    )
     obj = _one_json(capsys)
     assert rc == 0 and obj["mode"] == "samples" and obj["n_points"] == 5
     assert all(0.05 <= r["sigma_r"] <= 0.2 and 10 <= r["tau_b"] <= 100 for r in obj["rows"])
-    rc = main(["tune", "demo", "--duration", "3", "--method", "basic", "--params", "sigma_r", "--steps", "2",
-               "--objective", "truth", "--json"])
+    rc = main(
+        [
+            "tune",
+            "demo",
+            "--duration",
+            "3",
+            "--method",
+            "basic",
+            "--params",
+            "sigma_r",
+            "--steps",
+            "2",
+            "--objective",
+            "truth",
+            "--json",
+        ]
+    )
     assert rc == 0
     obj = _one_json(capsys)
     assert obj["steps"] == 2 and len(obj["history"]) == 3 and obj["train"][0]["after"]["mean_error_m"] > 0
 
 
-@pytest.mark.parametrize("argv", [
-    ["sweep", "demo", "--param", "bogus=1,2"],
-    ["sweep", "demo", "--param", "sigma_r=0.1,abc"],
-    ["sweep", "demo", "--param", "sigma_r"],
-    ["sweep", "demo", "--param", "sigma_r=-1"],
-    ["sweep", "demo"],
-    ["tune", "demo", "--params", "bogus"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["sweep", "demo", "--param", "bogus=1,2"],
+        ["sweep", "demo", "--param", "sigma_r=0.1,abc"],
+        ["sweep", "demo", "--param", "sigma_r"],
+        ["sweep", "demo", "--param", "sigma_r=-1"],
+        ["sweep", "demo"],
+        ["tune", "demo", "--params", "bogus"],
+    ],
+)
 def test_cli_bad_param_exit_2_one_line(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

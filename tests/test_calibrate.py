@@ -1,5 +1,6 @@
 """Start-up calibration (:mod:`jaxnav.calibrate`): pieces on synthetic data, and the sparse-ranging
 start on MILUV."""
+
 import jax
 import numpy as np
 import pytest

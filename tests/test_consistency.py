@@ -3,6 +3,7 @@
 When the simulated truth follows a model exactly, the average NEES of that model's filter must lie
 inside its 95 % χ² band.  The paper's own configuration is measured and reported (docs/paper_notes.md).
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,8 +18,13 @@ from jaxnav.sim import SimConfig, default_sim_params, simulate
 
 RUNS = 50
 CFG = SimConfig(duration=60.0)
-INIT = InitStd(pos=jnp.full(3, 0.3), vel=jnp.full(3, 0.1), att=jnp.full(3, 0.03),
-               acc_bias=jnp.full(3, 0.05), gyr_bias=jnp.full(3, 0.005))
+INIT = InitStd(
+    pos=jnp.full(3, 0.3),
+    vel=jnp.full(3, 0.1),
+    att=jnp.full(3, 0.03),
+    acc_bias=jnp.full(3, 0.05),
+    gyr_bias=jnp.full(3, 0.005),
+)
 PARAMS = default_params(sigma_r=0.1, init=INIT)
 
 
@@ -56,8 +62,9 @@ def _check_band(an, dof):
 
 
 def test_basic_is_consistent_when_the_imu_has_no_bias():
-    sp = default_sim_params(bias0_acc=jnp.zeros(3), bias0_gyr=jnp.zeros(3),
-                            noise=PARAMS.noise._replace(sigma_b_acc=jnp.zeros(3)))
+    sp = default_sim_params(
+        bias0_acc=jnp.zeros(3), bias0_gyr=jnp.zeros(3), noise=PARAMS.noise._replace(sigma_b_acc=jnp.zeros(3))
+    )
     est, err, _ = _monte_carlo("basic", sp)
     assert bool(est.healthy.all())
     _check_band(_anees(est, err, EVAL), 6)

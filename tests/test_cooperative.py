@@ -1,5 +1,6 @@
 """Cooperative positioning: peer columns built from another robot's track, MILUV's robot-to-robot
 rows, and the two passes on the three MILUV robots (real data)."""
+
 import tempfile
 from pathlib import Path
 
@@ -33,12 +34,22 @@ def test_tag_track_rotates_the_lever_and_interpolates():
 def test_with_peers_appends_columns_with_track_noise_and_lever():
     T, M = 201, 2
     t = np.linspace(0.0, 10.0, T)
-    fl = Flight(t=jnp.asarray(t), accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
-                ranges=jnp.zeros((T, M)), range_mask=jnp.zeros((T, M), bool),
-                anchors=jnp.asarray([[0.0, 5.0, 0.0], [5.0, 5.0, 0.0]]), lever_arm=jnp.asarray([0.0, 0.0, 0.1]))
-    peers = co.PeerRanges(t=np.array([1.02, 2.0, 7.49]), tag=np.array(["a", "a", "c"]),
-                          peer=np.array(["B", "B", "B"]), peer_tag=np.array(["b", "b", "b"]),
-                          range_m=np.array([3.0, 3.5, 4.0]))
+    fl = Flight(
+        t=jnp.asarray(t),
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=jnp.zeros((T, M)),
+        range_mask=jnp.zeros((T, M), bool),
+        anchors=jnp.asarray([[0.0, 5.0, 0.0], [5.0, 5.0, 0.0]]),
+        lever_arm=jnp.asarray([0.0, 0.0, 0.1]),
+    )
+    peers = co.PeerRanges(
+        t=np.array([1.02, 2.0, 7.49]),
+        tag=np.array(["a", "a", "c"]),
+        peer=np.array(["B", "B", "B"]),
+        peer_tag=np.array(["b", "b", "b"]),
+        range_m=np.array([3.0, 3.5, 4.0]),
+    )
     own = np.stack([t, -3.0 * np.ones(T), np.ones(T)], -1)  # 3 m beside the peer's path, along −y
     tags = {"a": np.array([0.0, 0.1, 0.0]), "c": np.array([0.0, -0.1, 0.0])}
     out, cols = co.with_peers(fl, peers, {"B": _track()}, tags, own, sigma_r=0.1, inflate=2.0)
@@ -49,7 +60,9 @@ def test_with_peers_appends_columns_with_track_noise_and_lever():
     np.testing.assert_array_equal(np.flatnonzero(np.asarray(out.range_mask[:, 3])), i[2:])
     np.testing.assert_allclose(np.asarray(out.ranges)[i, [2, 2, 3]], [3.0, 3.5, 4.0])
     # the peer tag: the track plus its (unrotated) lever; fixed anchors repeated
-    np.testing.assert_allclose(np.asarray(out.anchor_track)[:, 2], np.stack([t + 1.0, 0 * t, 1 + 0 * t], -1), atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(out.anchor_track)[:, 2], np.stack([t + 1.0, 0 * t, 1 + 0 * t], -1), atol=1e-12
+    )
     np.testing.assert_allclose(np.asarray(out.anchor_track)[:, :M], np.broadcast_to(np.asarray(fl.anchors), (T, M, 3)))
     # isotropic peer covariance c I: R = σ_r² + κ c along any line of sight; anchor columns keep σ_r
     np.testing.assert_allclose(np.asarray(out.range_sd)[:, 2:], np.sqrt(0.01 + 2.0 * 0.04), rtol=1e-12)
@@ -72,8 +85,13 @@ def _sim():
     from jaxnav.models.base import InitStd, default_params
     from jaxnav.sim import SimConfig, default_sim_params, simulate
 
-    init = InitStd(pos=jnp.full(3, 0.3), vel=jnp.full(3, 0.1), att=jnp.full(3, 0.03),
-                   acc_bias=jnp.full(3, 0.05), gyr_bias=jnp.full(3, 0.005))
+    init = InitStd(
+        pos=jnp.full(3, 0.3),
+        vel=jnp.full(3, 0.1),
+        att=jnp.full(3, 0.03),
+        acc_bias=jnp.full(3, 0.05),
+        gyr_bias=jnp.full(3, 0.005),
+    )
     sp = default_sim_params(bias0_acc=init.acc_bias, bias0_gyr=init.gyr_bias)
     params = default_params(sigma_r=0.1, init=init)
     fl, tr = simulate(jax.random.PRNGKey(5), SimConfig(duration=60.0), sp)
@@ -98,11 +116,23 @@ def test_peers_parked_on_anchors_reproduce_the_anchor_run_and_a_moving_peer_rest
     solo = kf.run(model, params, two, x0, P0)
     m = np.asarray(fl.range_mask)
     rows = [(k, j) for k in range(T) for j in (2, 3) if m[k, j]]
-    peers = co.PeerRanges(t[[k for k, _ in rows]], np.full(len(rows), "a"),
-                          np.asarray([f"P{j}" for _, j in rows]), np.full(len(rows), "b"),
-                          np.asarray([float(fl.ranges[k, j]) for k, j in rows]))
-    still = lambda p: co.Track(t, np.broadcast_to(p, (T, 3)), np.tile([1.0, 0, 0, 0], (T, 1)),  # noqa: E731
-                               np.zeros((T, 3, 3)), {"b": np.zeros(3)})
+    peers = co.PeerRanges(
+        t[[k for k, _ in rows]],
+        np.full(len(rows), "a"),
+        np.asarray([f"P{j}" for _, j in rows]),
+        np.full(len(rows), "b"),
+        np.asarray([float(fl.ranges[k, j]) for k, j in rows]),
+    )
+
+    def still(p):
+        return co.Track(
+            t,
+            np.broadcast_to(p, (T, 3)),
+            np.tile([1.0, 0, 0, 0], (T, 1)),
+            np.zeros((T, 3, 3)),
+            {"b": np.zeros(3)},
+        )
+
     tracks = {f"P{j}": still(np.asarray(fl.anchors[j])) for j in (2, 3)}
     parked, cols = co.with_peers(two, peers, tracks, {"a": np.zeros(3)}, np.asarray(solo.position), 0.1)
     assert cols == [("a", "P2", "b"), ("a", "P3", "b")]
@@ -200,8 +230,15 @@ def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_pat
         np.testing.assert_array_equal(t, np.round(np.asarray(dss[r].imu_t), 6))
         e = position_errors(p, np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]
         assert abs(e - peer) < 1e-5
-        assert set(obj["trajectories"][r]) == {"eskf_solo", "eskf_smoothed_solo", "eskf_peers",
-                                               "eskf_smoothed_peers", "eskf", "eskf_smoothed", "truth"}
+        assert set(obj["trajectories"][r]) == {
+            "eskf_solo",
+            "eskf_smoothed_solo",
+            "eskf_peers",
+            "eskf_smoothed_peers",
+            "eskf",
+            "eskf_smoothed",
+            "truth",
+        }
         # the pass kept is the one that explains the robot's own anchor ranges better (no truth),
         # and its trajectory is the one written as eskf.tum
         nll = row["anchor_nll_per_range"]
@@ -221,11 +258,20 @@ def test_the_anchor_likelihood_keeps_the_peer_pass_only_where_it_helps(miluv):
 
     _, dss, peers = miluv
     flights = {r: to_flight(ds) for r, ds in dss.items()}
-    res = co.run_team(flights, peers, {r: ds.meta["tags"] for r, ds in dss.items()},
-                      preset("px4")._replace(nlos_prob=0.0), inflate=4.0)
+    res = co.run_team(
+        flights,
+        peers,
+        {r: ds.meta["tags"] for r, ds in dss.items()},
+        preset("px4")._replace(nlos_prob=0.0),
+        inflate=4.0,
+    )
     for r, f in flights.items():
-        ev = lambda rr: position_errors(np.asarray(rr.est.position), np.asarray(f.truth_pos),  # noqa: E731
-                                        np.asarray(f.truth_valid))["mean_error_m"]
+
+        def ev(rr, f=f):
+            return position_errors(np.asarray(rr.est.position), np.asarray(f.truth_pos), np.asarray(f.truth_valid))[
+                "mean_error_m"
+            ]
+
         errors = {"solo": ev(res.solo[r]), "peers": ev(res.peer[r])}
         assert res.chosen[r] == min(errors, key=errors.get), (r, errors, res.chosen)
         assert ev(res.best(r)) == min(errors.values())
@@ -236,7 +282,10 @@ def test_team_command_rejects_bad_arguments(miluv, capsys):
     from jaxnav.cli import main
 
     exp = str(miluv[0])
-    for argv, field in ((["--robots", "ifo001"], "--robots"), (["--kappa", "1,x"], "--kappa"),
-                        (["--kappa", "0"], "--kappa")):
+    for argv, field in (
+        (["--robots", "ifo001"], "--robots"),
+        (["--kappa", "1,x"], "--kappa"),
+        (["--kappa", "0"], "--kappa"),
+    ):
         assert main(["team", exp, *argv]) == 2
         assert field in capsys.readouterr().err

@@ -1,6 +1,7 @@
 """SURE-Shrink wavelet denoising (jaxnav.denoise, Section 2.2 eqs 7–14): thresholds against
 independent NumPy brute force, JAX DWT against PyWavelets, the Donoho–Johnstone benchmark claim,
 and the ``jaxnav denoise`` command."""
+
 from __future__ import annotations
 
 import json
@@ -204,7 +205,12 @@ def test_denoise_jax_matches_pywt_jit_vmap():
     rng = np.random.default_rng(2)
     n = 1000
     tt = np.arange(n) / 100.0
-    X = np.stack([np.sin(2 * np.pi * f * tt) * a + rng.normal(0, s, n) for f, a, s in [(1, 1, 0.1), (3, 2, 0.5), (0.5, 0.2, 0.05), (7, 1, 0.3)]])
+    X = np.stack(
+        [
+            np.sin(2 * np.pi * f * tt) * a + rng.normal(0, s, n)
+            for f, a, s in [(1, 1, 0.1), (3, 2, 0.5), (0.5, 0.2, 0.05), (7, 1, 0.3)]
+        ]
+    )
     f = jax.jit(jax.vmap(lambda v: D.denoise_signal(v, "db4", 2)))
     ours = np.asarray(f(jnp.asarray(X)))
     ref = np.stack([D.denoise_signal_pywt(x, "db4", 2, mode="periodization") for x in X])

@@ -3,6 +3,7 @@
 Monte-Carlo tests follow tests/test_consistency.py: vmapped simulated flights whose truth follows the
 model, averaged NEES / NIS inside the 95 % χ² band at 20 evaluation times (≤ 3 outside allowed).
 """
+
 import functools
 
 import jax
@@ -24,8 +25,13 @@ from jaxnav.smooth import rts_smooth, run_and_smooth
 
 RUNS = 100
 CFG = SimConfig(duration=30.0)
-INIT = InitStd(pos=jnp.full(3, 0.3), vel=jnp.full(3, 0.1), att=jnp.full(3, 0.03),
-               acc_bias=jnp.full(3, 0.05), gyr_bias=jnp.full(3, 0.005))
+INIT = InitStd(
+    pos=jnp.full(3, 0.3),
+    vel=jnp.full(3, 0.1),
+    att=jnp.full(3, 0.03),
+    acc_bias=jnp.full(3, 0.05),
+    gyr_bias=jnp.full(3, 0.005),
+)
 PARAMS = default_params(sigma_r=0.1, init=INIT)
 SIM = default_sim_params(bias0_acc=INIT.acc_bias, bias0_gyr=INIT.gyr_bias)
 EVAL = np.arange(1000, 3000, 100)  # every 1 s after the first 10 s
@@ -139,9 +145,11 @@ def test_eskf_is_consistent_nees_and_nis(monte_carlo):
     nis = np.asarray(est.nis)[:, EVAL]  # ranges every 10 steps: present at every EVAL step
     assert bool(np.asarray(est.accepted)[:, EVAL].all())
     an_nis = nis.mean(axis=(0, 2))
-    print(f"\nESKF mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, RUNS)}), "
-          f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, RUNS)}), "
-          f"NIS {an_nis.mean():.3f} (1 dof, band {chi2_band(1, 4 * RUNS)})")
+    print(
+        f"\nESKF mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, RUNS)}), "
+        f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, RUNS)}), "
+        f"NIS {an_nis.mean():.3f} (1 dof, band {chi2_band(1, 4 * RUNS)})"
+    )
     _check_band(an_pv, 6, RUNS)
     _check_band(an_th, 3, RUNS)
     _check_band(an_nis, 1, 4 * RUNS)
@@ -220,8 +228,7 @@ def test_smoother_on_linear_model_equals_numpy_rts(solver):
     n, dt = 6, 0.1
     A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(seed=11, n=n, T=200, dt=dt)
     model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
-    est, sm = run_and_smooth(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), solver=solver,
-                             full_cov=True)
+    est, sm = run_and_smooth(model, params, flight, jnp.asarray(x0), jnp.asarray(P0), solver=solver, full_cov=True)
     xr, Pr = _numpy_rts(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r)
     np.testing.assert_allclose(sm.x, xr, rtol=0, atol=1e-10)
     np.testing.assert_allclose(sm.P, Pr, rtol=0, atol=1e-10)
@@ -231,14 +238,23 @@ def test_smoother_on_linear_model_equals_numpy_rts(solver):
 
 def test_smoother_needs_stored_predictions():
     T = 5
-    est = kf.Estimates(x=jnp.zeros((T, 16)), P_diag=jnp.zeros((T, 15)), position=jnp.zeros((T, 3)),
-                       innovation=jnp.zeros((T, 4)), innovation_var=jnp.zeros((T, 4)),
-                       nis=jnp.zeros((T, 4)), accepted=jnp.zeros((T, 4), bool), healthy=jnp.ones(T, bool))
+    est = kf.Estimates(
+        x=jnp.zeros((T, 16)),
+        P_diag=jnp.zeros((T, 15)),
+        position=jnp.zeros((T, 3)),
+        innovation=jnp.zeros((T, 4)),
+        innovation_var=jnp.zeros((T, 4)),
+        nis=jnp.zeros((T, 4)),
+        accepted=jnp.zeros((T, 4), bool),
+        healthy=jnp.ones(T, bool),
+    )
     with pytest.raises(ValueError, match="store_predictions"):
         rts_smooth(M, est)
     with pytest.raises(ValueError, match="full"):
-        rts_smooth(M, est._replace(P=jnp.zeros((T, 6, 6)), x_pred=est.x, P_pred=jnp.zeros((T, 15, 15)),
-                                   F=jnp.zeros((T, 15, 15))))
+        rts_smooth(
+            M,
+            est._replace(P=jnp.zeros((T, 6, 6)), x_pred=est.x, P_pred=jnp.zeros((T, 15, 15)), F=jnp.zeros((T, 15, 15))),
+        )
 
 
 def test_smoother_beats_filter_and_the_other_models():
@@ -247,6 +263,7 @@ def test_smoother_beats_filter_and_the_other_models():
     keys = jax.random.split(jax.random.PRNGKey(8), 8)
     res, grow = {}, {}
     for name, model in (("basic", MODELS["basic"]), ("two_level", MODELS["two_level"]), ("eskf", M)):
+
         def one(k, fl, tr, model=model):
             x0, P0 = _start(model, PARAMS, k, tr)
             est, sm = run_and_smooth(model, PARAMS, fl, x0, P0)
@@ -266,9 +283,11 @@ def test_smoother_beats_filter_and_the_other_models():
         assert np.isfinite(es), name
         if name != "two_level":
             assert bool(np.all(shrink)), name  # smoothing never increases the variances
-    print("\nmean position error [m] filter / RTS smoother: " +
-          ", ".join(f"{k} {f:.4f} / {s:.4f}" for k, (f, s) in res.items()) +
-          f"; worst p,v variance growth by smoothing {grow}")
+    print(
+        "\nmean position error [m] filter / RTS smoother: "
+        + ", ".join(f"{k} {f:.4f} / {s:.4f}" for k, (f, s) in res.items())
+        + f"; worst p,v variance growth by smoothing {grow}"
+    )
     for name in ("two_level", "eskf"):
         assert res[name][1] < 0.6 * res[name][0], res
     assert res["basic"][1] < res["basic"][0], res  # no bias states: the smoother cannot fix that
@@ -295,8 +314,10 @@ def test_smoother_is_consistent():
     e_th = np.asarray(eskf.attitude_error(jnp.asarray(xs[..., 6:10]), truth.quat[:, idx]))
     an_pv = nees(e_pv, Ps[..., 0:6, 0:6]).mean(0)
     an_th = nees(e_th, Ps[..., 6:9, 6:9]).mean(0)
-    print(f"\nRTS smoothed mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, runs)}), "
-          f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, runs)})")
+    print(
+        f"\nRTS smoothed mean NEES p,v {an_pv.mean():.2f} (6 dof, band {chi2_band(6, runs)}), "
+        f"attitude {an_th.mean():.2f} (3 dof, band {chi2_band(3, runs)})"
+    )
     _check_band(an_pv, 6, runs)
     _check_band(an_th, 3, runs)
 
@@ -372,9 +393,11 @@ def test_recovery_reacquires_a_lost_filter():
     e_rec = np.linalg.norm(np.asarray(rec.position) - tr.pos, axis=-1)
     has = np.asarray(fl.range_mask)
     first = int(np.argmax(np.asarray(rec.accepted).any(-1)))
-    print(f"\nrecovery: first accepted range at {float(fl.t[first]):.2f} s; final error "
-          f"{e_rec[-1]:.3f} m (without recovery {e_lost[-1]:.2f} m, "
-          f"{np.asarray(lost.accepted).sum()} of {has.sum()} ranges accepted)")
+    print(
+        f"\nrecovery: first accepted range at {float(fl.t[first]):.2f} s; final error "
+        f"{e_rec[-1]:.3f} m (without recovery {e_lost[-1]:.2f} m, "
+        f"{np.asarray(lost.accepted).sum()} of {has.sum()} ranges accepted)"
+    )
     assert np.asarray(lost.accepted).sum() < 0.05 * has.sum() and e_lost[-1] > 1.0
     assert first * float(fl.t[1]) < 5.0
     assert e_rec[1000:].mean() < 0.1
@@ -398,8 +421,14 @@ def _static_flight(params, T=2000, dt=0.01, seed=1):
     mask = np.zeros((T, 4), bool)
     mask[::100] = True
     r = np.linalg.norm(p_true - anchors, axis=1) + 0.1 * rng.normal(size=(T, 4))
-    fl = Flight(t=jnp.arange(T) * dt, accel=jnp.asarray(acc), gyro=jnp.asarray(gyr),
-                ranges=jnp.asarray(r * mask), range_mask=jnp.asarray(mask), anchors=jnp.asarray(anchors, float))
+    fl = Flight(
+        t=jnp.arange(T) * dt,
+        accel=jnp.asarray(acc),
+        gyro=jnp.asarray(gyr),
+        ranges=jnp.asarray(r * mask),
+        range_mask=jnp.asarray(mask),
+        anchors=jnp.asarray(anchors, float),
+    )
     return fl, p_true
 
 

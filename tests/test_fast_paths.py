@@ -12,6 +12,7 @@
   factors of a whole UWB epoch at once) against the step-by-step run, with fast and slow
   blocks, height, rest steps, recovery, every output and the gradient.
 """
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -77,8 +78,9 @@ def _state(model, rng):
     """A state near a realistic one: the model's start plus noise (quaternion kept unit)."""
     params = default_params()._replace(range_bias_rw=jnp.asarray(0.01))
     q = rng.normal(size=4)
-    x0, _ = model.init(params, jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3)),
-                       jnp.asarray(q / np.linalg.norm(q)))
+    x0, _ = model.init(
+        params, jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=3)), jnp.asarray(q / np.linalg.norm(q))
+    )
     x = np.asarray(x0) + 1e-2 * rng.normal(size=x0.shape)
     x[6:10] /= np.linalg.norm(x[6:10])
     return jnp.asarray(x), params
@@ -104,9 +106,13 @@ def test_scalar_update_equals_dense_reference(name):
     P = _rand_cov(rng, model.n_err) * 0.01
     anchor, lever = jnp.asarray([3.0, -2.0, 2.5]), jnp.asarray([0.02, 0.0, 0.05])
     h, H = model.measure(x, anchor, lever, 1), model.measure_jac(x, anchor, lever, 1)
-    for gate, huber, dz, present in ((jnp.inf, jnp.inf, 0.05, True), (9.0, jnp.inf, 0.05, True),
-                                     (9.0, jnp.inf, 50.0, True), (jnp.inf, 1.5, 0.4, True),
-                                     (9.0, 1.5, 0.2, False)):
+    for gate, huber, dz, present in (
+        (jnp.inf, jnp.inf, 0.05, True),
+        (9.0, jnp.inf, 0.05, True),
+        (9.0, jnp.inf, 50.0, True),
+        (jnp.inf, 1.5, 0.4, True),
+        (9.0, 1.5, 0.2, False),
+    ):
         p = params._replace(gate=jnp.asarray(gate), huber_k=jnp.asarray(huber))
         fast = kf.scalar_update(model, p, x, P, h + dz, jnp.asarray(present), h, H, 0.01)
         ref = _dense_scalar_update(model, p, x, P, h + dz, jnp.asarray(present), h, H, 0.01)
@@ -302,9 +308,13 @@ def _readings_flight(flight):
     ranges[ix, 1] = ranges[ix - 4, 1]  # a plausible value (the epoch's, 40 ms earlier)
     hm = ((t >= 2.0) & (k % 10 == 0)) | ((t >= 5.0) & (t < 5.5) & (k % 10 == 5))
     h = np.where(hm, 1.0 + 0.02 * np.sin(t), 0.0)
-    return flight._replace(ranges=jnp.asarray(ranges), range_mask=jnp.asarray(mask), height=jnp.asarray(h),
-                           height_mask=jnp.asarray(hm), stationary=jnp.asarray(t < 0.3))
-
+    return flight._replace(
+        ranges=jnp.asarray(ranges),
+        range_mask=jnp.asarray(mask),
+        height=jnp.asarray(h),
+        height_mask=jnp.asarray(hm),
+        stationary=jnp.asarray(t < 0.3),
+    )
 
 
 def _readings_run(sim, name):
@@ -321,8 +331,15 @@ def _readings_run(sim, name):
     return model, p, flight, x0, P0
 
 
-@pytest.mark.parametrize("name,blocks", [("two_level", ((10, 0), (10, 3), (7, 1))), ("eskf", ((10, 0),)),
-                                         ("eskf+shared_bias", ((10, 0),)), ("basic", ((10, 0),))])
+@pytest.mark.parametrize(
+    "name,blocks",
+    [
+        ("two_level", ((10, 0), (10, 3), (7, 1))),
+        ("eskf", ((10, 0),)),
+        ("eskf+shared_bias", ((10, 0),)),
+        ("basic", ((10, 0),)),
+    ],
+)
 def test_blocked_run_equals_step_run(sim, name, blocks):
     """``run(block=…)`` gives the step-by-step run's estimates, covariances, predictions, F and
     carry (to rounding): aligned blocks (mostly fast), misaligned ones (every block slow, the
@@ -350,9 +367,10 @@ def test_blocked_run_gradient_equals_step_run_gradient(sim):
     short = flight._replace(**{k: getattr(flight, k)[:300] for k in sw.time_leaves(flight)})
 
     def loss(theta, block):
-        p = prep.params._replace(sigma_r=prep.params.sigma_r * jnp.exp(theta[0]),
-                                 noise=prep.params.noise._replace(sigma_w_acc=prep.params.noise.sigma_w_acc
-                                                                  * jnp.exp(theta[1])))
+        p = prep.params._replace(
+            sigma_r=prep.params.sigma_r * jnp.exp(theta[0]),
+            noise=prep.params.noise._replace(sigma_w_acc=prep.params.noise.sigma_w_acc * jnp.exp(theta[1])),
+        )
         return jnp.mean(jnp.sum(kf.run(model, p, short, x0, P0, block=block).position ** 2, axis=1))
 
     th = jnp.asarray([0.1, -0.2])

@@ -5,6 +5,7 @@ through the canonical layout (:func:`jaxnav.io.dataset.make_dataset` → ``to_fl
 recording takes.  The physical expectation: a fault that the preparation detects costs little —
 the faulty run's mean error stays within 1.5× the clean run's.
 """
+
 import json
 
 import jax
@@ -61,17 +62,34 @@ def sim():
     flight, truth = simulate(jax.random.PRNGKey(5), SimConfig(duration=DURATION))
     t = np.asarray(flight.t, float)
     k, j = np.nonzero(np.asarray(flight.range_mask))
-    return dict(t=t, accel=np.asarray(flight.accel, float), gyro=np.asarray(flight.gyro, float),
-                range_t=t[k], range_anchor=j, range_m=np.asarray(flight.ranges, float)[k, j],
-                anchors=np.asarray(flight.anchors, float), pos=np.asarray(truth.pos, float))
+    return dict(
+        t=t,
+        accel=np.asarray(flight.accel, float),
+        gyro=np.asarray(flight.gyro, float),
+        range_t=t[k],
+        range_anchor=j,
+        range_m=np.asarray(flight.ranges, float)[k, j],
+        anchors=np.asarray(flight.anchors, float),
+        pos=np.asarray(truth.pos, float),
+    )
 
 
 def _dataset(s, imu_keep=None, ranges=None):
     keep = np.ones(s["t"].size, bool) if imu_keep is None else imu_keep
-    return make_dataset(list(range(s["anchors"].shape[0])), s["anchors"], s["t"][keep], s["accel"][keep],
-                        s["gyro"][keep], s["range_t"], s["range_anchor"],
-                        s["range_m"] if ranges is None else ranges, truth_t=s["t"], truth_pos=s["pos"],
-                        meta={"name": "faults", "source": "simulated"}, report=[])
+    return make_dataset(
+        list(range(s["anchors"].shape[0])),
+        s["anchors"],
+        s["t"][keep],
+        s["accel"][keep],
+        s["gyro"][keep],
+        s["range_t"],
+        s["range_anchor"],
+        s["range_m"] if ranges is None else ranges,
+        truth_t=s["t"],
+        truth_pos=s["pos"],
+        meta={"name": "faults", "source": "simulated"},
+        report=[],
+    )
 
 
 def _eskf_error(ds):
@@ -183,4 +201,3 @@ def test_a_recording_without_a_preset_beats_the_ranges_alone(shared_data, tmp_pa
     assert obj["kind"] == "generic"
     m = obj["methods"]
     assert m["eskf"]["healthy"] and m["eskf"]["mean_error_m"] <= 0.7 * m["uwb_only"]["mean_error_m"], m
-

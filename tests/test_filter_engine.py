@@ -1,4 +1,5 @@
 """The shared EKF engine against an independent plain Kalman filter, masks and health flags."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,12 +31,24 @@ def _linear_model(A, B, n):
     def measure_jac(x, anchor, lever, col=0):
         return jnp.zeros(n, x.dtype).at[:3].set(anchor)
 
-    return Model(name="linear", dim=n, noise_dim=B.shape[1], blocks=(("x", 0, n),),
-                 noise_blocks=(("w", 0, B.shape[1]),), transition=transition,
-                 transition_noise=transition_noise, jacobians=jacobians, process_cov=process_cov,
-                 measure=measure, measure_jac=measure_jac, inject=lambda x, P: (x, P),
-                 inject_jac=lambda x: jnp.eye(n, dtype=x.dtype), init=None, position=lambda x: x[:3],
-                 attitude=lambda x: None)
+    return Model(
+        name="linear",
+        dim=n,
+        noise_dim=B.shape[1],
+        blocks=(("x", 0, n),),
+        noise_blocks=(("w", 0, B.shape[1]),),
+        transition=transition,
+        transition_noise=transition_noise,
+        jacobians=jacobians,
+        process_cov=process_cov,
+        measure=measure,
+        measure_jac=measure_jac,
+        inject=lambda x, P: (x, P),
+        inject_jac=lambda x: jnp.eye(n, dtype=x.dtype),
+        init=None,
+        position=lambda x: x[:3],
+        attitude=lambda x: None,
+    )
 
 
 def _numpy_kf(A, B, Qw, x0, P0, Hs, zs, masks, r, return_priors=False):
@@ -84,8 +97,14 @@ def linear_problem(seed=3, n=6, T=300, M=4, dt=0.1):
     zs, masks = np.array(zs), np.array(masks)
     params = default_params()._replace(sigma_r=jnp.asarray(r))
     params = params._replace(noise=params.noise._replace(sigma_w_acc=jnp.full(3, 0.3)))
-    flight = Flight(t=jnp.arange(T) * dt, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
-                    ranges=jnp.asarray(zs * masks), range_mask=jnp.asarray(masks), anchors=jnp.asarray(Hs))
+    flight = Flight(
+        t=jnp.arange(T) * dt,
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=jnp.asarray(zs * masks),
+        range_mask=jnp.asarray(masks),
+        anchors=jnp.asarray(Hs),
+    )
     x0 = rng.normal(size=n)
     P0 = np.diag(rng.uniform(0.5, 2.0, n))
     return A, B, Hs, r, zs, masks, params, flight, x0, P0
@@ -104,8 +123,9 @@ def test_linear_special_case_matches_plain_kalman_filter():
     # innovations are logged only where a range exists, and NIS = y²/S there
     assert np.all(np.asarray(est.innovation)[~masks] == 0)
     nz = masks
-    np.testing.assert_allclose(np.asarray(est.nis)[nz], np.asarray(est.innovation)[nz] ** 2 /
-                               np.asarray(est.innovation_var)[nz])
+    np.testing.assert_allclose(
+        np.asarray(est.nis)[nz], np.asarray(est.innovation)[nz] ** 2 / np.asarray(est.innovation_var)[nz]
+    )
 
 
 def test_moving_anchors_and_per_range_noise_match_plain_kalman_filter():
@@ -122,8 +142,7 @@ def test_moving_anchors_and_per_range_noise_match_plain_kalman_filter():
     for k in range(T):
         xs_true[k] = Hk[k] @ x_true[:3] + np.where(rk[k] > 0, rk[k], r) * rng.normal(size=M)
         x_true = A @ x_true + B @ (0.3 * rng.normal(size=3))
-    fl = flight._replace(ranges=jnp.asarray(xs_true * masks), anchor_track=jnp.asarray(Hk),
-                         range_sd=jnp.asarray(rk))
+    fl = flight._replace(ranges=jnp.asarray(xs_true * masks), anchor_track=jnp.asarray(Hk), range_sd=jnp.asarray(rk))
     model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
     est = kf.run(model, params, fl, jnp.asarray(x0), jnp.asarray(P0), full_cov=True)
     r_used = np.where(rk > 0, rk, r)
@@ -145,8 +164,13 @@ def test_range_sd_equal_to_sigma_r_changes_nothing():
     sd = sd.at[::7, 0].set(jnp.nan).at[::5, 2].set(-1.0)  # not finite / not positive: sigma_r
     b = kf.run(model, params, flight._replace(range_sd=sd), jnp.asarray(x0), jnp.asarray(P0))
     np.testing.assert_array_equal(np.asarray(a.x), np.asarray(b.x))
-    c = kf.run(model, params, flight._replace(anchor_track=jnp.broadcast_to(flight.anchors, (300, 4, 3))),
-               jnp.asarray(x0), jnp.asarray(P0))
+    c = kf.run(
+        model,
+        params,
+        flight._replace(anchor_track=jnp.broadcast_to(flight.anchors, (300, 4, 3))),
+        jnp.asarray(x0),
+        jnp.asarray(P0),
+    )
     np.testing.assert_array_equal(np.asarray(a.x), np.asarray(c.x))
 
 
@@ -158,8 +182,14 @@ def test_gate_rejects_outlier_but_logs_its_nis():
     params = default_params(sigma_r=0.1, gate=9.0)  # 3-σ gate
     z = jnp.array([[0.05], [5.0], [0.0]])
     m = jnp.array([[True], [True], [False]])
-    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)), ranges=z,
-                    range_mask=m, anchors=jnp.array([[1.0, 0.0, 0.0]]))
+    flight = Flight(
+        t=jnp.arange(T) * 0.1,
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=z,
+        range_mask=m,
+        anchors=jnp.array([[1.0, 0.0, 0.0]]),
+    )
     est = kf.run(model, params, flight, jnp.zeros(n), jnp.eye(n) * 0.01)
     assert bool(est.accepted[0, 0]) and not bool(est.accepted[1, 0]) and not bool(est.accepted[2, 0])
     assert float(est.nis[1, 0]) > 9.0
@@ -172,8 +202,14 @@ def test_health_flag_locates_first_non_finite_step():
     params = default_params(sigma_r=0.1)
     z = jnp.zeros((T, 1)).at[6, 0].set(jnp.nan)
     m = jnp.zeros((T, 1), bool).at[6, 0].set(True)
-    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)), ranges=z,
-                    range_mask=m, anchors=jnp.array([[1.0, 0.0, 0.0]]))
+    flight = Flight(
+        t=jnp.arange(T) * 0.1,
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=z,
+        range_mask=m,
+        anchors=jnp.array([[1.0, 0.0, 0.0]]),
+    )
     est = kf.run(model, params, flight, jnp.zeros(n), jnp.eye(n))
     assert kf.first_unhealthy(est) == 6
 
@@ -224,8 +260,9 @@ def _numpy_kf_zupt(A, B, Qw, x0, P0, Hs, zs, masks, r, still, sz):
 
 
 def _with_velocity(model, n):
-    return model._replace(measure_velocity=lambda x: x[3:6],
-                          measure_velocity_jac=lambda x: jnp.eye(n, dtype=x.dtype)[3:6])
+    return model._replace(
+        measure_velocity=lambda x: x[3:6], measure_velocity_jac=lambda x: jnp.eye(n, dtype=x.dtype)[3:6]
+    )
 
 
 def test_zero_velocity_update_matches_plain_kalman_filter():
@@ -240,8 +277,9 @@ def test_zero_velocity_update_matches_plain_kalman_filter():
     still[200:230] = True
     model = _with_velocity(_linear_model(jnp.asarray(A), jnp.asarray(B), n), n)
     params = params._replace(sigma_zupt=jnp.asarray(0.02))
-    est = kf.run(model, params, flight._replace(stationary=jnp.asarray(still)), jnp.asarray(x0),
-                 jnp.asarray(P0), full_cov=True)
+    est = kf.run(
+        model, params, flight._replace(stationary=jnp.asarray(still)), jnp.asarray(x0), jnp.asarray(P0), full_cov=True
+    )
     xr, Pr = _numpy_kf_zupt(A, B, 0.09 * np.eye(3), x0, P0, Hs, zs, masks, r, still, 0.02)
     np.testing.assert_allclose(est.x, xr, rtol=0, atol=1e-11)
     np.testing.assert_allclose(est.P, Pr, rtol=0, atol=1e-11)
@@ -260,9 +298,15 @@ def test_zero_velocity_update_is_never_gated():
     A = np.eye(n)
     model = _with_velocity(_linear_model(jnp.asarray(A), jnp.zeros((n, 3)), n), n)
     params = default_params(sigma_r=0.1, gate=1e-9)._replace(sigma_zupt=jnp.asarray(0.1))
-    flight = Flight(t=jnp.arange(T) * 0.1, accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)),
-                    ranges=jnp.full((T, 1), 5.0), range_mask=jnp.ones((T, 1), bool),
-                    anchors=jnp.array([[1.0, 0.0, 0.0]]), stationary=jnp.ones(T, bool))
+    flight = Flight(
+        t=jnp.arange(T) * 0.1,
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=jnp.full((T, 1), 5.0),
+        range_mask=jnp.ones((T, 1), bool),
+        anchors=jnp.array([[1.0, 0.0, 0.0]]),
+        stationary=jnp.ones(T, bool),
+    )
     x0 = jnp.zeros(n).at[3].set(1.0)
     est = kf.run(model, params, flight, x0, jnp.eye(n))
     assert not bool(np.asarray(est.accepted).any())  # every range rejected
@@ -335,8 +379,14 @@ def test_mixture_off_by_default_is_not_compiled_and_can_be_set():
     model = _linear_model(jnp.eye(n), jnp.zeros((n, 3)), n)
     p = default_params(sigma_r=0.1)
     assert p.nlos_prob is None
-    args = (jnp.zeros(n), jnp.eye(n) * 0.01, jnp.array([0.3]), jnp.array([True]), jnp.array([[1.0, 0, 0]]),
-            jnp.zeros((1, 3)))
+    args = (
+        jnp.zeros(n),
+        jnp.eye(n) * 0.01,
+        jnp.array([0.3]),
+        jnp.array([True]),
+        jnp.array([[1.0, 0, 0]]),
+        jnp.zeros((1, 3)),
+    )
 
     def ops(params):
         return len(jax.make_jaxpr(lambda *a: kf.update(model, params, *a))(*args).eqns)

@@ -1,4 +1,5 @@
 """The canonical dataset layout: round trip, validation corpus, fuzzing, converters on real data, CLI."""
+
 from __future__ import annotations
 
 import csv
@@ -59,10 +60,23 @@ def synthetic(n_imu=200, rate=100.0, seed=0, tags=True) -> Dataset:
     if tags:
         meta["tags"] = {"10": [0.1, -0.2, 0.0], "11": [-0.1, 0.2, 0.05]}
     return make_dataset(
-        ids, anchors, t, accel, gyro, rt, ra, rr, rtag,
-        truth_t=tt, truth_pos=rng.normal(size=(tt.size, 3)), truth_quat=tq,
-        height_t=tt[::3], height_m=rng.uniform(0, 2, tt[::3].size),
-        uwb_pos_t=tt[::5], uwb_pos=rng.normal(size=(tt[::5].size, 3)), meta=meta,
+        ids,
+        anchors,
+        t,
+        accel,
+        gyro,
+        rt,
+        ra,
+        rr,
+        rtag,
+        truth_t=tt,
+        truth_pos=rng.normal(size=(tt.size, 3)),
+        truth_quat=tq,
+        height_t=tt[::3],
+        height_m=rng.uniform(0, 2, tt[::3].size),
+        uwb_pos_t=tt[::5],
+        uwb_pos=rng.normal(size=(tt[::5].size, 3)),
+        meta=meta,
     )
 
 
@@ -129,9 +143,18 @@ def test_to_flight_places_ranges_and_truth(tmp_path):
 
 def test_to_flight_reports_collisions_outside_and_per_tag_columns():
     t = np.arange(10) * 0.1
-    ds = make_dataset(["a", "b", "c"], np.eye(3), t, np.tile([0, 0, 9.8], (10, 1)), np.zeros((10, 3)),
-                      [0.30, 0.31, 0.5, 5.0], ["a", "a", "b", "c"], [1.0, 2.0, 3.0, 4.0], ["1", "1", "1", "2"],
-                      meta={"tags": {"1": [0.2, 0, 0], "2": [0, 0.2, 0]}})
+    ds = make_dataset(
+        ["a", "b", "c"],
+        np.eye(3),
+        t,
+        np.tile([0, 0, 9.8], (10, 1)),
+        np.zeros((10, 3)),
+        [0.30, 0.31, 0.5, 5.0],
+        ["a", "a", "b", "c"],
+        [1.0, 2.0, 3.0, 4.0],
+        ["1", "1", "1", "2"],
+        meta={"tags": {"1": [0.2, 0, 0], "2": [0, 0.2, 0]}},
+    )
     f, msgs = to_flight(ds, return_report=True)
     text = " | ".join(msgs)
     assert "1 range(s) fell on an IMU step" in text
@@ -157,38 +180,92 @@ BAD_CASES = {
     "missing anchors": (lambda d: (d / "anchors.csv").unlink(), "anchors.csv", "not found"),
     "empty imu": (lambda d: (d / "imu.csv").write_text(""), "imu.csv", "empty"),
     "header only ranges": (lambda d: _edit(d, "ranges.csv", lambda L: L[:1]), "ranges.csv", "no data rows"),
-    "missing column": (lambda d: _edit(d, "imu.csv", lambda L: [L[0].replace(",gz", ",gzz")] + L[1:]),
-                       "imu.csv", "missing column(s) gz"),
-    "non-numeric": (lambda d: _edit(d, "imu.csv", lambda L: L[:2] + ["0.01,abc,0,9.8,0,0,0"] + L[3:]),
-                    "imu.csv", "[line 3, column ax]"),
+    "missing column": (
+        lambda d: _edit(d, "imu.csv", lambda L: [L[0].replace(",gz", ",gzz")] + L[1:]),
+        "imu.csv",
+        "missing column(s) gz",
+    ),
+    "non-numeric": (
+        lambda d: _edit(d, "imu.csv", lambda L: L[:2] + ["0.01,abc,0,9.8,0,0,0"] + L[3:]),
+        "imu.csv",
+        "[line 3, column ax]",
+    ),
     "short row": (lambda d: _edit(d, "imu.csv", lambda L: L[:3] + ["0.02,1,2"] + L[4:]), "imu.csv", "[line 4]"),
-    "long row": (lambda d: _edit(d, "anchors.csv", lambda L: L[:2] + [L[2] + ",9"] + L[3:]),
-                 "anchors.csv", "[line 3]"),
-    "unknown anchor": (lambda d: _edit(d, "ranges.csv", lambda L: L[:5] + ["0.5,Z9,3.0,10"] + L[5:]),
-                       "ranges.csv", "[line 6, column anchor]", "'Z9'"),
+    "long row": (lambda d: _edit(d, "anchors.csv", lambda L: L[:2] + [L[2] + ",9"] + L[3:]), "anchors.csv", "[line 3]"),
+    "unknown anchor": (
+        lambda d: _edit(d, "ranges.csv", lambda L: L[:5] + ["0.5,Z9,3.0,10"] + L[5:]),
+        "ranges.csv",
+        "[line 6, column anchor]",
+        "'Z9'",
+    ),
     "two anchors": (lambda d: _edit(d, "anchors.csv", lambda L: L[:3]), "anchors.csv", "at least 3"),
-    "duplicate anchor": (lambda d: _edit(d, "anchors.csv", lambda L: L + [L[1]]), "anchors.csv", "column anchor",
-                         "more than once"),
-    "nan anchor": (lambda d: _edit(d, "anchors.csv", lambda L: L[:2] + ["A1,1,nan,2"] + L[3:]),
-                   "anchors.csv", "columns x,y,z"),
-    "conflicting stamp": (lambda d: _edit(d, "imu.csv", lambda L: L + [L[5].split(",")[0] + ",1,2,3,4,5,6"]),
-                          "imu.csv", "column t", "line 6"),
-    "millimetres": (lambda d: _edit(d, "ranges.csv", lambda L: L[:1] + [
-        ",".join([r.split(",")[0], r.split(",")[1], str(float(r.split(",")[2]) * 1000), r.split(",")[3]])
-        for r in L[1:]]), "ranges.csv", "column range", "metres"),
-    "partial quaternion": (lambda d: _edit(d, "truth.csv", lambda L: [",".join(r.split(",")[:5]) for r in L]),
-                           "truth.csv", "header", "qw"),
-    "bad json": (lambda d: (d / "meta.json").write_text('{"name": "x",\n  "lever_arm": [1, 2,]}'),
-                 "meta.json", "line 2"),
-    "lever arm length": (lambda d: (d / "meta.json").write_text('{"lever_arm": [1, 2]}'), "meta.json",
-                         "[lever_arm]"),
-    "unknown tag": (lambda d: _edit(d, "ranges.csv", lambda L: L[:4] + [L[4].rsplit(",", 1)[0] + ",99"] + L[5:]),
-                    "ranges.csv", "[line 5, column tag]", "'99'"),
-    "time bases differ": (lambda d: _edit(d, "ranges.csv", lambda L: L[:1] + [
-        str(float(r.split(",")[0]) + 1.7e9) + "," + r.split(",", 1)[1] for r in L[1:]]),
-        "ranges.csv", "column t", "overlap"),
-    "no imu": (lambda d: (d / "meta.json").write_text('{"imu": false, "source": "a GS bag"}'), "ds", "[imu]",
-               "no INS run is possible"),
+    "duplicate anchor": (
+        lambda d: _edit(d, "anchors.csv", lambda L: L + [L[1]]),
+        "anchors.csv",
+        "column anchor",
+        "more than once",
+    ),
+    "nan anchor": (
+        lambda d: _edit(d, "anchors.csv", lambda L: L[:2] + ["A1,1,nan,2"] + L[3:]),
+        "anchors.csv",
+        "columns x,y,z",
+    ),
+    "conflicting stamp": (
+        lambda d: _edit(d, "imu.csv", lambda L: L + [L[5].split(",")[0] + ",1,2,3,4,5,6"]),
+        "imu.csv",
+        "column t",
+        "line 6",
+    ),
+    "millimetres": (
+        lambda d: _edit(
+            d,
+            "ranges.csv",
+            lambda L: (
+                L[:1]
+                + [
+                    ",".join([r.split(",")[0], r.split(",")[1], str(float(r.split(",")[2]) * 1000), r.split(",")[3]])
+                    for r in L[1:]
+                ]
+            ),
+        ),
+        "ranges.csv",
+        "column range",
+        "metres",
+    ),
+    "partial quaternion": (
+        lambda d: _edit(d, "truth.csv", lambda L: [",".join(r.split(",")[:5]) for r in L]),
+        "truth.csv",
+        "header",
+        "qw",
+    ),
+    "bad json": (
+        lambda d: (d / "meta.json").write_text('{"name": "x",\n  "lever_arm": [1, 2,]}'),
+        "meta.json",
+        "line 2",
+    ),
+    "lever arm length": (lambda d: (d / "meta.json").write_text('{"lever_arm": [1, 2]}'), "meta.json", "[lever_arm]"),
+    "unknown tag": (
+        lambda d: _edit(d, "ranges.csv", lambda L: L[:4] + [L[4].rsplit(",", 1)[0] + ",99"] + L[5:]),
+        "ranges.csv",
+        "[line 5, column tag]",
+        "'99'",
+    ),
+    "time bases differ": (
+        lambda d: _edit(
+            d,
+            "ranges.csv",
+            lambda L: L[:1] + [str(float(r.split(",")[0]) + 1.7e9) + "," + r.split(",", 1)[1] for r in L[1:]],
+        ),
+        "ranges.csv",
+        "column t",
+        "overlap",
+    ),
+    "no imu": (
+        lambda d: (d / "meta.json").write_text('{"imu": false, "source": "a GS bag"}'),
+        "ds",
+        "[imu]",
+        "no INS run is possible",
+    ),
     "not utf8": (lambda d: (d / "height.csv").write_bytes(b"t,height\n\xff\xfe,1\n"), "height.csv", "UTF-8"),
 }
 
@@ -240,8 +317,7 @@ def test_repairs_are_reported(good_dir):
 
 
 def test_ids_are_normalised(tmp_path):
-    ds = make_dataset([1, "2.0", " 3 "], np.eye(3), [0, 1], np.zeros((2, 3)), np.zeros((2, 3)),
-                      [0.5], ["3"], [1.0])
+    ds = make_dataset([1, "2.0", " 3 "], np.eye(3), [0, 1], np.zeros((2, 3)), np.zeros((2, 3)), [0.5], ["3"], [1.0])
     assert ds.anchor_ids.tolist() == ["1", "2", "3"] and ds.range_anchor.tolist() == [2]
     assert any("looks like units of g" in r for r in ds.report) is False
 
@@ -304,8 +380,14 @@ def test_fuzz_raw_bytes(which, blob):
 # ---------------------------------------------------------------------------------------------
 # AER1513 Crazyflie .mat files
 
-AER_FILES = ("circle_xy", "circle_xy_fast", "circle_xy_log30hz", "sine_xyz", "sine_xyz_fast_log30hz",
-             "sine_xyz_log30hz")
+AER_FILES = (
+    "circle_xy",
+    "circle_xy_fast",
+    "circle_xy_log30hz",
+    "sine_xyz",
+    "sine_xyz_fast_log30hz",
+    "sine_xyz_log30hz",
+)
 
 
 @pytest.mark.parametrize("stem", AER_FILES)
@@ -436,8 +518,9 @@ def test_tiers_gs_real(shared_data, tmp_path, flight, n_truth):
     ds = convert_tiers(bag, tmp_path / flight)
     assert not ds.has_imu and ds.meta["imu"] is False
     assert ds.anchor_ids.tolist() == ["AN0", "AN1", "AN2", "AN3"]
-    np.testing.assert_allclose(ds.anchors, [[-3.63, 4.67, 1.63], [-2.48, -4.46, 1.57], [6.97, 4.61, 1.59],
-                                            [6.92, -4.53, 1.53]])
+    np.testing.assert_allclose(
+        ds.anchors, [[-3.63, 4.67, 1.63], [-2.48, -4.46, 1.57], [6.97, 4.61, 1.59], [6.92, -4.53, 1.53]]
+    )
     assert ds.truth_t.size == n_truth and ds.truth_quat is not None and ds.truth_t[0] >= 0
     assert (tmp_path / flight / "uwb_positions.csv").is_file()
     assert not (tmp_path / flight / "imu.csv").exists()
@@ -483,19 +566,31 @@ def _write_uav_bag(path: Path, *, with_ranges=True, duration=3.0) -> dict:
     for k in range(int(duration * 100)):
         ns = t0 + 5_000_000 + k * 10_000_000
         a, w = rng.normal([0, 0, 9.81], 0.2), rng.normal(0, 0.05, 3)
-        m = Imu(header=hdr(ns - 2_000_000, k), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
-                orientation_covariance=np.zeros(9), angular_velocity=V3(x=w[0], y=w[1], z=w[2]),
-                angular_velocity_covariance=np.zeros(9), linear_acceleration=V3(x=a[0], y=a[1], z=a[2]),
-                linear_acceleration_covariance=np.zeros(9))
+        m = Imu(
+            header=hdr(ns - 2_000_000, k),
+            orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=V3(x=w[0], y=w[1], z=w[2]),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=V3(x=a[0], y=a[1], z=a[2]),
+            linear_acceleration_covariance=np.zeros(9),
+        )
         msgs.append((ns, "/mavros/imu/data_raw", "sensor_msgs/msg/Imu", m))
         out["imu"].append((ns - 2_000_000, *a, *w))
     for k in range(int(duration * 10)):
         ns = t0 + 20_000_000 + k * 100_000_000
         for j, (a, xyz) in enumerate(anchors.items()):
             xyz_rep = xyz if k != 3 else (0.0, 0.0, 0.0)  # one glitch per anchor: the median ignores it
-            msgs.append((ns + j * 1000, f"/dwm1001/anchor/{a}/position", "geometry_msgs/msg/Pose",
-                         Pose(position=P(x=xyz_rep[0], y=xyz_rep[1], z=xyz_rep[2]),
-                              orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
+            msgs.append(
+                (
+                    ns + j * 1000,
+                    f"/dwm1001/anchor/{a}/position",
+                    "geometry_msgs/msg/Pose",
+                    Pose(
+                        position=P(x=xyz_rep[0], y=xyz_rep[1], z=xyz_rep[2]), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)
+                    ),
+                )
+            )
             if with_ranges:
                 tr = ns + 50_000 + j * 2_000_000
                 r = float(np.linalg.norm(pos((tr - t0) * 1e-9) - np.array(xyz)))
@@ -504,8 +599,10 @@ def _write_uav_bag(path: Path, *, with_ranges=True, duration=3.0) -> dict:
     for k in range(int(duration * 50)):
         ns = t0 + k * 20_000_000
         p, q = pos(k * 0.02), quat(k * 0.02)
-        m = PoseStamped(header=hdr(ns, k), pose=Pose(position=P(x=p[0], y=p[1], z=p[2]),
-                                                    orientation=Q(x=q[1], y=q[2], z=q[3], w=q[0])))
+        m = PoseStamped(
+            header=hdr(ns, k),
+            pose=Pose(position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[1], y=q[2], z=q[3], w=q[0])),
+        )
         msgs.append((ns + 1_000_000, "/vrpn_client_node/drone/pose", "geometry_msgs/msg/PoseStamped", m))
         out["truth"].append((ns, *p, *q))
     for k in range(int(duration * 20)):
@@ -592,8 +689,19 @@ def test_cli_convert(shared_data, tmp_path, capsys):
     assert _cli(["convert", "aer1513", str(mat), str(tmp_path / "a")]) == 0
     out = capsys.readouterr().out
     assert "IMU 2495 samples" in out and "8 anchors" in out and "exact duplicate" in out
-    assert _cli(["convert", "miluv", str(shared_data / "miluv_cirObstacles_3_random_0"), str(tmp_path / "m"),
-                 "--robot", "ifo002"]) == 0
+    assert (
+        _cli(
+            [
+                "convert",
+                "miluv",
+                str(shared_data / "miluv_cirObstacles_3_random_0"),
+                str(tmp_path / "m"),
+                "--robot",
+                "ifo002",
+            ]
+        )
+        == 0
+    )
     assert "tags 20, 21" in capsys.readouterr().out
     gs = shared_data / "tiers_uwb_drone_gs" / "anchors_in_room_corners" / "ANCHORS_4_TAG_1" / "flight01.bag"
     assert _cli(["convert", "tiers", str(gs), str(tmp_path / "g")]) == 0
@@ -604,7 +712,18 @@ def test_cli_convert(shared_data, tmp_path, capsys):
     assert err.count("\n") == 1 and "none.mat" in err and "error" in err
     assert _cli(["convert", "tiers", str(gs), str(tmp_path / "g2"), "--robot", "ifo001"]) == 2
     assert "miluv" in capsys.readouterr().err
-    assert _cli(["convert", "miluv", str(shared_data / "miluv_cirObstacles_3_random_0"), str(tmp_path / "m2"),
-                 "--robot", "nobody"]) == 2
+    assert (
+        _cli(
+            [
+                "convert",
+                "miluv",
+                str(shared_data / "miluv_cirObstacles_3_random_0"),
+                str(tmp_path / "m2"),
+                "--robot",
+                "nobody",
+            ]
+        )
+        == 2
+    )
     with pytest.raises(SystemExit):
         _cli(["convert", "rosbag2", "x", "y"])

@@ -1,4 +1,5 @@
 """Analytic F, G, H and injection Jacobians of every model agree with jax.jacfwd (float64)."""
+
 import json
 
 import numpy as np

@@ -15,6 +15,7 @@ library's default τ_b = 100 s (``table1_mpu6000``) and asserts σ_b, τ_b to 30
 (CRB 0.10), while on x and z it asserts σ_w and that the fitted model's ADEV matches the true
 model's ADEV (the dotted prediction curves of Figure 6) within 20 % for τ ≤ T/10.
 """
+
 from __future__ import annotations
 
 import json
@@ -228,9 +229,7 @@ def test_json_round_trip(short_result, tmp_path):
     for fa, fb in zip(a, b):
         assert fa.shape == (3,)
         np.testing.assert_array_equal(np.asarray(fa), np.asarray(fb))
-    np.testing.assert_allclose(
-        np.asarray(a.sigma_w_acc), [short_result["accel"][ax]["sigma_w"] for ax in AXES], rtol=0
-    )
+    np.testing.assert_allclose(np.asarray(a.sigma_w_acc), [short_result["accel"][ax]["sigma_w"] for ax in AXES], rtol=0)
     # gyro σ_b = 0 → negligible → tau_b null in the file → inf (random walk with zero driving noise)
     gz = short_result["gyro"]["z"]
     if gz["tau_b"] is None:

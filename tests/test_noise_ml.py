@@ -8,6 +8,7 @@
   reported sd of ln τ_b is at least the bound √(2τ_b/T) of a Gauss–Markov process seen without
   white noise (no estimator does better).
 """
+
 from __future__ import annotations
 
 import json
@@ -101,8 +102,13 @@ def test_gradient_and_hessian_equal_finite_differences_of_dense(short_y):
     h_fd = np.array(
         [
             [
-                (dense_nll(lp + e[i] + e[j], short_y) - dense_nll(lp + e[i] - e[j], short_y)
-                 - dense_nll(lp - e[i] + e[j], short_y) + dense_nll(lp - e[i] - e[j], short_y)) / (4 * eps**2)
+                (
+                    dense_nll(lp + e[i] + e[j], short_y)
+                    - dense_nll(lp + e[i] - e[j], short_y)
+                    - dense_nll(lp - e[i] + e[j], short_y)
+                    + dense_nll(lp - e[i] - e[j], short_y)
+                )
+                / (4 * eps**2)
                 for j in range(3)
             ]
             for i in range(3)
@@ -128,7 +134,9 @@ def six_axes(seed: int, sw, sb, tb) -> np.ndarray:
     """(6, N_SIM) static errors: two 3-axis draws of the library's simulator (eqs 18–20)."""
     out = []
     for j, sl in enumerate((slice(0, 3), slice(3, 6))):
-        e, _ = imu_error(jax.random.PRNGKey(seed + j), N_SIM, DT, *(jnp.asarray(np.asarray(v)[sl], float) for v in (sw, sb, tb)))
+        e, _ = imu_error(
+            jax.random.PRNGKey(seed + j), N_SIM, DT, *(jnp.asarray(np.asarray(v)[sl], float) for v in (sw, sb, tb))
+        )
         out.append(np.asarray(e))
     return np.concatenate(out, axis=1).T
 

@@ -1,4 +1,5 @@
 """End to end: ``jaxnav demo`` on the simulated flight and ``jaxnav run`` on the real flights."""
+
 import json
 
 import numpy as np
@@ -122,8 +123,20 @@ def test_clip_impacts_bounds_the_specific_force_and_leaves_flight_samples_alone(
 
 def test_run_cli_on_a_real_flight(aer_dirs, tmp_path, capsys):
     out = tmp_path / "out"
-    assert main(["run", str(aer_dirs["sine_xyz"]), "--methods", "uwb_only,two_level,eskf_smoothed",
-                 "--json", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(aer_dirs["sine_xyz"]),
+                "--methods",
+                "uwb_only,two_level,eskf_smoothed",
+                "--json",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     obj = json.loads(capsys.readouterr().out)
     assert obj["kind"] == "crazyflie" and set(obj["methods"]) == {"uwb_only", "two_level", "eskf_smoothed"}
     assert obj["methods"]["eskf_smoothed"]["mean_error_m"] < obj["methods"]["uwb_only"]["mean_error_m"]

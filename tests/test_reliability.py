@@ -11,6 +11,7 @@ float32 runs stay sound.
 * hypothesis: small valid datasets → read_dataset → to_flight → run_methods never give a silent NaN;
 * a 1 h, 100 Hz flight in float32 against float64 (``slow``).
 """
+
 from __future__ import annotations
 
 import json
@@ -54,8 +55,19 @@ def good_dataset(n_imu: int = 200, rate: float = 100.0, seed: int = 0, t0: float
     ra = np.tile(ids, n_imu // 10)
     rr = np.linalg.norm(_traj(rt - t0) - A[np.tile(np.arange(4), n_imu // 10)], axis=1) + rng.normal(0, 0.05, rt.size)
     tt = t[::2]
-    return make_dataset(ids, A, t, accel, gyro, rt, ra, rr, truth_t=tt, truth_pos=_traj(tt - t0),
-                        meta={"name": "good", "source": "test_reliability"})
+    return make_dataset(
+        ids,
+        A,
+        t,
+        accel,
+        gyro,
+        rt,
+        ra,
+        rr,
+        truth_t=tt,
+        truth_pos=_traj(tt - t0),
+        meta={"name": "good", "source": "test_reliability"},
+    )
 
 
 def lines_of(p: Path) -> list[str]:
@@ -76,12 +88,14 @@ def edit_csv(p: Path, fn) -> None:
 def scale_cols(cols: tuple[int, ...], f: float):
     def fn(header, rows):
         return [[repr(float(v) * f) if j in cols else v for j, v in enumerate(r)] for r in rows]
+
     return fn
 
 
 def shift_t(f=lambda i, t: t):
     def fn(header, rows):
         return [[repr(f(i, float(r[0])))] + r[1:] for i, r in enumerate(rows)]
+
     return fn
 
 
@@ -126,8 +140,10 @@ def _colinear(d):
 
 
 def _ecef(d):
-    put(d / "anchors.csv", ["anchor,x,y,z"] + [f"{a},{4.1e6 + x},{6.5e5 + y},{4.8e6 + z}"
-                                                for a, (x, y, z) in ANCHORS.items()])
+    put(
+        d / "anchors.csv",
+        ["anchor,x,y,z"] + [f"{a},{4.1e6 + x},{6.5e5 + y},{4.8e6 + z}" for a, (x, y, z) in ANCHORS.items()],
+    )
 
 
 def _ranges_epoch(d):
@@ -141,49 +157,90 @@ def _ranges_ms(d):
 RUN_CASES = {
     # missing / empty / malformed files
     "missing imu": (lambda d: (d / "imu.csv").unlink(), "imu.csv", "file not found"),
-    "missing column": (lambda d: put(d / "imu.csv", [lines_of(d / "imu.csv")[0].replace("gz", "wz")]
-                                     + lines_of(d / "imu.csv")[1:]), "imu.csv", "missing column(s) gz"),
+    "missing column": (
+        lambda d: put(d / "imu.csv", [lines_of(d / "imu.csv")[0].replace("gz", "wz")] + lines_of(d / "imu.csv")[1:]),
+        "imu.csv",
+        "missing column(s) gz",
+    ),
     "empty ranges": (lambda d: (d / "ranges.csv").write_text(""), "ranges.csv", "file is empty"),
-    "header only": (lambda d: put(d / "anchors.csv", lines_of(d / "anchors.csv")[:1]), "anchors.csv",
-                    "no data rows"),
-    "not utf8": (lambda d: (d / "imu.csv").write_bytes(b"t,ax,ay,az,gx,gy,gz\n0,\xff,0,9.8,0,0,0\n"), "imu.csv",
-                 "UTF-8"),
-    "non-numeric": (lambda d: edit_csv(d / "imu.csv", lambda h, R: R[:4] + [[R[4][0], "abc"] + R[4][2:]] + R[5:]),
-                    "imu.csv", "[line 6, column ax]", "non-numeric"),
+    "header only": (lambda d: put(d / "anchors.csv", lines_of(d / "anchors.csv")[:1]), "anchors.csv", "no data rows"),
+    "not utf8": (
+        lambda d: (d / "imu.csv").write_bytes(b"t,ax,ay,az,gx,gy,gz\n0,\xff,0,9.8,0,0,0\n"),
+        "imu.csv",
+        "UTF-8",
+    ),
+    "non-numeric": (
+        lambda d: edit_csv(d / "imu.csv", lambda h, R: R[:4] + [[R[4][0], "abc"] + R[4][2:]] + R[5:]),
+        "imu.csv",
+        "[line 6, column ax]",
+        "non-numeric",
+    ),
     "bad json": (lambda d: (d / "meta.json").write_text('{"name": "x",}'), "meta.json", "invalid JSON"),
-    "bad units": (lambda d: (d / "meta.json").write_text('{"units": {"gyro": "rpm"}}'), "meta.json",
-                  "units.gyro"),
+    "bad units": (lambda d: (d / "meta.json").write_text('{"units": {"gyro": "rpm"}}'), "meta.json", "units.gyro"),
     # NaN / inf rows
-    "all imu nan": (lambda d: edit_csv(d / "imu.csv", lambda h, R: [[r[0], "nan"] + r[2:] for r in R]), "imu.csv",
-                    "usable IMU row"),
+    "all imu nan": (
+        lambda d: edit_csv(d / "imu.csv", lambda h, R: [[r[0], "nan"] + r[2:] for r in R]),
+        "imu.csv",
+        "usable IMU row",
+    ),
     # stamps
-    "conflicting stamps": (lambda d: edit_csv(d / "imu.csv", lambda h, R: R + [[R[5][0]] + ["1"] * 6]), "imu.csv",
-                           "repeated time stamp", "line 7"),
-    "clock reset": (lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t - 1.5 if i >= 120 else t)), "imu.csv",
-                    "goes back by 1.49", "clock was reset", "[line 122, column t]"),
-    "clock jump forward": (lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t + 30.0 if i >= 100 else t)),
-                           "imu.csv", "jumps forward by 30", "split the recording"),
-    "time in ms": (lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t * 1000.0)), "imu.csv",
-                   "milliseconds"),
+    "conflicting stamps": (
+        lambda d: edit_csv(d / "imu.csv", lambda h, R: R + [[R[5][0]] + ["1"] * 6]),
+        "imu.csv",
+        "repeated time stamp",
+        "line 7",
+    ),
+    "clock reset": (
+        lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t - 1.5 if i >= 120 else t)),
+        "imu.csv",
+        "goes back by 1.49",
+        "clock was reset",
+        "[line 122, column t]",
+    ),
+    "clock jump forward": (
+        lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t + 30.0 if i >= 100 else t)),
+        "imu.csv",
+        "jumps forward by 30",
+        "split the recording",
+    ),
+    "time in ms": (lambda d: edit_csv(d / "imu.csv", shift_t(lambda i, t: t * 1000.0)), "imu.csv", "milliseconds"),
     "ranges epoch, imu relative": (_ranges_epoch, "ranges.csv", "absolute (Unix epoch)", "subtract the IMU start"),
     "ranges in ms": (_ranges_ms, "ranges.csv", "within the IMU span", "milliseconds"),
     # units
-    "gyro deg/s": (lambda d: edit_csv(d / "imu.csv", lambda h, R: [r[:4] + [repr(float(v) * 57.3 + 40.0)
-                                                                           for v in r[4:]] for r in R]),
-                   "imu.csv", "deg/s", "pi/180", "columns gx,gy,gz"),
-    "accel in g": (lambda d: edit_csv(d / "imu.csv", scale_cols((1, 2, 3), 1 / 9.80665)), "imu.csv",
-                   "units of g", "9.80665", '"units": {"accel": "g"}'),
-    "accel in mg": (lambda d: edit_csv(d / "imu.csv", scale_cols((1, 2, 3), 1000 / 9.80665)), "imu.csv",
-                    "milli-g"),
-    "corrupt imu": (lambda d: edit_csv(d / "imu.csv", lambda h, R: [[r[0], "1e7"] + r[2:] if i % 3 else r
-                                                                    for i, r in enumerate(R)]), "imu.csv",
-                    "|accel| > 2000"),
+    "gyro deg/s": (
+        lambda d: edit_csv(
+            d / "imu.csv", lambda h, R: [r[:4] + [repr(float(v) * 57.3 + 40.0) for v in r[4:]] for r in R]
+        ),
+        "imu.csv",
+        "deg/s",
+        "pi/180",
+        "columns gx,gy,gz",
+    ),
+    "accel in g": (
+        lambda d: edit_csv(d / "imu.csv", scale_cols((1, 2, 3), 1 / 9.80665)),
+        "imu.csv",
+        "units of g",
+        "9.80665",
+        '"units": {"accel": "g"}',
+    ),
+    "accel in mg": (lambda d: edit_csv(d / "imu.csv", scale_cols((1, 2, 3), 1000 / 9.80665)), "imu.csv", "milli-g"),
+    "corrupt imu": (
+        lambda d: edit_csv(
+            d / "imu.csv", lambda h, R: [[r[0], "1e7"] + r[2:] if i % 3 else r for i, r in enumerate(R)]
+        ),
+        "imu.csv",
+        "|accel| > 2000",
+    ),
     # anchors and ranges
     "two anchors": (_two_anchors, "anchors.csv", "at least 3"),
     "colinear anchors": (_colinear, "anchors.csv", "lie on one line"),
     "ecef anchors": (_ecef, "anchors.csv", "local navigation frame"),
-    "unknown anchor": (lambda d: edit_csv(d / "ranges.csv", lambda h, R: R[:4] + [[R[4][0], "Z9", "3.0"]] + R[4:]),
-                       "ranges.csv", "unknown anchor 'Z9'", "[line 6, column anchor]"),
+    "unknown anchor": (
+        lambda d: edit_csv(d / "ranges.csv", lambda h, R: R[:4] + [[R[4][0], "Z9", "3.0"]] + R[4:]),
+        "ranges.csv",
+        "unknown anchor 'Z9'",
+        "[line 6, column anchor]",
+    ),
     "ranges in mm": (lambda d: edit_csv(d / "ranges.csv", scale_cols((2,), 1000.0)), "ranges.csv", "metres"),
     "no imu dataset": (lambda d: (d / "meta.json").write_text('{"imu": false}'), "no INS run is possible"),
 }
@@ -210,6 +267,7 @@ def test_cli_run_missing_directory(tmp_path, capsys):
 def test_repairs_are_reported_and_accepted_data_runs(good_dir, capsys):
     """NaN rows, out-of-order rows, exact duplicates, implausible ranges, an IMU gap and epoch
     stamps are repaired or flagged in ``ds.report``; the repaired dataset runs through the CLI."""
+
     def imu(h, R):
         R = [list(r) for r in R]
         R[10][1] = "nan"
@@ -217,6 +275,7 @@ def test_repairs_are_reported_and_accepted_data_runs(good_dir, capsys):
         R[30], R[31] = R[31], R[30]
         R.append(R[40])
         return R
+
     edit_csv(good_dir / "imu.csv", imu)
     edit_csv(good_dir / "ranges.csv", lambda h, R: R[:3] + [[R[3][0], R[3][1], "-1.0"]] + R[3:])
     ds = read_dataset(good_dir)
@@ -248,8 +307,9 @@ def test_imu_gap_and_epoch_are_reported(tmp_path):
 
 def test_declared_units_are_converted_and_reported(good_dir, capsys):
     edit_csv(good_dir / "imu.csv", scale_cols((1, 2, 3), 1 / 9.80665))
-    edit_csv(good_dir / "imu.csv", lambda h, R: [r[:4] + [repr(math.degrees(float(v)) + 30.0) for v in r[4:]]
-                                                 for r in R])
+    edit_csv(
+        good_dir / "imu.csv", lambda h, R: [r[:4] + [repr(math.degrees(float(v)) + 30.0) for v in r[4:]] for r in R]
+    )
     (good_dir / "meta.json").write_text('{"name": "units", "units": {"accel": "g", "gyro": "deg/s"}}')
     ds = read_dataset(good_dir)
     assert any("converted accel from g to m/s^2 (x 9.80665)" in r for r in ds.report)
@@ -278,19 +338,30 @@ IMU_CASES = {
     "empty": (lambda p: p.write_text(""), "file is empty"),
     "header only": (lambda p: put(p, lines_of(p)[:1]), "no data rows"),
     "missing column": (lambda p: put(p, ["t,ax,ay,az,gx,gy"] + lines_of(p)[1:]), "missing column(s) gz"),
-    "nan row": (lambda p: edit_csv(p, lambda h, R: R[:7] + [[R[7][0], "nan"] + R[7][2:]] + R[8:]),
-                "[line 9, column ax]", "non-finite"),
+    "nan row": (
+        lambda p: edit_csv(p, lambda h, R: R[:7] + [[R[7][0], "nan"] + R[7][2:]] + R[8:]),
+        "[line 9, column ax]",
+        "non-finite",
+    ),
     "short row": (lambda p: put(p, lines_of(p)[:5] + ["0.5,1,2"] + lines_of(p)[6:]), "[line 6]", "field"),
-    "out of order": (lambda p: edit_csv(p, lambda h, R: R[:10] + [R[11], R[10]] + R[12:]), "out of time order",
-                     "[line 13, column t]"),
+    "out of order": (
+        lambda p: edit_csv(p, lambda h, R: R[:10] + [R[11], R[10]] + R[12:]),
+        "out of time order",
+        "[line 13, column t]",
+    ),
     "duplicate": (lambda p: edit_csv(p, lambda h, R: R[:10] + [R[9]] + R[10:]), "duplicate time stamp"),
-    "clock reset": (lambda p: edit_csv(p, shift_t(lambda i, t: t - 2.0 if i >= 200 else t)), "goes back by 1.99",
-                    "[line 202, column t]"),
+    "clock reset": (
+        lambda p: edit_csv(p, shift_t(lambda i, t: t - 2.0 if i >= 200 else t)),
+        "goes back by 1.99",
+        "[line 202, column t]",
+    ),
     "clock jump": (lambda p: edit_csv(p, shift_t(lambda i, t: t + 60.0 if i >= 200 else t)), "jumps forward by 60"),
     "time in ms": (lambda p: edit_csv(p, shift_t(lambda i, t: t * 1000.0)), "milliseconds"),
     "accel in g": (lambda p: edit_csv(p, scale_cols((1, 2, 3), 1 / 9.80665)), "units of g"),
-    "gyro deg/s": (lambda p: edit_csv(p, lambda h, R: [r[:4] + [repr(float(v) * 57.3 + 45.0) for v in r[4:]]
-                                                       for r in R]), "deg/s"),
+    "gyro deg/s": (
+        lambda p: edit_csv(p, lambda h, R: [r[:4] + [repr(float(v) * 57.3 + 45.0) for v in r[4:]] for r in R]),
+        "deg/s",
+    ),
     "not utf8": (lambda p: p.write_bytes(p.read_bytes()[:200] + b"\xff\xfe" + p.read_bytes()[200:]), "UTF-8"),
 }
 
@@ -319,9 +390,11 @@ def write_miluv(root: Path, *, anchors: dict | None = None, n_imu: int = 400, se
     (root / "config" / "uwb").mkdir(parents=True, exist_ok=True)
     (root / "config" / "height").mkdir(parents=True, exist_ok=True)
     (root / "config" / "uwb" / "anchors.yaml").write_text(
-        '"0":\n' + "".join(f'    "{a}": "[{x}, {y}, {z}]"\n' for a, (x, y, z) in anchors.items()))
+        '"0":\n' + "".join(f'    "{a}": "[{x}, {y}, {z}]"\n' for a, (x, y, z) in anchors.items())
+    )
     (root / "config" / "uwb" / "tags.yaml").write_text(
-        'ifo001:\n  "10": "[0.1, -0.1, 0.0]"\n  "11": "[-0.1, 0.1, 0.0]"\n')
+        'ifo001:\n  "10": "[0.1, -0.1, 0.0]"\n  "11": "[-0.1, 0.1, 0.0]"\n'
+    )
     (root / "config" / "height" / "bias.yaml").write_text('ifo001:\n  "-0.05"\n')
     (root / "config" / "experiments.csv").write_text("experiment,anchor_constellation\nexp1,0\n")
     rd = root / "data" / "exp1" / "ifo001"
@@ -329,15 +402,22 @@ def write_miluv(root: Path, *, anchors: dict | None = None, n_imu: int = 400, se
     t = 0.2 + np.arange(n_imu) * 0.004
     gyr = rng.normal(0, 0.002, (n_imu, 3))
     acc = rng.normal([0, 0, 9.81], 0.03, (n_imu, 3))
-    rows = ["timestamp,angular_velocity.x,angular_velocity.y,angular_velocity.z,linear_acceleration.x,"
-            "linear_acceleration.y,linear_acceleration.z"]
+    rows = [
+        "timestamp,angular_velocity.x,angular_velocity.y,angular_velocity.z,linear_acceleration.x,"
+        "linear_acceleration.y,linear_acceleration.z"
+    ]
     rows += [",".join(repr(float(v)) for v in (ti, *g, *a)) for ti, g, a in zip(t, gyr, acc)]
     put(rd / "imu_px4.csv", rows)
     tm = t[::4]
     p = _traj(tm)
-    put(rd / "mocap.csv", ["timestamp,pose.position.x,pose.position.y,pose.position.z,pose.orientation.x,"
-                           "pose.orientation.y,pose.orientation.z,pose.orientation.w"]
-        + [f"{ti!r},{x!r},{y!r},{z!r},0.0,0.0,0.0,1.0" for ti, (x, y, z) in zip(tm.tolist(), p.tolist())])
+    put(
+        rd / "mocap.csv",
+        [
+            "timestamp,pose.position.x,pose.position.y,pose.position.z,pose.orientation.x,"
+            "pose.orientation.y,pose.orientation.z,pose.orientation.w"
+        ]
+        + [f"{ti!r},{x!r},{y!r},{z!r},0.0,0.0,0.0,1.0" for ti, (x, y, z) in zip(tm.tolist(), p.tolist())],
+    )
     A = np.asarray(list(anchors.values()))
     ids = list(anchors)
     rng_rows = ["range,from_id,to_id,gt_range,timestamp"]
@@ -364,26 +444,47 @@ def _miluv_argv(root: Path, tmp_path: Path) -> list[str]:
 MILUV_CASES = {
     "missing mocap": (lambda rd: (rd / "mocap.csv").unlink(), "mocap.csv", "file not found"),
     "empty imu": (lambda rd: (rd / "imu_px4.csv").write_text(""), "imu_px4.csv", "file is empty"),
-    "missing column": (lambda rd: put(rd / "imu_px4.csv", [lines_of(rd / "imu_px4.csv")[0].replace(
-        "angular_velocity.z", "angular_velocity.q")] + lines_of(rd / "imu_px4.csv")[1:]), "imu_px4.csv",
-        "missing column(s) angular_velocity.z"),
-    "truncated file": (lambda rd: put(rd / "imu_px4.csv", lines_of(rd / "imu_px4.csv")[:20]
-                                      + [lines_of(rd / "imu_px4.csv")[20][:30]]), "imu_px4.csv", "[line 21]",
-                       "truncated"),
+    "missing column": (
+        lambda rd: put(
+            rd / "imu_px4.csv",
+            [lines_of(rd / "imu_px4.csv")[0].replace("angular_velocity.z", "angular_velocity.q")]
+            + lines_of(rd / "imu_px4.csv")[1:],
+        ),
+        "imu_px4.csv",
+        "missing column(s) angular_velocity.z",
+    ),
+    "truncated file": (
+        lambda rd: put(rd / "imu_px4.csv", lines_of(rd / "imu_px4.csv")[:20] + [lines_of(rd / "imu_px4.csv")[20][:30]]),
+        "imu_px4.csv",
+        "[line 21]",
+        "truncated",
+    ),
     "not utf8": (lambda rd: (rd / "uwb_range.csv").write_bytes(b"\xff" * 40), "uwb_range.csv", "UTF-8"),
-    "gyro deg/s": (lambda rd: edit_csv(rd / "imu_px4.csv", lambda h, R: [[r[0]] + [repr(float(v) * 57.3 + 60)
-                                                                                   for v in r[1:4]] + r[4:]
-                                                                         for r in R]),
-                   "imu_px4.csv", "deg/s"),
+    "gyro deg/s": (
+        lambda rd: edit_csv(
+            rd / "imu_px4.csv", lambda h, R: [[r[0]] + [repr(float(v) * 57.3 + 60) for v in r[1:4]] + r[4:] for r in R]
+        ),
+        "imu_px4.csv",
+        "deg/s",
+    ),
     "accel in g": (lambda rd: edit_csv(rd / "imu_px4.csv", scale_cols((4, 5, 6), 1 / 9.80665)), "units of g"),
-    "clock reset": (lambda rd: edit_csv(rd / "imu_px4.csv", shift_t(lambda i, t: t - 1.0 if i >= 300 else t)),
-                    "imu_px4.csv", "goes back by 0.996", "[line 302, column t]"),
-    "ranges in mm": (lambda rd: edit_csv(rd / "uwb_range.csv", scale_cols((0,), 1000.0)), "uwb_range.csv",
-                     "metres"),
-    "conflicting stamps": (lambda rd: edit_csv(rd / "mocap.csv", lambda h, R: R + [[R[3][0], "9"] + R[3][2:]]),
-                           "mocap.csv", "repeated time stamp"),
-    "non-numeric": (lambda rd: edit_csv(rd / "height.csv", lambda h, R: R[:2] + [[R[2][0], "high"]] + R[3:]),
-                    "height.csv", "[line 4, column range]"),
+    "clock reset": (
+        lambda rd: edit_csv(rd / "imu_px4.csv", shift_t(lambda i, t: t - 1.0 if i >= 300 else t)),
+        "imu_px4.csv",
+        "goes back by 0.996",
+        "[line 302, column t]",
+    ),
+    "ranges in mm": (lambda rd: edit_csv(rd / "uwb_range.csv", scale_cols((0,), 1000.0)), "uwb_range.csv", "metres"),
+    "conflicting stamps": (
+        lambda rd: edit_csv(rd / "mocap.csv", lambda h, R: R + [[R[3][0], "9"] + R[3][2:]]),
+        "mocap.csv",
+        "repeated time stamp",
+    ),
+    "non-numeric": (
+        lambda rd: edit_csv(rd / "height.csv", lambda h, R: R[:2] + [[R[2][0], "high"]] + R[3:]),
+        "height.csv",
+        "[line 4, column range]",
+    ),
 }
 
 
@@ -418,8 +519,19 @@ def aer_mat(n: int = 300, seed: int = 0) -> dict:
     p = _traj(t[:, 0])
     d = np.linalg.norm(p[:, None, :] - A.T[None], axis=2) + rng.normal(0, 0.05, (n, 8))
     imu = np.column_stack([rng.normal([0, 0, 1.0], 0.01, (n, 3)), rng.normal(0, 0.3, (n, 3))])  # g, deg/s
-    return dict(anchor_pos=A, imu=imu, t_imu=t, uwb1=d[:, :4], t_uwb1=t + 0.001, uwb2=d[:, 4:], t_uwb2=t + 0.011,
-                pos_vicon=p, t_vicon=t, flowdeck=np.column_stack([np.zeros((n, 2)), p[:, 2]]), t_flow=t)
+    return dict(
+        anchor_pos=A,
+        imu=imu,
+        t_imu=t,
+        uwb1=d[:, :4],
+        t_uwb1=t + 0.001,
+        uwb2=d[:, 4:],
+        t_uwb2=t + 0.011,
+        pos_vicon=p,
+        t_vicon=t,
+        flowdeck=np.column_stack([np.zeros((n, 2)), p[:, 2]]),
+        t_flow=t,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -448,8 +560,12 @@ def test_cli_convert_aer1513_corrupt_and_truncated(tmp_path, capsys, mat_bytes):
     m = aer_mat()
     m["imu"] = np.array(["not", "numbers"], dtype=object)
     scipy.io.savemat(tmp_path / "cell.mat", m)
-    cli_error(capsys, ["convert", "aer1513", str(tmp_path / "cell.mat"), str(tmp_path / "o5")], "[imu]",
-              "not a numeric matrix")
+    cli_error(
+        capsys,
+        ["convert", "aer1513", str(tmp_path / "cell.mat"), str(tmp_path / "o5")],
+        "[imu]",
+        "not a numeric matrix",
+    )
     m = aer_mat()
     m["imu"][:, 3:] = 900.0  # 900 deg/s = 15.7 rad/s sustained: not a flight in deg/s either
     scipy.io.savemat(tmp_path / "fast.mat", m)
@@ -485,15 +601,33 @@ def write_bag(path: Path, *, anchors: dict | None = None, range_anchors=None, du
     for k in range(int(duration * 100)):
         ns = t0 + k * 10_000_000
         a, w = rng.normal([0, 0, 9.81], 0.05), rng.normal(0, 0.01, 3)
-        msgs.append((ns, "/mavros/imu/data_raw", "sensor_msgs/msg/Imu", Imu(
-            header=hdr(ns, k), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=np.zeros(9),
-            angular_velocity=V3(x=w[0], y=w[1], z=w[2]), angular_velocity_covariance=np.zeros(9),
-            linear_acceleration=V3(x=a[0], y=a[1], z=a[2]), linear_acceleration_covariance=np.zeros(9))))
+        msgs.append(
+            (
+                ns,
+                "/mavros/imu/data_raw",
+                "sensor_msgs/msg/Imu",
+                Imu(
+                    header=hdr(ns, k),
+                    orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
+                    orientation_covariance=np.zeros(9),
+                    angular_velocity=V3(x=w[0], y=w[1], z=w[2]),
+                    angular_velocity_covariance=np.zeros(9),
+                    linear_acceleration=V3(x=a[0], y=a[1], z=a[2]),
+                    linear_acceleration_covariance=np.zeros(9),
+                ),
+            )
+        )
     for k in range(int(duration * 10)):
         ns = t0 + 1_000_000 + k * 100_000_000
         for j, (a, xyz) in enumerate(anchors.items()):
-            msgs.append((ns + j, f"/dwm1001/anchor/{a}/position", "geometry_msgs/msg/Pose",
-                         Pose(position=P(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
+            msgs.append(
+                (
+                    ns + j,
+                    f"/dwm1001/anchor/{a}/position",
+                    "geometry_msgs/msg/Pose",
+                    Pose(position=P(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)),
+                )
+            )
         for j, a in enumerate(range_anchors):
             tr = ns + 100_000 + j * 1_000_000
             xyz = np.asarray(anchors.get(a, (9.0, 9.0, 2.0)))
@@ -502,9 +636,17 @@ def write_bag(path: Path, *, anchors: dict | None = None, range_anchors=None, du
     for k in range(int(duration * 50)):
         ns = t0 + k * 20_000_000
         p = _traj(np.array([k * 0.02]))[0]
-        msgs.append((ns, "/vrpn_client_node/drone/pose", "geometry_msgs/msg/PoseStamped", PoseStamped(
-            header=hdr(ns, k), pose=Pose(position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=0.0, y=0.0, z=0.0,
-                                                                                            w=1.0)))))
+        msgs.append(
+            (
+                ns,
+                "/vrpn_client_node/drone/pose",
+                "geometry_msgs/msg/PoseStamped",
+                PoseStamped(
+                    header=hdr(ns, k),
+                    pose=Pose(position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)),
+                ),
+            )
+        )
     msgs.sort(key=lambda m: m[0])
     with Writer(path) as w:
         conns = {}
@@ -551,8 +693,9 @@ def _mangle(data: bytes, cut: float, flips: list[tuple[float, int]]) -> bytes:
     return bytes(b)
 
 
-_mangles = dict(cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 255)),
-                                                          max_size=6))
+_mangles = dict(
+    cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0.0, 1.0), st.integers(0, 255)), max_size=6)
+)
 
 
 def _valid(ds: Dataset) -> None:
@@ -677,21 +820,39 @@ def _linear_model(n: int = 4, q_bad_dt: float = np.inf):
         bad = 0.01 * jnp.eye(n) + 5.0 * (jnp.ones((n, n)) - jnp.eye(n))
         return jnp.where(dt > q_bad_dt, bad, good)
 
-    return Model(name="linear", dim=n, noise_dim=n, blocks=(("x", 0, n),), noise_blocks=(("w", 0, n),),
-                 transition=lambda x, u, dt, p: x, transition_noise=lambda x, u, w, dt, p: x + w,
-                 jacobians=lambda x, u, dt, p: (eye.astype(x.dtype), eye.astype(x.dtype)), process_cov=process_cov,
-                 measure=lambda x, a, lever, c=0: a @ x[:3], measure_jac=lambda x, a, lever, c=0: jnp.zeros(n, x.dtype).at[:3].set(a),
-                 inject=lambda x, P: (x, P), inject_jac=lambda x: jnp.eye(n, dtype=x.dtype), init=None,
-                 position=lambda x: x[:3], attitude=lambda x: jnp.array([1.0, 0.0, 0.0, 0.0], x.dtype))
+    return Model(
+        name="linear",
+        dim=n,
+        noise_dim=n,
+        blocks=(("x", 0, n),),
+        noise_blocks=(("w", 0, n),),
+        transition=lambda x, u, dt, p: x,
+        transition_noise=lambda x, u, w, dt, p: x + w,
+        jacobians=lambda x, u, dt, p: (eye.astype(x.dtype), eye.astype(x.dtype)),
+        process_cov=process_cov,
+        measure=lambda x, a, lever, c=0: a @ x[:3],
+        measure_jac=lambda x, a, lever, c=0: jnp.zeros(n, x.dtype).at[:3].set(a),
+        inject=lambda x, P: (x, P),
+        inject_jac=lambda x: jnp.eye(n, dtype=x.dtype),
+        init=None,
+        position=lambda x: x[:3],
+        attitude=lambda x: jnp.array([1.0, 0.0, 0.0, 0.0], x.dtype),
+    )
 
 
 def _linear_flight(T: int = 60, bad_step: int | None = None) -> Flight:
     t = np.arange(T) * 0.1
     if bad_step is not None:
-        t[bad_step + 1:] += 1.0  # one long step bad_step → bad_step + 1
+        t[bad_step + 1 :] += 1.0  # one long step bad_step → bad_step + 1
     z = jnp.zeros((T, 3))
-    return Flight(t=jnp.asarray(t), accel=jnp.zeros((T, 3)), gyro=jnp.zeros((T, 3)), ranges=z,
-                  range_mask=jnp.zeros((T, 3), bool), anchors=jnp.eye(3))
+    return Flight(
+        t=jnp.asarray(t),
+        accel=jnp.zeros((T, 3)),
+        gyro=jnp.zeros((T, 3)),
+        ranges=z,
+        range_mask=jnp.zeros((T, 3), bool),
+        anchors=jnp.eye(3),
+    )
 
 
 def test_health_check_covariance_locates_non_psd_and_repair_restores_it():
@@ -715,8 +876,9 @@ def test_health_check_covariance_locates_non_psd_and_repair_restores_it():
         health.run_checked(model, params, fl, x0, P0, policy="raise", full_check=True, name="linear")
     msg = str(exc.value)
     assert "\n" not in msg and "linear: filter unhealthy at step 31 (t = 4.1 s)" in msg
-    est2, rep2 = health.run_checked(model, params, fl, x0, P0, policy="repair", full_check=True, name="linear",
-                                    chunk=16)
+    est2, rep2 = health.run_checked(
+        model, params, fl, x0, P0, policy="repair", full_check=True, name="linear", chunk=16
+    )
     assert rep2["healthy"] and rep2["healthy_after_repair"] and rep2["first_bad"] == 31
     assert rep2["repairs"][0]["step"] == 31 and np.isfinite(np.asarray(est2.x)).all()
     est3, rep3 = health.run_checked(model, params, fl, x0, P0, policy="repair", full_cov=True, name="linear")
@@ -859,8 +1021,9 @@ def test_one_hour_float32_flight_stays_sound():
         rmse32 = float(np.sqrt(np.mean(err32**2)))
         assert rmse32 < 2.0 * rmse64, (name, rmse32, rmse64)
         last = slice(-60_000, None)  # the last 10 minutes: no slow drift in float32
-        assert np.sqrt(np.mean(err32[last] ** 2)) < 2.0 * np.sqrt(np.mean(np.sum(
-            (np.asarray(e64.position)[last] - truth_pos[last]) ** 2, axis=1)))
+        assert np.sqrt(np.mean(err32[last] ** 2)) < 2.0 * np.sqrt(
+            np.mean(np.sum((np.asarray(e64.position)[last] - truth_pos[last]) ** 2, axis=1))
+        )
         q = np.asarray(jax.vmap(m.attitude)(e32.x), float)
         assert np.abs(np.linalg.norm(q, axis=1) - 1.0).max() < 1e-6, name
         rep = health.check(e32, f32, m, name=name)

@@ -6,6 +6,7 @@ the TIERS topic pattern), with a LinkTrack-like driver message type that is defi
 bag.  The canonical files are checked against the messages written, and the draft map printed by
 --inspect must convert each bag to the same data as the hand-written map.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -31,11 +32,13 @@ LINKTRACK = {
     "nlink_parser/msg/LinktrackTagframe0": (
         "uint8 role\nuint8 id\nuint32 local_time\nuint32 system_time\nfloat32 voltage\nfloat32[3] pos_3d\n"
         "float32[3] eop_3d\nfloat32[3] vel_3d\nfloat32[8] dis_arr\nfloat32[3] imu_gyro_3d\nfloat32[3] imu_acc_3d\n"
-        "float32[4] quaternion\n"),
+        "float32[4] quaternion\n"
+    ),
     "nlink_parser/msg/LinktrackNode2": "uint8 role\nuint8 id\nfloat32 dis\nfloat32 fp_rssi\nfloat32 rx_rssi\n",
     "nlink_parser/msg/LinktrackNodeframe2": (
         "uint8 role\nuint8 id\nuint32 local_time\nuint32 system_time\nfloat32 voltage\nfloat32[3] pos_3d\n"
-        "nlink_parser/LinktrackNode2[] nodes\n"),
+        "nlink_parser/LinktrackNode2[] nodes\n"
+    ),
     "nlink_parser/msg/LinktrackAnchorNode": "uint8 role\nuint8 id\nfloat32[3] pos_3d\n",
     "nlink_parser/msg/LinktrackAnchorframe0": "uint8 role\nnlink_parser/LinktrackAnchorNode[] nodes\n",
 }
@@ -129,9 +132,14 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         else:
             av, wv = a, w
         m = T["sensor_msgs/msg/Imu"](
-            header=hdr(stamp_ns, "imu"), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0), orientation_covariance=np.zeros(9),
-            angular_velocity=V3(x=wv[0], y=wv[1], z=wv[2]), angular_velocity_covariance=np.zeros(9),
-            linear_acceleration=V3(x=av[0], y=av[1], z=av[2]), linear_acceleration_covariance=np.zeros(9))
+            header=hdr(stamp_ns, "imu"),
+            orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=V3(x=wv[0], y=wv[1], z=wv[2]),
+            angular_velocity_covariance=np.zeros(9),
+            linear_acceleration=V3(x=av[0], y=av[1], z=av[2]),
+            linear_acceleration_covariance=np.zeros(9),
+        )
         msgs.append((ns, "/imu/data", "sensor_msgs/msg/Imu", m))
         t_used = ns if shape == "pattern" else stamp_ns
         if frd:  # what the canonical FLU, SI file must hold: the written values, axes flipped, scaled
@@ -152,34 +160,63 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         if shape == "topics":
             for j, a in enumerate(ANCHORS):
                 if j < 2:
-                    msgs.append((ns + j * 1000, f"/uwb/{a}/distance", "std_msgs/msg/Float32",
-                                 T["std_msgs/msg/Float32"](data=dist[a])))
+                    msgs.append(
+                        (
+                            ns + j * 1000,
+                            f"/uwb/{a}/distance",
+                            "std_msgs/msg/Float32",
+                            T["std_msgs/msg/Float32"](data=dist[a]),
+                        )
+                    )
                     ref["ranges"].append((ns + j * 1000, a, "", f32(dist[a])))
                 else:
                     st = ns + j * 1000 - 500_000
-                    msgs.append((ns + j * 1000, f"/uwb/range/{a}", "sensor_msgs/msg/Range",
-                                 T["sensor_msgs/msg/Range"](header=hdr(st, "uwb"), radiation_type=2,
-                                                           field_of_view=0.0, min_range=0.0, max_range=100.0,
-                                                           range=dist[a])))
+                    msgs.append(
+                        (
+                            ns + j * 1000,
+                            f"/uwb/range/{a}",
+                            "sensor_msgs/msg/Range",
+                            T["sensor_msgs/msg/Range"](
+                                header=hdr(st, "uwb"),
+                                radiation_type=2,
+                                field_of_view=0.0,
+                                min_range=0.0,
+                                max_range=100.0,
+                                range=dist[a],
+                            ),
+                        )
+                    )
                     ref["ranges"].append((st, a, "", f32(dist[a])))
         elif shape == "array":
             arr = np.zeros(8, dtype=np.float32)
             for k2, a in enumerate(ANCHORS):
                 arr[k2] = dist[a]
             m = T["nlink_parser/msg/LinktrackTagframe0"](
-                role=2, id=0, local_time=k, system_time=k, voltage=5.0, pos_3d=np.zeros(3, np.float32),
-                eop_3d=np.zeros(3, np.float32), vel_3d=np.zeros(3, np.float32), dis_arr=arr,
-                imu_gyro_3d=np.zeros(3, np.float32), imu_acc_3d=np.zeros(3, np.float32),
-                quaternion=np.array([1, 0, 0, 0], np.float32))
+                role=2,
+                id=0,
+                local_time=k,
+                system_time=k,
+                voltage=5.0,
+                pos_3d=np.zeros(3, np.float32),
+                eop_3d=np.zeros(3, np.float32),
+                vel_3d=np.zeros(3, np.float32),
+                dis_arr=arr,
+                imu_gyro_3d=np.zeros(3, np.float32),
+                imu_acc_3d=np.zeros(3, np.float32),
+                quaternion=np.array([1, 0, 0, 0], np.float32),
+            )
             msgs.append((ns, "/nlink_linktrack_tagframe0", "nlink_parser/msg/LinktrackTagframe0", m))
             for a in ANCHORS:
                 ref["ranges"].append((ns, ids[a], "", f32(dist[a])))
         elif shape == "records":
             present = [a for j, a in enumerate(ANCHORS) if (k + j) % 5 != 0]  # a node missing now and then
-            nodes = [T["nlink_parser/msg/LinktrackNode2"](role=1, id=int(ids[a]), dis=dist[a], fp_rssi=-80.0,
-                                                         rx_rssi=-78.0) for a in present]
-            m = T["nlink_parser/msg/LinktrackNodeframe2"](role=2, id=0, local_time=k, system_time=k, voltage=5.0,
-                                                          pos_3d=np.zeros(3, np.float32), nodes=nodes)
+            nodes = [
+                T["nlink_parser/msg/LinktrackNode2"](role=1, id=int(ids[a]), dis=dist[a], fp_rssi=-80.0, rx_rssi=-78.0)
+                for a in present
+            ]
+            m = T["nlink_parser/msg/LinktrackNodeframe2"](
+                role=2, id=0, local_time=k, system_time=k, voltage=5.0, pos_3d=np.zeros(3, np.float32), nodes=nodes
+            )
             msgs.append((ns, "/nlink_linktrack_nodeframe2", "nlink_parser/msg/LinktrackNodeframe2", m))
             for a in present:
                 ref["ranges"].append((ns, ids[a], "", f32(dist[a])))
@@ -188,8 +225,14 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
                 for tg, off in (("T1", 0), ("T2", 0.05)):
                     r = dist[a] + off
                     tns = ns + j * 2_000_000 + (500_000 if tg == "T2" else 0)
-                    msgs.append((tns, f"/dwm1001/tag/{tg}/to/anchor/{a}/distance", "std_msgs/msg/Float64",
-                                 T["std_msgs/msg/Float64"](data=r)))
+                    msgs.append(
+                        (
+                            tns,
+                            f"/dwm1001/tag/{tg}/to/anchor/{a}/distance",
+                            "std_msgs/msg/Float64",
+                            T["std_msgs/msg/Float64"](data=r),
+                        )
+                    )
                     ref["ranges"].append((tns, a, tg, r))
     ref["stamps"].append(min(r[0] for r in ref["ranges"]))
 
@@ -198,8 +241,14 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         for k in range(5):
             ns = T0 + 1_000_000 + k * 400_000_000
             for a, xyz in ANCHORS.items():
-                msgs.append((ns, f"/uwb/anchor/{a}/position", "geometry_msgs/msg/PointStamped",
-                             T["geometry_msgs/msg/PointStamped"](header=hdr(ns), point=P(x=xyz[0], y=xyz[1], z=xyz[2]))))
+                msgs.append(
+                    (
+                        ns,
+                        f"/uwb/anchor/{a}/position",
+                        "geometry_msgs/msg/PointStamped",
+                        T["geometry_msgs/msg/PointStamped"](header=hdr(ns), point=P(x=xyz[0], y=xyz[1], z=xyz[2])),
+                    )
+                )
         ref["anchors"] = {a: tuple(xyz) for a, xyz in ANCHORS.items()}
         ref["stamps"].append(T0 + 1_000_000)
     elif shape == "records":
@@ -207,17 +256,30 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         for k in range(3):
             ns = T0 + 2_000_000 + k * 500_000_000
             nodes = [Node(role=1, id=int(ids[a]), pos_3d=np.asarray(xyz, np.float32)) for a, xyz in ANCHORS.items()]
-            msgs.append((ns, "/nlink_linktrack_anchorframe0", "nlink_parser/msg/LinktrackAnchorframe0",
-                         T["nlink_parser/msg/LinktrackAnchorframe0"](role=1, nodes=nodes)))
+            msgs.append(
+                (
+                    ns,
+                    "/nlink_linktrack_anchorframe0",
+                    "nlink_parser/msg/LinktrackAnchorframe0",
+                    T["nlink_parser/msg/LinktrackAnchorframe0"](role=1, nodes=nodes),
+                )
+            )
         ref["anchors"] = {ids[a]: tuple(float(np.float32(x)) for x in xyz) for a, xyz in ANCHORS.items()}
         ref["stamps"].append(T0 + 2_000_000)
     elif shape == "pattern":
         for k in range(5):
             ns = T0 + 3_000_000 + k * 400_000_000
             for a, xyz in ANCHORS.items():
-                msgs.append((ns, f"/dwm1001/anchor/{a}/position", "geometry_msgs/msg/Pose",
-                             T["geometry_msgs/msg/Pose"](position=P(x=xyz[0], y=xyz[1], z=xyz[2]),
-                                                         orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
+                msgs.append(
+                    (
+                        ns,
+                        f"/dwm1001/anchor/{a}/position",
+                        "geometry_msgs/msg/Pose",
+                        T["geometry_msgs/msg/Pose"](
+                            position=P(x=xyz[0], y=xyz[1], z=xyz[2]), orientation=Q(x=0.0, y=0.0, z=0.0, w=1.0)
+                        ),
+                    )
+                )
         ref["anchors"] = {a: tuple(xyz) for a, xyz in ANCHORS.items()}
         ref["stamps"].append(T0 + 3_000_000)
     else:
@@ -228,27 +290,51 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
         ns = T0 + 6_000_000 + k * 20_000_000
         t = (ns - T0) * 1e-9
         p, q = _pos(t), _quat(t)
-        pose = T["geometry_msgs/msg/Pose"](position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[1], y=q[2], z=q[3], w=q[0]))
+        pose = T["geometry_msgs/msg/Pose"](
+            position=P(x=p[0], y=p[1], z=p[2]), orientation=Q(x=q[1], y=q[2], z=q[3], w=q[0])
+        )
         if shape == "topics":
-            msgs.append((ns + 1_000_000, "/vrpn_client_node/body/pose", "geometry_msgs/msg/PoseStamped",
-                         T["geometry_msgs/msg/PoseStamped"](header=hdr(ns), pose=pose)))
+            msgs.append(
+                (
+                    ns + 1_000_000,
+                    "/vrpn_client_node/body/pose",
+                    "geometry_msgs/msg/PoseStamped",
+                    T["geometry_msgs/msg/PoseStamped"](header=hdr(ns), pose=pose),
+                )
+            )
         elif shape == "records":
             cov = T["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))
             tw = T["geometry_msgs/msg/TwistWithCovariance"](
                 twist=T["geometry_msgs/msg/Twist"](linear=V3(x=0.0, y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=0.0)),
-                covariance=np.zeros(36))
-            msgs.append((ns + 1_000_000, "/odom", "nav_msgs/msg/Odometry",
-                         T["nav_msgs/msg/Odometry"](header=hdr(ns, "world"), child_frame_id="base_link", pose=cov,
-                                                    twist=tw)))
+                covariance=np.zeros(36),
+            )
+            msgs.append(
+                (
+                    ns + 1_000_000,
+                    "/odom",
+                    "nav_msgs/msg/Odometry",
+                    T["nav_msgs/msg/Odometry"](header=hdr(ns, "world"), child_frame_id="base_link", pose=cov, twist=tw),
+                )
+            )
         elif shape == "pattern":
             TS, TF = T["geometry_msgs/msg/TransformStamped"], T["geometry_msgs/msg/Transform"]
-            tr = TS(header=hdr(ns, "world"), child_frame_id="base_link",
-                    transform=TF(translation=V3(x=p[0], y=p[1], z=p[2]), rotation=Q(x=q[1], y=q[2], z=q[3], w=q[0])))
+            tr = TS(
+                header=hdr(ns, "world"),
+                child_frame_id="base_link",
+                transform=TF(translation=V3(x=p[0], y=p[1], z=p[2]), rotation=Q(x=q[1], y=q[2], z=q[3], w=q[0])),
+            )
             items = [tr]
             if k % 5 == 0:  # another frame pair on /tf, which the map must not take
-                items.append(TS(header=hdr(ns, "world"), child_frame_id="camera",
-                                transform=TF(translation=V3(x=9.0, y=9.0, z=9.0), rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0))))
-            msgs.append((ns + 1_000_000, "/tf", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=items)))
+                items.append(
+                    TS(
+                        header=hdr(ns, "world"),
+                        child_frame_id="camera",
+                        transform=TF(translation=V3(x=9.0, y=9.0, z=9.0), rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0)),
+                    )
+                )
+            msgs.append(
+                (ns + 1_000_000, "/tf", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=items))
+            )
         ref["truth"].append((ns, *p, *q))
     if shape != "array":
         ref["stamps"].append(T0 + 6_000_000)
@@ -257,9 +343,21 @@ def _scene(fmt: str, shape: str, duration: float = 2.0) -> tuple[list, dict, obj
     for k in range(int(duration * 10)):
         ns = T0 + 8_000_000 + k * 100_000_000
         r = 20.0 if k == 3 else 1.0 + 0.01 * k
-        msgs.append((ns, "/tfmini/range", "sensor_msgs/msg/Range",
-                     T["sensor_msgs/msg/Range"](header=hdr(ns, "tfmini"), radiation_type=1, field_of_view=0.04,
-                                                min_range=0.3, max_range=12.0, range=r)))
+        msgs.append(
+            (
+                ns,
+                "/tfmini/range",
+                "sensor_msgs/msg/Range",
+                T["sensor_msgs/msg/Range"](
+                    header=hdr(ns, "tfmini"),
+                    radiation_type=1,
+                    field_of_view=0.04,
+                    min_range=0.3,
+                    max_range=12.0,
+                    range=r,
+                ),
+            )
+        )
         if k != 3:
             ref["height"].append((ns, float(np.float32(r))))
     ref["stamps"].append(T0 + 8_000_000)
@@ -336,8 +434,9 @@ topic = "/tfmini/range"
 def _files(d: Path, ref: dict, shape: str) -> None:
     """The side files of a scene: anchors.csv and (array scene) a mocap CSV with its own time base."""
     if shape == "array":
-        (d / "anchors.csv").write_text("anchor,x,y,z\n" + "".join(f"{a},{x!r},{y!r},{z!r}\n" for a, (x, y, z) in
-                                                                ref["anchors"].items()))
+        (d / "anchors.csv").write_text(
+            "anchor,x,y,z\n" + "".join(f"{a},{x!r},{y!r},{z!r}\n" for a, (x, y, z) in ref["anchors"].items())
+        )
         rows = "".join(",".join(repr(float(v)) for v in ((r[0] - T0) * 1e-9, *r[1:])) + "\n" for r in ref["truth"])
         (d / "mocap.csv").write_text("t,x,y,z,qw,qx,qy,qz\n" + rows)
 
@@ -351,9 +450,15 @@ def _check(back, ref: dict, shape: str) -> None:
     np.testing.assert_array_equal(back.accel, [r[1:4] for r in imu])
     np.testing.assert_array_equal(back.gyro, [r[4:7] for r in imu])
     rr = sorted(ref["ranges"], key=lambda r: (r[0], r[1], r[2]))
-    got = sorted(zip(back.range_t, back.anchor_ids[back.range_anchor],
-                     back.range_tag if back.range_tag is not None else [""] * back.range_t.size, back.range_m),
-                 key=lambda r: (round(r[0] * 1e9), r[1], r[2]))
+    got = sorted(
+        zip(
+            back.range_t,
+            back.anchor_ids[back.range_anchor],
+            back.range_tag if back.range_tag is not None else [""] * back.range_t.size,
+            back.range_m,
+        ),
+        key=lambda r: (round(r[0] * 1e9), r[1], r[2]),
+    )
     assert len(got) == len(rr)
     np.testing.assert_allclose([g[0] for g in got], [(r[0] - t0) * 1e-9 for r in rr], rtol=0, atol=1e-12)
     assert [g[1] for g in got] == [r[1] for r in rr]
@@ -363,8 +468,12 @@ def _check(back, ref: dict, shape: str) -> None:
     np.testing.assert_array_equal(back.anchors, [ref["anchors"][a] for a in back.anchor_ids])
     tr = np.asarray(ref["truth"], float)
     # a CSV's seconds go through Unix time (1.7e9 s): float64 resolves that to about 0.2 us
-    np.testing.assert_allclose(back.truth_t, (np.asarray([r[0] for r in ref["truth"]]) - t0) * 1e-9, rtol=0,
-                               atol=1e-6 if shape == "array" else 1e-12)
+    np.testing.assert_allclose(
+        back.truth_t,
+        (np.asarray([r[0] for r in ref["truth"]]) - t0) * 1e-9,
+        rtol=0,
+        atol=1e-6 if shape == "array" else 1e-12,
+    )
     np.testing.assert_array_equal(back.truth_pos, tr[:, 1:4])
     np.testing.assert_allclose(back.truth_quat, tr[:, 4:8], rtol=0, atol=1e-15)
     np.testing.assert_allclose(back.height_t, [(r[0] - t0) * 1e-9 for r in ref["height"]], rtol=0, atol=1e-12)
@@ -376,8 +485,21 @@ def _check(back, ref: dict, shape: str) -> None:
 
 
 def _data_equal(a, b, truth=True) -> None:
-    for f in ("anchor_ids", "anchors", "imu_t", "accel", "gyro", "range_t", "range_anchor", "range_m", "range_tag",
-              "height_t", "height_m", "uwb_pos_t", "uwb_pos") + (("truth_t", "truth_pos", "truth_quat") if truth else ()):
+    for f in (
+        "anchor_ids",
+        "anchors",
+        "imu_t",
+        "accel",
+        "gyro",
+        "range_t",
+        "range_anchor",
+        "range_m",
+        "range_tag",
+        "height_t",
+        "height_m",
+        "uwb_pos_t",
+        "uwb_pos",
+    ) + (("truth_t", "truth_pos", "truth_quat") if truth else ()):
         x, y = getattr(a, f), getattr(b, f)
         assert (x is None) == (y is None), f
         if x is not None:
@@ -437,8 +559,9 @@ def test_ros2_bag_without_definitions_takes_msg_dir(tmp_path):
         con.execute("DELETE FROM message_definitions")
         con.execute("UPDATE topics SET type_description_hash = ''")
     meta = (bag / "metadata.yaml").read_text()
-    (bag / "metadata.yaml").write_text("\n".join(ln for ln in meta.splitlines()
-                                                 if "type_description_hash" not in ln and "RIHS01_" not in ln))
+    (bag / "metadata.yaml").write_text(
+        "\n".join(ln for ln in meta.splitlines() if "type_description_hash" not in ln and "RIHS01_" not in ln)
+    )
     work = tmp_path / "m"
     (work / "nlink_parser" / "msg").mkdir(parents=True)
     for name, text in LINKTRACK.items():
@@ -467,21 +590,31 @@ def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):
     for ns, _, _, _ in [m for m in msgs if m[1] == "/imu/data"][::2]:
         t = (ns - T0) * 1e-9
         p, q = _pos(t), _quat(t)
-        hdr = T["std_msgs/msg/Header"](seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9,
-                                                                                    nanosec=ns % 10**9),
-                                       frame_id="world")
-        tr = T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
-                                              rotation=T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0]))
-        msgs.append((ns, "/mocap/tf", "geometry_msgs/msg/TransformStamped",
-                     T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="drone", transform=tr)))
+        hdr = T["std_msgs/msg/Header"](
+            seq=0, stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9), frame_id="world"
+        )
+        tr = T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[1], y=q[2], z=q[3], w=q[0]),
+        )
+        msgs.append(
+            (
+                ns,
+                "/mocap/tf",
+                "geometry_msgs/msg/TransformStamped",
+                T["geometry_msgs/msg/TransformStamped"](header=hdr, child_frame_id="drone", transform=tr),
+            )
+        )
     bag = _write(tmp_path / "rec", "ros1", msgs, ts)
     names = ["AN0", "AN1", "AN2", "AN3", "x4", "x5", "x6", "x7"]
-    (tmp_path / "anchors.yaml").write_text("".join(f"{n}: [{x}, {y}, {z}]\n" for n, (x, y, z) in
-                                                   zip(names, ANCHORS.values())))
+    (tmp_path / "anchors.yaml").write_text(
+        "".join(f"{n}: [{x}, {y}, {z}]\n" for n, (x, y, z) in zip(names, ANCHORS.values()))
+    )
     text = MAPS["array"].replace('value = "dis_arr"', f'value = "dis_arr"\nanchors = {names!r}'.replace("'", '"'))
     text = text.replace('file = "anchors.csv"', 'file = "anchors.yaml"')
-    text = text.replace('file = "mocap.csv"\ntime_offset_s = 1700000000.0',
-                        'topic = "/mocap/tf"\nparent = "world"\nchild = "drone"')
+    text = text.replace(
+        'file = "mocap.csv"\ntime_offset_s = 1700000000.0', 'topic = "/mocap/tf"\nparent = "world"\nchild = "drone"'
+    )
     (tmp_path / "m.toml").write_text(text)
     convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
     back = read_dataset(tmp_path / "o")
@@ -489,8 +622,12 @@ def test_array_anchor_names_yaml_anchors_and_transform_stamped(tmp_path):
     np.testing.assert_array_equal(back.anchors, list(ANCHORS.values()))
     assert sorted(set(back.anchor_ids[back.range_anchor])) == ["AN0", "AN1", "AN2", "AN3"]
     assert back.truth_t.size == len([m for m in msgs if m[1] == "/mocap/tf"])
-    np.testing.assert_allclose(back.truth_pos, [_pos((ns - T0) * 1e-9) for ns, tp, _, _ in sorted(msgs, key=lambda m: m[0])
-                                                if tp == "/mocap/tf"], rtol=0, atol=0)
+    np.testing.assert_allclose(
+        back.truth_pos,
+        [_pos((ns - T0) * 1e-9) for ns, tp, _, _ in sorted(msgs, key=lambda m: m[0]) if tp == "/mocap/tf"],
+        rtol=0,
+        atol=0,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -503,21 +640,35 @@ def _bag_and_map(tmp_path, fmt="ros1", shape="records", empty_topics=()):
     return bag, MAPS[shape]
 
 
-@pytest.mark.parametrize("edit,match", [
-    (("/imu/data", "/imu/nope"), r"\[imu\].*topic '/imu/nope' is not in the bag \(topics of type sensor_msgs/Imu: "
-                                 r"/imu/data\); fix the map's imu.topic"),
-    (('value = "nodes[].dis"', 'value = "nodes[].dist"'),
-     r"\[ranges\[0\]\.value\] field path 'nodes\[\]\.dist' does not resolve on /nlink_linktrack_nodeframe2 "
-     r"\(nlink_parser/LinktrackNodeframe2\): 'dist' is not a field of nlink_parser/msg/LinktrackNode2 \(fields: role, id, "
-     r"dis, fp_rssi, rx_rssi\)"),
-    (('id = "nodes[].id"\n[anchors]', 'id = "nodes.id"\n[anchors]'), r"\[ranges\[0\]\.id\] 'id' is for a list of records"),
-    (('topic = "/odom"', 'topic = "/odom"\nchild = "x"\nparnt = "y"'), r"\[truth\.parnt\] unknown key 'parnt'"),
-    (('[imu]', '[imu]\nframe = "FLD"'), r"\[imu\.frame\] frame 'FLD' is left-handed"),
-    (('[imu]', '[imu]\ngyro_unit = "rpm"'), r"\[imu\.gyro_unit\] unknown gyro_unit 'rpm'"),
-    (('[imu]', '[imu]\ntime = "stamp"'), r"\[imu\.time\] time must be 'header'"),
-    (('position = "nodes[].pos_3d"', 'position = "nodes[].pos"'), r"\[anchors\.position\] field path 'nodes\[\]\.pos'"),
-    (('[[ranges]]', 'x = [[ranges]]'), r"not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (
+            ("/imu/data", "/imu/nope"),
+            r"\[imu\].*topic '/imu/nope' is not in the bag \(topics of type sensor_msgs/Imu: "
+            r"/imu/data\); fix the map's imu.topic",
+        ),
+        (
+            ('value = "nodes[].dis"', 'value = "nodes[].dist"'),
+            r"\[ranges\[0\]\.value\] field path 'nodes\[\]\.dist' does not resolve on /nlink_linktrack_nodeframe2 "
+            r"\(nlink_parser/LinktrackNodeframe2\): 'dist' is not a field of nlink_parser/msg/LinktrackNode2 \(fields: role, id, "
+            r"dis, fp_rssi, rx_rssi\)",
+        ),
+        (
+            ('id = "nodes[].id"\n[anchors]', 'id = "nodes.id"\n[anchors]'),
+            r"\[ranges\[0\]\.id\] 'id' is for a list of records",
+        ),
+        (('topic = "/odom"', 'topic = "/odom"\nchild = "x"\nparnt = "y"'), r"\[truth\.parnt\] unknown key 'parnt'"),
+        (("[imu]", '[imu]\nframe = "FLD"'), r"\[imu\.frame\] frame 'FLD' is left-handed"),
+        (("[imu]", '[imu]\ngyro_unit = "rpm"'), r"\[imu\.gyro_unit\] unknown gyro_unit 'rpm'"),
+        (("[imu]", '[imu]\ntime = "stamp"'), r"\[imu\.time\] time must be 'header'"),
+        (
+            ('position = "nodes[].pos_3d"', 'position = "nodes[].pos"'),
+            r"\[anchors\.position\] field path 'nodes\[\]\.pos'",
+        ),
+        (("[[ranges]]", "x = [[ranges]]"), r"not valid TOML"),
+    ],
+)
 def test_bad_maps(tmp_path, edit, match):
     bag, text = _bag_and_map(tmp_path)
     assert edit[0] in text
@@ -533,7 +684,9 @@ def test_imu_units_not_declared(tmp_path):
     _files(tmp_path, ref, "array")
     text = MAPS["array"].replace('accel_unit = "g"\n', "").replace('gyro_unit = "deg/s"\n', "")
     (tmp_path / "m.toml").write_text(text)
-    with pytest.raises(InputError, match=r"\[imu.accel_unit\] /imu/data: median \|accel\| is 0.99.*set accel_unit = \"g\""):
+    with pytest.raises(
+        InputError, match=r"\[imu.accel_unit\] /imu/data: median \|accel\| is 0.99.*set accel_unit = \"g\""
+    ):
         convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
     (tmp_path / "m.toml").write_text(text.replace('frame = "FRD"', 'frame = "FRD"\naccel_unit = "g"'))
     with pytest.raises(InputError, match=r"\[imu.gyro_unit\] .*looks like deg/s.*set gyro_unit = \"deg/s\""):
@@ -545,10 +698,12 @@ def test_empty_topic_and_missing_anchor(tmp_path):
     (tmp_path / "m.toml").write_text(text + '[[ranges]]\ntopic = "/uwb/idle"\nanchor = "0"\n')
     with pytest.raises(InputError, match=r"\[ranges\[1\]\] topic '/uwb/idle' has no messages; record it, or remove"):
         convert_rosbag(bag, tmp_path / "o", tmp_path / "m.toml")
-    (tmp_path / "m2.toml").write_text(text.replace('[anchors]\ntopic = "/nlink_linktrack_anchorframe0"\nid = "nodes[].id"'
-                                                   '\nposition = "nodes[].pos_3d"',
-                                                   '[anchors]\npositions = { 0 = [0.0, 0.0, 1.0], 1 = [4.0, 0.0, 1.0], '
-                                                   '2 = [0.0, 4.0, 2.0] }'))
+    (tmp_path / "m2.toml").write_text(
+        text.replace(
+            '[anchors]\ntopic = "/nlink_linktrack_anchorframe0"\nid = "nodes[].id"\nposition = "nodes[].pos_3d"',
+            "[anchors]\npositions = { 0 = [0.0, 0.0, 1.0], 1 = [4.0, 0.0, 1.0], 2 = [0.0, 4.0, 2.0] }",
+        )
+    )
     with pytest.raises(InputError, match=r"name anchor\(s\) 3 that have no position in anchors.positions"):
         convert_rosbag(bag, tmp_path / "o", tmp_path / "m2.toml")
 
@@ -582,8 +737,10 @@ def _fuzz_bag(fmt: str) -> tuple[bytes, str]:
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(fmt=st.sampled_from(["ros1", "mcap"]), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)),
-                                                             min_size=1, max_size=8))
+@given(
+    fmt=st.sampled_from(["ros1", "mcap"]),
+    flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), min_size=1, max_size=8),
+)
 def test_fuzz_byte_flips(tmp_path_factory, fmt, flips):
     """A bag with flipped bytes gives an InputError or a valid dataset, never another exception."""
     data, meta = _fuzz_bag(fmt)
@@ -607,16 +764,30 @@ def test_fuzz_byte_flips(tmp_path_factory, fmt, flips):
             pass
 
 
-_values = st.one_of(st.text(max_size=12), st.integers(-3, 3), st.floats(allow_nan=True), st.booleans(),
-                    st.lists(st.one_of(st.integers(-2, 2), st.floats(-5, 5), st.text(max_size=3)), max_size=4))
-_keys = st.sampled_from(sorted({k for ks in __import__("jaxnav.io.rosbag", fromlist=["_KEYS"])._KEYS.values()
-                                for k in ks} | {"bogus"}))
+_values = st.one_of(
+    st.text(max_size=12),
+    st.integers(-3, 3),
+    st.floats(allow_nan=True),
+    st.booleans(),
+    st.lists(st.one_of(st.integers(-2, 2), st.floats(-5, 5), st.text(max_size=3)), max_size=4),
+)
+_keys = st.sampled_from(
+    sorted({k for ks in __import__("jaxnav.io.rosbag", fromlist=["_KEYS"])._KEYS.values() for k in ks} | {"bogus"})
+)
 
 
 @settings(max_examples=150, deadline=None)
-@given(data=st.dictionaries(_keys, st.one_of(_values, st.dictionaries(_keys, _values, max_size=6),
-                                              st.lists(st.dictionaries(_keys, _values, max_size=5), max_size=3)),
-                            max_size=8))
+@given(
+    data=st.dictionaries(
+        _keys,
+        st.one_of(
+            _values,
+            st.dictionaries(_keys, _values, max_size=6),
+            st.lists(st.dictionaries(_keys, _values, max_size=5), max_size=3),
+        ),
+        max_size=8,
+    )
+)
 def test_fuzz_maps(data):
     """Any TOML-shaped table is a valid map or an InputError."""
     from jaxnav.io.rosbag import BagMap, parse_map
@@ -633,14 +804,18 @@ def test_fuzz_maps(data):
 
 #: sha256 of the files the TIERS converter wrote before it became a map of this converter.
 TIERS_GS_SHA256 = {
-    "flight01": {"anchors.csv": "9192ec9d680f9da87606a08d799c1fedaa07c4445f0c0df8c9a52a2f5cd0b8fc",
-                 "meta.json": "a37f97e87751e92b7fe81b438b0ba7d93ac3cc8ef12d1cb498ad5788844f0b06",
-                 "truth.csv": "641acfb39160bae2b8633ec2b0f6150548dcc3a5c4b3abdbae518fc4369a56ad",
-                 "uwb_positions.csv": "40b647b7cb937b43d9e8c19945d974e212c7e3d60da9ddd46f8ab8a42529a193"},
-    "flight02": {"anchors.csv": "9192ec9d680f9da87606a08d799c1fedaa07c4445f0c0df8c9a52a2f5cd0b8fc",
-                 "meta.json": "1f43e5b9122ad14fba3742a0c3e1150d11c33287ff9b3eb6ecf3cde4bd3b4c45",
-                 "truth.csv": "af99fb6025ed7b83d0f104987fa0b84549c6bf132f8ef6f23b086ae2b1de82d6",
-                 "uwb_positions.csv": "5f6f6bf0398a4c12e37945db6a142974d8d30bf0a0902d48c1799da8f81df284"},
+    "flight01": {
+        "anchors.csv": "9192ec9d680f9da87606a08d799c1fedaa07c4445f0c0df8c9a52a2f5cd0b8fc",
+        "meta.json": "a37f97e87751e92b7fe81b438b0ba7d93ac3cc8ef12d1cb498ad5788844f0b06",
+        "truth.csv": "641acfb39160bae2b8633ec2b0f6150548dcc3a5c4b3abdbae518fc4369a56ad",
+        "uwb_positions.csv": "40b647b7cb937b43d9e8c19945d974e212c7e3d60da9ddd46f8ab8a42529a193",
+    },
+    "flight02": {
+        "anchors.csv": "9192ec9d680f9da87606a08d799c1fedaa07c4445f0c0df8c9a52a2f5cd0b8fc",
+        "meta.json": "1f43e5b9122ad14fba3742a0c3e1150d11c33287ff9b3eb6ecf3cde4bd3b4c45",
+        "truth.csv": "af99fb6025ed7b83d0f104987fa0b84549c6bf132f8ef6f23b086ae2b1de82d6",
+        "uwb_positions.csv": "5f6f6bf0398a4c12e37945db6a142974d8d30bf0a0902d48c1799da8f81df284",
+    },
 }
 
 

@@ -1,4 +1,5 @@
 """Property tests of the quaternion algebra (eqs 26–30, 72) against independent references."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,8 +14,12 @@ vec3 = st.lists(finite, min_size=3, max_size=3).map(np.array)
 rotvec = st.tuples(vec3, st.floats(0.0, 3.1, width=64)).map(
     lambda a: a[0] / (np.linalg.norm(a[0]) + 1e-300) * a[1] if np.linalg.norm(a[0]) > 1e-9 else np.zeros(3)
 )
-quat = st.lists(st.floats(-1.0, 1.0, width=64), min_size=4, max_size=4).map(np.array).filter(
-    lambda q: np.linalg.norm(q) > 0.1).map(lambda q: q / np.linalg.norm(q))
+quat = (
+    st.lists(st.floats(-1.0, 1.0, width=64), min_size=4, max_size=4)
+    .map(np.array)
+    .filter(lambda q: np.linalg.norm(q) > 0.1)
+    .map(lambda q: q / np.linalg.norm(q))
+)
 SET = settings(max_examples=60, deadline=None)
 
 
@@ -96,8 +101,11 @@ def test_printed_matrices_eqs_28_29():
 def test_small_angle_values_and_gradients_are_finite():
     for scale in (0.0, 1e-300, 1e-12, 1e-7, 1e-4, 1e-3):
         th = jnp.array([1.0, -2.0, 0.5]) * scale
-        for f in (lambda t: rot.quat_exp(t).sum(), lambda t: rot.quat_log(rot.quat_exp(t)).sum(),
-                  lambda t: rot.quat_normalize(jnp.concatenate([jnp.ones(1), t])).sum()):
+        for f in (
+            lambda t: rot.quat_exp(t).sum(),
+            lambda t: rot.quat_log(rot.quat_exp(t)).sum(),
+            lambda t: rot.quat_normalize(jnp.concatenate([jnp.ones(1), t])).sum(),
+        ):
             g = jax.grad(f)(th)
             assert np.all(np.isfinite(g)), (scale, g)
         jac = jax.jacfwd(rot.quat_exp)(th)

@@ -3,6 +3,7 @@
 knobs only (the same estimates).
 
 Each case runs in a fresh interpreter: the pool size is fixed once per process."""
+
 import json
 import os
 import subprocess
@@ -87,6 +88,7 @@ for name in cli.COMMANDS:  # every sub-command only reports the pool it was give
         lambda args: print("PJRT_NPROC", os.environ.get("PJRT_NPROC")) or 0)
 cli.main(sys.argv[1:])
 """
+
     def env_seen(*argv, extra=None):
         return _python(code, extra, argv).split()[-1]
 
@@ -137,8 +139,12 @@ def test_loop_kernels_take_effect_and_give_the_same_estimates():
     setting = "from jaxnav import runtime; assert runtime.set_cpu_loop_kernels(10**6)\n"
     assert _python(_LOOP).strip() == "thunks"
     assert _python(setting + _LOOP).strip() == "one kernel"
-    assert _python(_LOOP, {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000"}
-                   ).strip() == "one kernel"
+    assert (
+        _python(
+            _LOOP, {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000"}
+        ).strip()
+        == "one kernel"
+    )
     fused = json.loads(_python(setting + _RUN).strip().splitlines()[-1])
     plain = json.loads(_python(_RUN).strip().splitlines()[-1])
     np.testing.assert_allclose(fused["pos"], plain["pos"], rtol=0, atol=1e-12)
@@ -156,6 +162,7 @@ for name in cli.COMMANDS:
     importlib.import_module("jaxnav.commands." + name).run = lambda args: print("XLA_FLAGS", os.environ.get("XLA_FLAGS")) or 0
 cli.main(sys.argv[1:])
 """
+
     def flags_seen(*argv, extra=None):
         return _python(code, extra, argv).strip().split(" ", 1)[-1]
 

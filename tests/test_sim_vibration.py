@@ -1,4 +1,5 @@
 """Rotor vibration of the simulator (jaxnav.sim.rotor_vibration): level, aliasing, off by default."""
+
 from __future__ import annotations
 
 import jax

@@ -1,5 +1,6 @@
 """TUM trajectory export (issue 8): the files that ``jaxnav demo/run --out`` write are read by evo,
 and evo's absolute pose error reproduces jaxnav's own metrics (no alignment on either side)."""
+
 import json
 import shutil
 import subprocess
@@ -32,8 +33,11 @@ finite = st.floats(-1e3, 1e3, allow_nan=False, width=64)
 
 
 @settings(max_examples=40, deadline=None)
-@given(p=arrays(float, (7, 3), elements=finite), q=arrays(float, (7, 4), elements=st.floats(-1, 1, width=64)),
-       drop=arrays(bool, (7,)))
+@given(
+    p=arrays(float, (7, 3), elements=finite),
+    q=arrays(float, (7, 4), elements=st.floats(-1, 1, width=64)),
+    drop=arrays(bool, (7,)),
+)
 def test_tum_round_trip_keeps_poses_and_the_quaternion_order(tmp_path_factory, p, q, drop):
     t = 1.7e9 + 0.01 * np.arange(7)  # epoch-like stamps must survive at 1 µs
     q[np.linalg.norm(q, axis=1) < 1e-3] = [1.0, 0.0, 0.0, 0.0]

@@ -6,6 +6,7 @@ paper's method) or the maximum likelihood of :mod:`jaxnav.noise_ml` started from
 prints one JSON object (the :func:`jaxnav.noise.identify_imu` shape, accepted later by
 ``--noise FILE``; with ``ml``/``both`` its recommended values are the ML ones, with ``*_sd``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -90,7 +91,9 @@ def _table(res: dict[str, Any]) -> str:
         lines.append("axis " + "".join(f"{c:>18s}" for c in cols) + "   bias negligible")
         for axis in ("x", "y", "z"):
             d = res[sensor][axis]
-            lines.append(f"{axis:4s} " + "".join(f"{_fmt(d[c]):>18s}" for c in cols) + f"   {_fmt(d['bias_negligible'])}")
+            lines.append(
+                f"{axis:4s} " + "".join(f"{_fmt(d[c]):>18s}" for c in cols) + f"   {_fmt(d['bias_negligible'])}"
+            )
     return "\n".join(lines)
 
 
@@ -99,8 +102,7 @@ def _table_ml(res: dict[str, Any], both: bool) -> str:
     lines = [
         f"Maximum-likelihood identification: {meta['n_samples']} samples, {meta['duration_s']:.1f} s at "
         f"{meta['rate_hz']:.6g} Hz (exact Kalman likelihood of white + Gauss-Markov noise; +- is 1 sigma "
-        "from the observed Fisher information)"
-        + ("; *_allan = the Allan-curve fit" if both else "")
+        "from the observed Fisher information)" + ("; *_allan = the Allan-curve fit" if both else "")
     ]
     for sensor in ("accel", "gyro"):
         u = res["units"][sensor]

@@ -1,4 +1,5 @@
 """``jaxnav check-jacobians``: analytic F, G, H, T of every model versus ``jax.jacfwd``."""
+
 from __future__ import annotations
 
 import json
@@ -23,10 +24,14 @@ def run(args) -> int:
     rep = check_all(MODELS, n_states=args.states, seed=args.seed)
     ok = all(worst(r)[1] <= args.tol for r in rep.values())
     if args.json:
-        out = {name: {kind: {blk: {"abs": d, "rel": r} for blk, (d, r) in r_[kind].items()}
-                      for kind in ("F", "G", "H", "T", "R")} | {"n_states": r_["n_states"],
-                                                            "worst_abs": worst(r_)[0], "worst_rel": worst(r_)[1]}
-               for name, r_ in rep.items()}
+        out = {
+            name: {
+                kind: {blk: {"abs": d, "rel": r} for blk, (d, r) in r_[kind].items()}
+                for kind in ("F", "G", "H", "T", "R")
+            }
+            | {"n_states": r_["n_states"], "worst_abs": worst(r_)[0], "worst_rel": worst(r_)[1]}
+            for name, r_ in rep.items()
+        }
         print(json.dumps({"tolerance_rel": args.tol, "ok": ok, "models": out}))
     else:
         for name, r_ in rep.items():

@@ -1,4 +1,5 @@
 """``jaxnav demo``: simulate the paper-like 120 s flight and run every method on it."""
+
 from __future__ import annotations
 
 import json
@@ -12,7 +13,9 @@ from jaxnav.errors import InputError
 
 def add_parser(sub):
     p = sub.add_parser("demo", help="simulate a paper-like flight and compare the methods")
-    p.add_argument("--out", help="directory for the PNG figures (Figures 7–9) and the TUM trajectories (<method>.tum, truth.tum)")
+    p.add_argument(
+        "--out", help="directory for the PNG figures (Figures 7–9) and the TUM trajectories (<method>.tum, truth.tum)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed of the simulation (default 0)")
     p.add_argument("--trajectory", choices=("circle", "figure8"), default="circle")
@@ -20,9 +23,13 @@ def add_parser(sub):
     p.add_argument("--methods", default=None, help="comma-separated methods (default: all of the paper's)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
-    p.add_argument("--vibration", default=None, metavar="ACC,GYR",
-                   help="rotor vibration RMS per axis: accelerometer [m/s^2], gyro [rad/s], e.g. 2,0.08 "
-                        "(170 Hz rotor sampled at 100 Hz; default none; docs/denoising.md)")
+    p.add_argument(
+        "--vibration",
+        default=None,
+        metavar="ACC,GYR",
+        help="rotor vibration RMS per axis: accelerometer [m/s^2], gyro [rad/s], e.g. 2,0.08 "
+        "(170 Hz rotor sampled at 100 Hz; default none; docs/denoising.md)",
+    )
     p.set_defaults(func=run)
 
 
@@ -31,8 +38,9 @@ def parse_vibration(text: str) -> tuple[float, float]:
     try:
         va, vg = (float(v) for v in text.split(","))
     except ValueError:
-        raise InputError(f"--vibration takes two numbers ACC,GYR (got {text!r}), e.g. 2,0.08",
-                         field="--vibration") from None
+        raise InputError(
+            f"--vibration takes two numbers ACC,GYR (got {text!r}), e.g. 2,0.08", field="--vibration"
+        ) from None
     if not (va >= 0.0 and vg >= 0.0) or not all(map(np.isfinite, (va, vg))):
         raise InputError(f"--vibration needs finite RMS values >= 0 (got {text!r})", field="--vibration")
     return va, vg

@@ -1,4 +1,5 @@
 """``jaxnav denoise IN.csv OUT.csv``: SURE-Shrink wavelet denoising of an IMU CSV (Section 2.2)."""
+
 from __future__ import annotations
 
 import argparse

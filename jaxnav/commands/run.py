@@ -1,5 +1,6 @@
 """``jaxnav run DIR``: every method on a recorded flight (canonical layout), with the paper's
 Figures 7–9, a report and the same JSON object as ``jaxnav demo --json``."""
+
 from __future__ import annotations
 
 import json
@@ -17,11 +18,18 @@ def add_parser(sub):
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
     p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
-    p.add_argument("--no-rest", action="store_true",
-                   help="no zero-velocity updates and no static gyro bias from the rest before take-off (ablation)")
-    p.add_argument("--nlos", default=None, metavar="PROB,MEAN,SD",
-                   help="LOS / NLOS mixture range update: probability of an NLOS range and the mean and 1-σ [m] "
-                        "of its excess length, e.g. 0.2,1.25,0.43, or 'off' (default: the preset's; on for px4)")
+    p.add_argument(
+        "--no-rest",
+        action="store_true",
+        help="no zero-velocity updates and no static gyro bias from the rest before take-off (ablation)",
+    )
+    p.add_argument(
+        "--nlos",
+        default=None,
+        metavar="PROB,MEAN,SD",
+        help="LOS / NLOS mixture range update: probability of an NLOS range and the mean and 1-σ [m] "
+        "of its excess length, e.g. 0.2,1.25,0.43, or 'off' (default: the preset's; on for px4)",
+    )
     p.set_defaults(func=run)
 
 
@@ -35,8 +43,9 @@ def parse_nlos(text: str) -> dict:
     try:
         prob, mean, sd = (float(v) for v in text.split(","))
     except ValueError:
-        raise InputError(f"--nlos takes three numbers PROB,MEAN,SD (got {text!r}), e.g. 0.2,1.25,0.43",
-                         field="--nlos") from None
+        raise InputError(
+            f"--nlos takes three numbers PROB,MEAN,SD (got {text!r}), e.g. 0.2,1.25,0.43", field="--nlos"
+        ) from None
     if not (0.0 <= prob < 1.0) or sd <= 0.0:
         raise InputError(f"--nlos needs 0 <= PROB < 1 and SD > 0 (got {text!r})", field="--nlos")
     return dict(nlos_prob=prob, nlos_mean=mean, nlos_sd=sd)
@@ -72,8 +81,7 @@ def run(args) -> int:
     if not args.json:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(methods) + (1 if cfg.latency_grid else 0), desc=ds.name, file=sys.stderr,
-                   unit="method")
+        bar = tqdm(total=len(methods) + (1 if cfg.latency_grid else 0), desc=ds.name, file=sys.stderr, unit="method")
 
     def progress(name):
         if bar is not None:
@@ -120,8 +128,10 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(obj))
     else:
-        print(f"dataset {ds.name}: {flight.t.shape[0]} IMU steps, {flight.anchors.shape[0]} range columns, "
-              f"kind {kind}, UWB latency {info.latency_s * 1e3:.0f} ms, common range offset {info.calibration.bias0:+.3f} m")
+        print(
+            f"dataset {ds.name}: {flight.t.shape[0]} IMU steps, {flight.anchors.shape[0]} range columns, "
+            f"kind {kind}, UWB latency {info.latency_s * 1e3:.0f} ms, common range offset {info.calibration.bias0:+.3f} m"
+        )
         print(table(summary))
         if note:
             print(note)

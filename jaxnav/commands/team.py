@@ -2,6 +2,7 @@
 robot-to-robot ranges (:mod:`jaxnav.cooperative`: a solo pass, then a pass with the peers'
 smoothed tags as moving anchors, κ chosen by the innovation NLL, and per robot the pass that
 explains its own anchor ranges better kept)."""
+
 from __future__ import annotations
 
 import json
@@ -12,15 +13,25 @@ def add_parser(sub):
     p.add_argument("src", help="MILUV experiment folder (holding <robot>/imu_px4.csv), or a folder above it")
     p.add_argument("--robots", default="ifo001,ifo002,ifo003", help="comma-separated robots (default all three)")
     p.add_argument("--config", default=None, help="the MILUV config/ folder (default: searched upwards)")
-    p.add_argument("--kappa", default="1,2,4,8",
-                   help="comma-separated κ (peer covariance inflation, ≥ 1 sensible); the least NLL is kept")
-    p.add_argument("--nlos", default=None, metavar="PROB,MEAN,SD",
-                   help="LOS / NLOS mixture range update for every column, or 'off', as in 'jaxnav run' "
-                        "(default: the preset's; on for px4)")
+    p.add_argument(
+        "--kappa",
+        default="1,2,4,8",
+        help="comma-separated κ (peer covariance inflation, ≥ 1 sensible); the least NLL is kept",
+    )
+    p.add_argument(
+        "--nlos",
+        default=None,
+        metavar="PROB,MEAN,SD",
+        help="LOS / NLOS mixture range update for every column, or 'off', as in 'jaxnav run' "
+        "(default: the preset's; on for px4)",
+    )
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from the datasets, px4)")
-    p.add_argument("--out", default=None,
-                   help="directory for OUT/<robot>/{eskf,eskf_smoothed}.tum (the pass kept), "
-                        "{eskf,eskf_smoothed}_{solo,peers}.tum, truth.tum and results.json")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="directory for OUT/<robot>/{eskf,eskf_smoothed}.tum (the pass kept), "
+        "{eskf,eskf_smoothed}_{solo,peers}.tum, truth.tum and results.json",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=run)
 
@@ -49,8 +60,9 @@ def run(args) -> int:
     try:
         kappa = [float(k) for k in args.kappa.split(",") if k.strip()]
     except ValueError:
-        raise InputError(f"--kappa takes comma-separated numbers (got {args.kappa!r}), e.g. 1,2,4",
-                         field="--kappa") from None
+        raise InputError(
+            f"--kappa takes comma-separated numbers (got {args.kappa!r}), e.g. 1,2,4", field="--kappa"
+        ) from None
     if not kappa or min(kappa) <= 0:
         raise InputError(f"--kappa values must be > 0 (got {args.kappa!r})", field="--kappa")
     with tempfile.TemporaryDirectory() as tmp:
@@ -66,10 +78,18 @@ def run(args) -> int:
     obj = {"kind": kind, "kappa": res.inflate, "nll_per_range": {str(k): v for k, v in res.nll.items()}, "robots": {}}
     for r, f in flights.items():
         team_rows = np.isin(peers[r].peer, robots)
-        row = {"anchor_ranges": int(dss[r].range_t.size), "peer_ranges": int(peers[r].t.size),
-               "peer_ranges_used": int(team_rows.sum())}  # rows to robots outside --robots have no track
+        row = {
+            "anchor_ranges": int(dss[r].range_t.size),
+            "peer_ranges": int(peers[r].t.size),
+            "peer_ranges_used": int(team_rows.sum()),
+        }  # rows to robots outside --robots have no track
         if f.truth_pos is not None:
-            ev = lambda p: position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]  # noqa: E731,B023
+
+            def ev(p, f=f):
+                return position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))[
+                    "mean_error_m"
+                ]
+
             for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
                 row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}
         row["healthy"] = bool(res.solo[r].healthy and res.peer[r].healthy)
@@ -82,14 +102,23 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(obj))
         return 0
-    print(f"kind {kind}; κ = {res.inflate:g} (innovation NLL per range, summed over the robots: "
-          + ", ".join(f"{k:g}: {sum(v.values()):.3f}" for k, v in res.nll.items()) + ")")
+    print(
+        f"kind {kind}; κ = {res.inflate:g} (innovation NLL per range, summed over the robots: "
+        + ", ".join(f"{k:g}: {sum(v.values()):.3f}" for k, v in res.nll.items())
+        + ")"
+    )
     print("robot    ranges (anchor + peer used)   solo eskf / smoothed [m]   with peers eskf / smoothed [m]   kept")
     for r, row in obj["robots"].items():
         s, p = row.get("solo"), row.get("peers")
-        err = (f"{s['eskf_m']:.3f} / {s['eskf_smoothed_m']:.3f}", f"{p['eskf_m']:.3f} / {p['eskf_smoothed_m']:.3f}") if s else ("no truth", "no truth")
-        print(f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges_used']:<6d}               {err[0]:>17s}          {err[1]:>17s}"
-              f"   {row['chosen']}" + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)"))
+        err = (
+            (f"{s['eskf_m']:.3f} / {s['eskf_smoothed_m']:.3f}", f"{p['eskf_m']:.3f} / {p['eskf_smoothed_m']:.3f}")
+            if s
+            else ("no truth", "no truth")
+        )
+        print(
+            f"{r:8s} {row['anchor_ranges']:6d} + {row['peer_ranges_used']:<6d}               {err[0]:>17s}          {err[1]:>17s}"
+            f"   {row['chosen']}" + ("" if row["healthy"] else "   (unhealthy: see jaxnav.health)")
+        )
     print("kept: the pass with the lower innovation NLL per anchor range (no truth)")
     return 0
 
@@ -103,13 +132,28 @@ def _write(out, dss, res) -> dict:
         d, paths[r] = out / r, {}
         for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r]), ("", res.best(r))):
             label = name or f"kept: {res.chosen[r]}"
-            for method, pos, att in (("eskf", rr.est.position, rr.attitude),
-                                     ("eskf_smoothed", rr.smoothed.position, rr.smoothed_attitude)):
+            for method, pos, att in (
+                ("eskf", rr.est.position, rr.attitude),
+                ("eskf_smoothed", rr.smoothed.position, rr.smoothed_attitude),
+            ):
                 key = f"{method}_{name}" if name else method
-                paths[r][key] = str(write_tum(
-                    d / f"{key}.tum", ds.imu_t, pos, att,
-                    header=f"jaxnav team {r} {method} ({label}): t x y z qx qy qz qw (body -> navigation)"))
+                paths[r][key] = str(
+                    write_tum(
+                        d / f"{key}.tum",
+                        ds.imu_t,
+                        pos,
+                        att,
+                        header=f"jaxnav team {r} {method} ({label}): t x y z qx qy qz qw (body -> navigation)",
+                    )
+                )
         if ds.truth_t is not None:
-            paths[r]["truth"] = str(write_tum(d / "truth.tum", ds.truth_t, ds.truth_pos, ds.truth_quat,
-                                              header=f"truth {r}: t x y z qx qy qz qw (body -> navigation)"))
+            paths[r]["truth"] = str(
+                write_tum(
+                    d / "truth.tum",
+                    ds.truth_t,
+                    ds.truth_pos,
+                    ds.truth_quat,
+                    header=f"truth {r}: t x y z qx qy qz qw (body -> navigation)",
+                )
+            )
     return paths

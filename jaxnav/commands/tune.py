@@ -1,6 +1,7 @@
 """``jaxnav tune``: gradient tuning (optax Adam) of log-parametrised Q scales, R and τ_b by the
 innovation likelihood (no truth) or the mean position error (truth), with optional evaluation of
 the tuned multipliers on other flights (cross-validation)."""
+
 from __future__ import annotations
 
 import json
@@ -8,25 +9,51 @@ import json
 
 def add_parser(sub):
     p = sub.add_parser("tune", help="tune noise parameters by gradient (innovation NLL or truth error)")
-    p.add_argument("flights", nargs="+", metavar="DIR_OR_demo",
-                   help="dataset directories (canonical layout) or 'demo' to tune on (objective averaged)")
-    p.add_argument("--objective", choices=("nll", "truth"), default="nll",
-                   help="nll: innovation negative log-likelihood per range (no truth); truth: mean position error")
+    p.add_argument(
+        "flights",
+        nargs="+",
+        metavar="DIR_OR_demo",
+        help="dataset directories (canonical layout) or 'demo' to tune on (objective averaged)",
+    )
+    p.add_argument(
+        "--objective",
+        choices=("nll", "truth"),
+        default="nll",
+        help="nll: innovation negative log-likelihood per range (no truth); truth: mean position error",
+    )
     p.add_argument("--steps", type=int, default=25, help="Adam steps (default 25)")
-    p.add_argument("--lr", type=float, default=0.3,
-                   help="Adam step on the log-multipliers, cosine-decayed to 5%% over the steps (default 0.3)")
-    p.add_argument("--params", default=",".join(("sigma_w_acc", "sigma_w_gyr", "sigma_r")),
-                   help="comma-separated parameters to tune (default sigma_w_acc,sigma_w_gyr,sigma_r; "
-                        "also sigma_b_acc, sigma_b_gyr, tau_b_acc, tau_b_gyr, sigma_r_col (one multiplier "
-                        "per range column: per-anchor noise learned from the innovations), nlos_prob "
-                        "(on the logit scale), nlos_mean, nlos_sd (the NLOS model of the mixture update), ...)")
-    p.add_argument("--start", action="append", default=[], metavar="NAME=VALUE",
-                   help="start a parameter from VALUE instead of the preset (repeat)")
-    p.add_argument("--eval", nargs="+", default=[], metavar="DIR_OR_demo",
-                   help="flights to evaluate the tuned multipliers on (cross-validation)")
+    p.add_argument(
+        "--lr",
+        type=float,
+        default=0.3,
+        help="Adam step on the log-multipliers, cosine-decayed to 5%% over the steps (default 0.3)",
+    )
+    p.add_argument(
+        "--params",
+        default=",".join(("sigma_w_acc", "sigma_w_gyr", "sigma_r")),
+        help="comma-separated parameters to tune (default sigma_w_acc,sigma_w_gyr,sigma_r; "
+        "also sigma_b_acc, sigma_b_gyr, tau_b_acc, tau_b_gyr, sigma_r_col (one multiplier "
+        "per range column: per-anchor noise learned from the innovations), nlos_prob "
+        "(on the logit scale), nlos_mean, nlos_sd (the NLOS model of the mixture update), ...)",
+    )
+    p.add_argument(
+        "--start",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="start a parameter from VALUE instead of the preset (repeat)",
+    )
+    p.add_argument(
+        "--eval",
+        nargs="+",
+        default=[],
+        metavar="DIR_OR_demo",
+        help="flights to evaluate the tuned multipliers on (cross-validation)",
+    )
     p.add_argument("--method", default="two_level", help="filter method of jaxnav.pipeline (default two_level)")
-    p.add_argument("--block", type=int, default=None,
-                   help="steps per checkpointed block (default ≈ √T; 0: no checkpointing)")
+    p.add_argument(
+        "--block", type=int, default=None, help="steps per checkpointed block (default ≈ √T; 0: no checkpointing)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json; demo: sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0; --eval demo uses seed+1)")
@@ -76,17 +103,26 @@ def run(args) -> int:
 
     train = load(args.flights, args.seed)
     batch = tn.prepare_batch(train, start)
-    res = tn.tune(batch, names, args.objective, steps=args.steps, lr=args.lr, block=args.block,
-                  progress=not args.json)
+    res = tn.tune(batch, names, args.objective, steps=args.steps, lr=args.lr, block=args.block, progress=not args.json)
     p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
     obj = {
-        "objective": args.objective, "method": args.method, "params": list(names), "steps": len(res.history) - 1,
-        "lr": args.lr, "start": res.start, "final": res.final,
+        "objective": args.objective,
+        "method": args.method,
+        "params": list(names),
+        "steps": len(res.history) - 1,
+        "lr": args.lr,
+        "start": res.start,
+        "final": res.final,
         # exp(θ): the value's multiplier (for the probabilities of tune.LOGIT, the odds' multiplier)
-        "multipliers": {n: (float(np.exp(v)) if np.isscalar(v) else np.exp(v).tolist())
-                        for n, v in tn.split_theta(names, tn.theta_sizes(p0, names), res.theta).items()},
-        "objective_start": res.history[0], "objective_final": res.history[-1], "history": res.history,
-        "seconds": res.seconds, "flights": list(batch.names),
+        "multipliers": {
+            n: (float(np.exp(v)) if np.isscalar(v) else np.exp(v).tolist())
+            for n, v in tn.split_theta(names, tn.theta_sizes(p0, names), res.theta).items()
+        },
+        "objective_start": res.history[0],
+        "objective_final": res.history[-1],
+        "history": res.history,
+        "seconds": res.seconds,
+        "flights": list(batch.names),
     }
 
     def report(b):
@@ -100,8 +136,10 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(obj))
     else:
-        print(f"tuned {', '.join(names)} by {args.objective} on {', '.join(batch.names)} "
-              f"({obj['steps']} Adam steps, {res.seconds:.1f} s): {res.history[0]:.4f} → {res.history[-1]:.4f}")
+        print(
+            f"tuned {', '.join(names)} by {args.objective} on {', '.join(batch.names)} "
+            f"({obj['steps']} Adam steps, {res.seconds:.1f} s): {res.history[0]:.4f} → {res.history[-1]:.4f}"
+        )
         for n in names:
             a, b = res.start[n], res.final[n]
             fmt = lambda v: ", ".join(f"{x:.4g}" for x in (v if isinstance(v, list) else [v]))  # noqa: E731
@@ -110,6 +148,8 @@ def run(args) -> int:
         for part in ("train", "eval"):
             for r in obj.get(part, []):
                 e0, e1 = r["before"]["mean_error_m"], r["after"]["mean_error_m"]
-                print(f"  {part} {r['flight']}: mean error {e0:.4f} → {e1:.4f} m, "
-                      f"NLL/range {r['before']['nll']:.4f} → {r['after']['nll']:.4f}")
+                print(
+                    f"  {part} {r['flight']}: mean error {e0:.4f} → {e1:.4f} m, "
+                    f"NLL/range {r['before']['nll']:.4f} → {r['after']['nll']:.4f}"
+                )
     return 0

@@ -14,6 +14,7 @@ All streams share one time base (t = 0 at log start).  The Crazyflie log stamps 
 packets verbatim; sorting and de-duplication are done (and reported) by
 :func:`jaxnav.io.dataset.make_dataset`.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -57,8 +58,7 @@ def _stamps(m: dict, tname: str, dname: str, path: Path, cols: int) -> tuple[np.
     t = _var(m, tname, path)
     x = _var(m, dname, path, cols)
     if t.shape[0] != x.shape[0]:
-        raise InputError(f"{tname} has {t.shape[0]} rows but {dname} has {x.shape[0]}; they must match",
-                         path, tname)
+        raise InputError(f"{tname} has {t.shape[0]} rows but {dname} has {x.shape[0]}; they must match", path, tname)
     return t, x
 
 
@@ -95,12 +95,14 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
             warnings.simplefilter("always")
             m = scipy.io.loadmat(str(path))
     except NotImplementedError:  # MATLAB v7.3 files are HDF5
-        raise InputError("MATLAB v7.3 (HDF5) .mat files are not supported; re-save it in MATLAB with "
-                         "save(..., '-v7')", path) from None
+        raise InputError(
+            "MATLAB v7.3 (HDF5) .mat files are not supported; re-save it in MATLAB with save(..., '-v7')", path
+        ) from None
     except Exception as exc:  # scipy raises ValueError/TypeError/OSError/… for non-MAT or truncated input
         detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
-        raise InputError(f"not a readable MATLAB .mat file, or truncated ({detail}); re-export or re-download it",
-                         path) from None
+        raise InputError(
+            f"not a readable MATLAB .mat file, or truncated ({detail}); re-export or re-download it", path
+        ) from None
     for w in caught:
         report.append(f"{path.name}: scipy.io.loadmat warning: {' '.join(str(w.message).split())[:200]}")
     name = name or path.stem
@@ -109,8 +111,7 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
     _var(m, "anchor_pos", path)
     anchor_pos = _numeric(m, "anchor_pos", path)
     if anchor_pos.shape != (3, 8):
-        raise InputError(f"expected a 3×8 matrix (x,y,z × anchors 1..8), got {anchor_pos.shape}", path,
-                         "anchor_pos")
+        raise InputError(f"expected a 3×8 matrix (x,y,z × anchors 1..8), got {anchor_pos.shape}", path, "anchor_pos")
     anchor_ids = [str(i) for i in range(1, 9)]
 
     t_imu, imu = _stamps(m, "t_imu", "imu", path, 6)
@@ -156,11 +157,28 @@ def convert_aer1513(src: str | Path, out_dir: str | Path, *, name: str | None = 
         "units_conversion": {"accel": "g * 9.80665", "gyro": "deg/s * pi/180"},
     }
     ds = make_dataset(
-        anchor_ids, anchor_pos.T, t_imu, accel, gyro, range_t, range_a, range_m,
-        truth_t=t_vicon, truth_pos=pos_vicon, height_t=height_t, height_m=height_m,
-        meta=meta, report=report,
-        labels={"imu": f"{label}: imu", "ranges": f"{label}: uwb1/uwb2", "anchors": f"{label}: anchor_pos",
-                "truth": f"{label}: pos_vicon", "height": f"{label}: flowdeck", "meta": label},
+        anchor_ids,
+        anchor_pos.T,
+        t_imu,
+        accel,
+        gyro,
+        range_t,
+        range_a,
+        range_m,
+        truth_t=t_vicon,
+        truth_pos=pos_vicon,
+        height_t=height_t,
+        height_m=height_m,
+        meta=meta,
+        report=report,
+        labels={
+            "imu": f"{label}: imu",
+            "ranges": f"{label}: uwb1/uwb2",
+            "anchors": f"{label}: anchor_pos",
+            "truth": f"{label}: pos_vicon",
+            "height": f"{label}: flowdeck",
+            "meta": label,
+        },
         rows={"ranges": range_rows},
     )
     write_dataset(ds, out_dir)

@@ -23,6 +23,7 @@ its lever arm; ``meta.json["lever_arm"]`` is their mean (what a single-lever-arm
 The config files are a small YAML subset (nested ``key: value`` maps of quoted scalars, comments);
 they are read with :func:`parse_simple_yaml`, so PyYAML is not needed.
 """
+
 from __future__ import annotations
 
 import csv
@@ -35,10 +36,25 @@ import numpy as np
 from jaxnav.errors import InputError
 from jaxnav.io.dataset import Dataset, make_dataset, write_dataset
 
-IMU_COLS = ("timestamp", "linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
-            "angular_velocity.x", "angular_velocity.y", "angular_velocity.z")
-MOCAP_COLS = ("timestamp", "pose.position.x", "pose.position.y", "pose.position.z",
-              "pose.orientation.x", "pose.orientation.y", "pose.orientation.z", "pose.orientation.w")
+IMU_COLS = (
+    "timestamp",
+    "linear_acceleration.x",
+    "linear_acceleration.y",
+    "linear_acceleration.z",
+    "angular_velocity.x",
+    "angular_velocity.y",
+    "angular_velocity.z",
+)
+MOCAP_COLS = (
+    "timestamp",
+    "pose.position.x",
+    "pose.position.y",
+    "pose.position.z",
+    "pose.orientation.x",
+    "pose.orientation.y",
+    "pose.orientation.z",
+    "pose.orientation.w",
+)
 UWB_COLS = ("timestamp", "range", "from_id", "to_id")
 HEIGHT_COLS = ("timestamp", "range")
 
@@ -91,8 +107,12 @@ def parse_simple_yaml(path: str | Path) -> dict:
             stack.pop()
         parent = stack[-1][1]
         if body.startswith("- ") or body == "-" or body[0] in "{[&*!|>":
-            raise InputError(f"unsupported YAML line {body!r} (lists, flow maps, anchors and block "
-                             "scalars are not supported); use 'key: \"value\"'", path, f"line {lineno}")
+            raise InputError(
+                f"unsupported YAML line {body!r} (lists, flow maps, anchors and block "
+                "scalars are not supported); use 'key: \"value\"'",
+                path,
+                f"line {lineno}",
+            )
         if m is None:
             # a lone scalar: the value of the pending "key:" block
             if pending[0] is None or not isinstance(parent, dict) or parent:
@@ -130,8 +150,7 @@ def _read_cols(path: Path, cols: tuple[str, ...], strings: tuple[str, ...] = ())
     """Columns ``cols`` of a MILUV CSV (numeric ones as float, empty cells NaN); key ``"_lines"``
     holds the file line number of each row.  InputError for every malformed input."""
     if not path.is_file():
-        raise InputError(f"file not found; a MILUV robot folder holds this file with columns {','.join(cols)}",
-                         path)
+        raise InputError(f"file not found; a MILUV robot folder holds this file with columns {','.join(cols)}", path)
     out: dict[str, list] = {c: [] for c in cols}
     lines: list[int] = []
     header = None
@@ -145,13 +164,19 @@ def _read_cols(path: Path, cols: tuple[str, ...], strings: tuple[str, ...] = ())
                     header = [h.strip() for h in row]
                     missing = [c for c in cols if c not in header]
                     if missing:
-                        raise InputError(f"missing column(s) {','.join(missing)}; a MILUV file has "
-                                         f"{','.join(cols)}", path, f"line {reader.line_num}, header")
+                        raise InputError(
+                            f"missing column(s) {','.join(missing)}; a MILUV file has {','.join(cols)}",
+                            path,
+                            f"line {reader.line_num}, header",
+                        )
                     idx = [header.index(c) for c in cols]
                     continue
                 if len(row) < len(header):
-                    raise InputError(f"row has {len(row)} fields, header has {len(header)}; the file is truncated "
-                                     "or corrupt", path, f"line {reader.line_num}")
+                    raise InputError(
+                        f"row has {len(row)} fields, header has {len(header)}; the file is truncated or corrupt",
+                        path,
+                        f"line {reader.line_num}",
+                    )
                 for c, j in zip(cols, idx):
                     out[c].append(row[j].strip())
                 lines.append(reader.line_num)
@@ -171,8 +196,9 @@ def _read_cols(path: Path, cols: tuple[str, ...], strings: tuple[str, ...] = ())
             try:
                 vals[i] = float(v) if v else np.nan
             except (ValueError, OverflowError):
-                raise InputError(f"non-numeric value {v[:40]!r}; write a number", path,
-                                 f"line {lines[i]}, column {c}") from None
+                raise InputError(
+                    f"non-numeric value {v[:40]!r}; write a number", path, f"line {lines[i]}, column {c}"
+                ) from None
         res[c] = vals
     if not lines:
         raise InputError("no data rows after the header", path)
@@ -192,18 +218,27 @@ def _find_robot_dir(src: Path, robot: str) -> Path:
     if len(hits) == 1:
         return hits[0]
     if not hits:
-        raise InputError(f"no {robot}/imu_px4.csv below this folder; give the MILUV experiment folder "
-                         "(or the repository root holding config/ and data/) and a --robot that flew in it", src)
-    raise InputError(f"several experiments hold {robot}/imu_px4.csv ({', '.join(str(h) for h in hits[:4])}); "
-                     "give the experiment folder itself", src)
+        raise InputError(
+            f"no {robot}/imu_px4.csv below this folder; give the MILUV experiment folder "
+            "(or the repository root holding config/ and data/) and a --robot that flew in it",
+            src,
+        )
+    raise InputError(
+        f"several experiments hold {robot}/imu_px4.csv ({', '.join(str(h) for h in hits[:4])}); "
+        "give the experiment folder itself",
+        src,
+    )
 
 
 def _find_config(start: Path) -> Path:
     for d in [start, *start.parents][:7]:
         if (d / "config" / "uwb" / "anchors.yaml").is_file():
             return d / "config"
-    raise InputError("no config/uwb/anchors.yaml found above the experiment folder; pass config_dir "
-                     "(--config) pointing at the MILUV config/ folder", start)
+    raise InputError(
+        "no config/uwb/anchors.yaml found above the experiment folder; pass config_dir "
+        "(--config) pointing at the MILUV config/ folder",
+        start,
+    )
 
 
 def _constellation(config: Path, experiment: str, report: list) -> str:
@@ -215,8 +250,9 @@ def _constellation(config: Path, experiment: str, report: list) -> str:
                     if (row.get("experiment") or "").strip() == experiment and row.get("anchor_constellation"):
                         return str(row["anchor_constellation"]).strip()
         except (UnicodeDecodeError, csv.Error, OSError) as exc:
-            raise InputError(f"unreadable CSV ({' '.join(str(exc).split())[:120]}); pass --constellation",
-                             table) from None
+            raise InputError(
+                f"unreadable CSV ({' '.join(str(exc).split())[:120]}); pass --constellation", table
+            ) from None
     report.append(f"{table.name}: experiment {experiment!r} not listed; assumed anchor constellation '0'")
     return "0"
 
@@ -263,8 +299,9 @@ def convert_miluv(
     experiment = robot_dir.parent.name
     out = Path(out_dir)
     if out.resolve() in (robot_dir.resolve(), robot_dir.parent.resolve()):
-        raise InputError("output directory is inside the MILUV source tree (it would overwrite height.csv); "
-                         "choose a new folder", out)
+        raise InputError(
+            "output directory is inside the MILUV source tree (it would overwrite height.csv); choose a new folder", out
+        )
     config = Path(config_dir) if config_dir is not None else _find_config(robot_dir.parent)
     report: list[str] = []
 
@@ -275,14 +312,19 @@ def convert_miluv(
     constellations = parse_simple_yaml(anchors_yaml)
     key = constellation or _constellation(config, experiment, report)
     if key not in constellations or not isinstance(constellations[key], dict):
-        raise InputError(f"constellation {key!r} not in the file (have {', '.join(constellations)}); "
-                         "pass constellation=/--constellation", anchors_yaml, key)
+        raise InputError(
+            f"constellation {key!r} not in the file (have {', '.join(constellations)}); "
+            "pass constellation=/--constellation",
+            anchors_yaml,
+            key,
+        )
     anchor_ids = list(constellations[key])
     anchors = np.asarray([_vector(constellations[key][a], anchors_yaml, f"{key}.{a}") for a in anchor_ids])
     tags_all = parse_simple_yaml(tags_yaml)
     if robot not in tags_all or not isinstance(tags_all[robot], dict):
-        raise InputError(f"robot {robot!r} not in the file (have {', '.join(tags_all)}); check --robot",
-                         tags_yaml, robot)
+        raise InputError(
+            f"robot {robot!r} not in the file (have {', '.join(tags_all)}); check --robot", tags_yaml, robot
+        )
     tags = {str(k): _vector(v, tags_yaml, f"{robot}.{k}") for k, v in tags_all[robot].items()}
 
     # ---- IMU ------------------------------------------------------------------------------
@@ -308,13 +350,18 @@ def convert_miluv(
     rev = np.isin(to, list(tag_set)) & np.isin(fr, list(anchor_set))
     keep = fwd | rev
     if not keep.any():
-        raise InputError(f"no rows between {robot}'s tags ({', '.join(sorted(tag_set))}) and the anchors "
-                         f"({', '.join(anchor_ids)}); check --robot and the constellation", uwb_path,
-                         "from_id/to_id")
+        raise InputError(
+            f"no rows between {robot}'s tags ({', '.join(sorted(tag_set))}) and the anchors "
+            f"({', '.join(anchor_ids)}); check --robot and the constellation",
+            uwb_path,
+            "from_id/to_id",
+        )
     n_other = int((~keep).sum())
     if n_other:
-        report.append(f"{uwb_path.name}: left out {n_other} of {keep.size} rows that are not {robot}-tag ↔ anchor "
-                      "(robot-to-robot ranges)")
+        report.append(
+            f"{uwb_path.name}: left out {n_other} of {keep.size} rows that are not {robot}-tag ↔ anchor "
+            "(robot-to-robot ranges)"
+        )
     range_t = uwb["timestamp"][keep]
     range_m = uwb["range"][keep]
     range_tag = np.where(fwd, fr, to)[keep]
@@ -347,9 +394,11 @@ def convert_miluv(
         drop = n_floor >= 2 and bool(np.any(np.isfinite(h["range"]) & ~clipped))
         keep_h = ~clipped if drop else np.ones(h["range"].shape[0], bool)
         height_t, height_m = h["timestamp"][keep_h], h["range"][keep_h] - bias
-        report.append(f"{h_path.name}: height = range − bias ({bias:+.4f} m); {n_floor} reading(s) sit at the "
-                      f"sensor minimum {floor:.3f} m (robot on the ground, the reading is clipped there)"
-                      + (" and were left out of height.csv" if drop else ""))
+        report.append(
+            f"{h_path.name}: height = range − bias ({bias:+.4f} m); {n_floor} reading(s) sit at the "
+            f"sensor minimum {floor:.3f} m (robot on the ground, the reading is clipped there)"
+            + (" and were left out of height.csv" if drop else "")
+        )
 
     timeshift = {}
     ts_path = robot_dir.parent / "timeshift.yaml"
@@ -383,19 +432,44 @@ def convert_miluv(
             "height.csv = height.csv range minus config/height/bias.yaml",
             "heavy-tailed range errors (NLOS from obstacles); mocap stamps are jittery (interpolate)",
         ],
-        "time_offsets": {"applied_s": 0.0, "epoch_unix_s": t_epoch,
-                         "note": "times kept on the experiment's shared base (seconds since epoch_unix_s)"},
+        "time_offsets": {
+            "applied_s": 0.0,
+            "epoch_unix_s": t_epoch,
+            "note": "times kept on the experiment's shared base (seconds since epoch_unix_s)",
+        },
     }
     label = f"{experiment}/{robot}"
     ds = make_dataset(
-        anchor_ids, anchors, imu_t, accel, gyro, range_t, range_anchor, range_m, range_tag,
-        truth_t=mocap["timestamp"], truth_pos=truth_pos, truth_quat=truth_quat,
-        height_t=height_t, height_m=height_m, meta=meta, report=report,
-        labels={"imu": f"{label}/imu_px4.csv", "ranges": f"{label}/uwb_range.csv",
-                "anchors": f"{anchors_yaml} [{key}]", "truth": f"{label}/mocap.csv",
-                "height": f"{label}/height.csv", "meta": str(tags_yaml)},
-        rows={"imu": imu["_lines"], "ranges": range_rows, "truth": mocap["_lines"],
-              "height": None if height_t is None else h["_lines"]},
+        anchor_ids,
+        anchors,
+        imu_t,
+        accel,
+        gyro,
+        range_t,
+        range_anchor,
+        range_m,
+        range_tag,
+        truth_t=mocap["timestamp"],
+        truth_pos=truth_pos,
+        truth_quat=truth_quat,
+        height_t=height_t,
+        height_m=height_m,
+        meta=meta,
+        report=report,
+        labels={
+            "imu": f"{label}/imu_px4.csv",
+            "ranges": f"{label}/uwb_range.csv",
+            "anchors": f"{anchors_yaml} [{key}]",
+            "truth": f"{label}/mocap.csv",
+            "height": f"{label}/height.csv",
+            "meta": str(tags_yaml),
+        },
+        rows={
+            "imu": imu["_lines"],
+            "ranges": range_rows,
+            "truth": mocap["_lines"],
+            "height": None if height_t is None else h["_lines"],
+        },
     )
     write_dataset(ds, out)
     return ds
@@ -419,8 +493,9 @@ def miluv_peer_ranges(src: str | Path, robot: str = "ifo001", *, config_dir: str
     tags_yaml = config / "uwb" / "tags.yaml"
     tags_all = parse_simple_yaml(tags_yaml)
     if robot not in tags_all or not isinstance(tags_all[robot], dict):
-        raise InputError(f"robot {robot!r} not in the file (have {', '.join(tags_all)}); check --robot",
-                         tags_yaml, robot)
+        raise InputError(
+            f"robot {robot!r} not in the file (have {', '.join(tags_all)}); check --robot", tags_yaml, robot
+        )
     owner = {str(k): str(r) for r, tg in tags_all.items() if isinstance(tg, dict) for k in tg}
     uwb_path = robot_dir / "uwb_range.csv"
     uwb = _read_cols(uwb_path, UWB_COLS, strings=("from_id", "to_id"))
@@ -438,12 +513,19 @@ def miluv_peer_ranges(src: str | Path, robot: str = "ifo001", *, config_dir: str
         import warnings
 
         lines = ", ".join(str(int(n)) for n in uwb["_lines"][bad][:5])
-        warnings.warn(f"{uwb_path}: left out {int(bad.sum())} robot-to-robot row(s) with a non-finite timestamp "
-                      f"or range (CSV line(s) {lines})", stacklevel=2)
+        warnings.warn(
+            f"{uwb_path}: left out {int(bad.sum())} robot-to-robot row(s) with a non-finite timestamp "
+            f"or range (CSV line(s) {lines})",
+            stacklevel=2,
+        )
         keep &= ~bad
-    return PeerRanges(t=uwb["timestamp"][keep], tag=np.where(fwd, fr, to)[keep],
-                      peer=np.where(fwd, who_to, who_fr)[keep], peer_tag=np.where(fwd, to, fr)[keep],
-                      range_m=uwb["range"][keep])
+    return PeerRanges(
+        t=uwb["timestamp"][keep],
+        tag=np.where(fwd, fr, to)[keep],
+        peer=np.where(fwd, who_to, who_fr)[keep],
+        peer_tag=np.where(fwd, to, fr)[keep],
+        range_m=uwb["range"][keep],
+    )
 
 
 def _id(x: str) -> str:

@@ -26,6 +26,7 @@ relative to the earliest of the stamps used; that origin (Unix ns) is ``meta.tim
 The reader is the generic ROS bag converter (:mod:`jaxnav.io.rosbag`) with the built-in topic map
 :data:`TIERS_MAP_TOML`.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

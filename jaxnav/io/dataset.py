@@ -45,6 +45,7 @@ Repair policy (the same for files and arrays)
   Absolute (epoch) time stamps are reported; :func:`to_flight` re-bases them to the first IMU
   stamp when the Flight dtype cannot resolve the IMU step at that magnitude (float32).
 """
+
 from __future__ import annotations
 
 import csv
@@ -244,8 +245,7 @@ def _read_csv(
     missing = [c for c in required if c not in header]
     if missing:
         raise InputError(
-            f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); "
-            f"the header must contain {spec}",
+            f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); the header must contain {spec}",
             path,
             f"line {header_line}",
         )
@@ -388,8 +388,7 @@ def _clean_series(src: _Src, t, vals, names, report, what, min_rows=1):
     t, vals, src, _ = _drop_nonfinite(src, t, vals, names, report, what)
     if t.shape[0] < min_rows:
         raise InputError(
-            f"only {t.shape[0]} usable {what} row(s) of {n0} (need at least {min_rows}); "
-            "supply finite numbers",
+            f"only {t.shape[0]} usable {what} row(s) of {n0} (need at least {min_rows}); supply finite numbers",
             src.path,
         )
     idx = _sort_dedupe(src, [t], vals, report, what)
@@ -538,8 +537,9 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
     n0 = t.shape[0]
     t, vals, src, _ = _drop_nonfinite(src, t, vals, IMU_COLUMNS, report, "IMU")
     if t.shape[0] < 2:
-        raise InputError(f"only {t.shape[0]} usable IMU row(s) of {n0} (need at least 2); supply finite numbers",
-                         src.path)
+        raise InputError(
+            f"only {t.shape[0]} usable IMU row(s) of {n0} (need at least 2); supply finite numbers", src.path
+        )
     # a clock reset first (its stamps may collide with earlier ones): file order, re-sent rows aside
     kept = np.sort(np.unique(np.column_stack([t, vals]), axis=0, return_index=True)[1])
     jump = _imu.backward_jump(t[kept])
@@ -547,10 +547,14 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
         i, size, n = jump
         fs = src.take(kept)
         tk = t[kept]
-        raise InputError(f"IMU time goes back by {size:.6g} s (t={float(tk[i])!r} after t={float(tk[i - 1])!r} at "
-                         f"{fs.at(i - 1)}; {n} later row(s) repeat that past): the clock was reset or two "
-                         "recordings were joined; split the recording there into two datasets or fix the time "
-                         "stamps", src.path, f"{fs.at(i)}, column t")
+        raise InputError(
+            f"IMU time goes back by {size:.6g} s (t={float(tk[i])!r} after t={float(tk[i - 1])!r} at "
+            f"{fs.at(i - 1)}; {n} later row(s) repeat that past): the clock was reset or two "
+            "recordings were joined; split the recording there into two datasets or fix the time "
+            "stamps",
+            src.path,
+            f"{fs.at(i)}, column t",
+        )
     idx = _sort_dedupe(src, [t], vals, report, "IMU")  # raises on conflicting duplicates
     t, vals, src = t[idx], vals[idx], src.take(idx)
     acc, gyr = vals[:, :3], vals[:, 3:]
@@ -567,14 +571,19 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
                 acc = acc * f
             else:
                 gyr = gyr * f
-            report.append(f"{src.label}: converted {key} from {u} to {'m/s^2' if key == 'accel' else 'rad/s'} "
-                          f"(x {f:.8g}) as meta.json \"units\" declares")
+            report.append(
+                f"{src.label}: converted {key} from {u} to {'m/s^2' if key == 'accel' else 'rad/s'} "
+                f'(x {f:.8g}) as meta.json "units" declares'
+            )
         units[key] = "m/s^2" if key == "accel" else "rad/s"
     if meta.get("units") is not None:
         meta["units"] = units
     # the canonical file may declare its units; a converter must convert from its source's units
-    fix = ' (or declare {"units": {"%s": "%s"}} in meta.json to have the reader convert)' \
-        if src.label == FILES["imu"] else "%.0s%.0s"
+    fix = (
+        ' (or declare {"units": {"%s": "%s"}} in meta.json to have the reader convert)'
+        if src.label == FILES["imu"]
+        else "%.0s%.0s"
+    )
     if "accel" not in units:
         prob = _imu.accel_unit_problem(acc)
         if prob is not None and prob[0] in ("g", "mg"):
@@ -590,8 +599,10 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
     absurd = _imu.implausible_imu_rows(acc, gyr)
     if absurd.any():
         i = int(np.flatnonzero(absurd)[0])
-        what = (f"{int(absurd.sum())} of {absurd.size} IMU row(s) with |accel| > {_imu.MAX_ACCEL_MS2:g} m/s² or "
-                f"|gyro| > {_imu.MAX_GYRO_RADS:g} rad/s")
+        what = (
+            f"{int(absurd.sum())} of {absurd.size} IMU row(s) with |accel| > {_imu.MAX_ACCEL_MS2:g} m/s² or "
+            f"|gyro| > {_imu.MAX_GYRO_RADS:g} rad/s"
+        )
         if absurd.sum() * 2 > absurd.size:
             raise InputError(f"{what}; check the units (accel m/s², gyro rad/s)", src.path, f"{src.at(i)}")
         report.append(f"{src.label}: dropped {what} (corrupt; first at {src.at(i)})")
@@ -607,8 +618,10 @@ def _clean_imu(src: _Src, t, acc, gyr, meta: dict, report: list):
     for msg, i in notes:
         report.append(f"{src.label}: {msg} (at {src.at(i)})")
     if abs(t[0]) > 1e6:
-        report.append(f"{src.label}: warning: time stamps start at {t[0]:.10g} s{_imu.epoch_note(float(t[0]))}; "
-                      "fine in float64, and to_flight re-bases them for float32")
+        report.append(
+            f"{src.label}: warning: time stamps start at {t[0]:.10g} s{_imu.epoch_note(float(t[0]))}; "
+            "fine in float64, and to_flight re-bases them for float32"
+        )
     return t, acc, gyr, src
 
 
@@ -617,8 +630,11 @@ def _time_base_hint(t: np.ndarray, t_ref: np.ndarray) -> str:
     a, b = float(np.median(np.abs(t))), float(np.median(np.abs(t_ref)))
     ea, eb = a >= _imu.EPOCH_S, b >= _imu.EPOCH_S
     if ea != eb:
-        which = "these stamps are absolute (Unix epoch) and the IMU's are relative" if ea else \
-            "the IMU stamps are absolute (Unix epoch) and these are relative"
+        which = (
+            "these stamps are absolute (Unix epoch) and the IMU's are relative"
+            if ea
+            else "the IMU stamps are absolute (Unix epoch) and these are relative"
+        )
         return f"; {which}: subtract the IMU start time (meta.json time_offsets records it)"
     span, ref_span = float(np.ptp(t)), float(np.ptp(t_ref))
     if ref_span > 0 and span > 0:
@@ -637,9 +653,13 @@ def _check_inside(label: str, src: _Src, t: np.ndarray, t_ref: np.ndarray, what:
     inside = (t >= t_ref[0] - half) & (t <= t_ref[-1] + half)
     if inside.sum() * 2 < t.size:
         i = int(np.flatnonzero(~inside)[0])
-        raise InputError(f"only {int(inside.sum())} of {t.size} {what} rows lie within the IMU span "
-                         f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s (first outside: t={float(t[i])!r}){_time_base_hint(t, t_ref)}; "
-                         "put all files on one time base (seconds)", src.path, f"{src.at(i)}, column t")
+        raise InputError(
+            f"only {int(inside.sum())} of {t.size} {what} rows lie within the IMU span "
+            f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s (first outside: t={float(t[i])!r}){_time_base_hint(t, t_ref)}; "
+            "put all files on one time base (seconds)",
+            src.path,
+            f"{src.at(i)}, column t",
+        )
 
 
 def _shape_check(x, shape_tail, label, what):
@@ -650,8 +670,22 @@ def _shape_check(x, shape_tail, label, what):
 
 
 def _assemble(
-    anchor_ids, anchors, anchor_src, imu, imu_src, ranges, range_src, truth, truth_src,
-    height, height_src, uwb, uwb_src, meta, report, require_imu,
+    anchor_ids,
+    anchors,
+    anchor_src,
+    imu,
+    imu_src,
+    ranges,
+    range_src,
+    truth,
+    truth_src,
+    height,
+    height_src,
+    uwb,
+    uwb_src,
+    meta,
+    report,
+    require_imu,
 ) -> Dataset:
     # ---- anchors -------------------------------------------------------------------------
     anchors = np.asarray(anchors, float)
@@ -659,33 +693,52 @@ def _assemble(
         raise InputError(f"anchors must be (M, 3) with one id each, got {anchors.shape}", anchor_src.path)
     for i, a in enumerate(anchor_ids):
         if a == "":
-            raise InputError("empty anchor id; give every anchor a name or number", anchor_src.path,
-                             f"{anchor_src.at(i)}, column anchor")
+            raise InputError(
+                "empty anchor id; give every anchor a name or number",
+                anchor_src.path,
+                f"{anchor_src.at(i)}, column anchor",
+            )
     uniq, first, counts = np.unique(anchor_ids, return_index=True, return_counts=True)
     if (counts > 1).any():
         dup = uniq[counts > 1][0]
         rows_ = [anchor_src.at(i) for i in np.flatnonzero(anchor_ids == dup)]
-        raise InputError(f"anchor id {str(dup)!r} appears more than once ({', '.join(rows_)}); ids must be unique",
-                         anchor_src.path, f"{rows_[-1]}, column anchor")
+        raise InputError(
+            f"anchor id {str(dup)!r} appears more than once ({', '.join(rows_)}); ids must be unique",
+            anchor_src.path,
+            f"{rows_[-1]}, column anchor",
+        )
     bad = ~np.isfinite(anchors).all(axis=1)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"anchor {str(anchor_ids[i])!r} has a non-finite coordinate {anchors[i].tolist()}; "
-                         "give x, y, z in m", anchor_src.path, f"{anchor_src.at(i)}, columns x,y,z")
+        raise InputError(
+            f"anchor {str(anchor_ids[i])!r} has a non-finite coordinate {anchors[i].tolist()}; give x, y, z in m",
+            anchor_src.path,
+            f"{anchor_src.at(i)}, columns x,y,z",
+        )
     if anchors.shape[0] < 3:
-        raise InputError(f"only {anchors.shape[0]} anchor(s); UWB positioning needs at least 3 "
-                         "(add anchors to the anchors file)", anchor_src.path)
+        raise InputError(
+            f"only {anchors.shape[0]} anchor(s); UWB positioning needs at least 3 (add anchors to the anchors file)",
+            anchor_src.path,
+        )
     far = np.abs(anchors).max(axis=1) > MAX_ANCHOR_M
     if far.any():
         i = int(np.flatnonzero(far)[0])
-        raise InputError(f"anchor {str(anchor_ids[i])!r} lies {np.abs(anchors[i]).max():.4g} m from the origin; "
-                         f"anchors must be in a local navigation frame (z up, within {MAX_ANCHOR_M:g} m), not "
-                         "e.g. ECEF: subtract a local origin", anchor_src.path, f"{anchor_src.at(i)}, columns x,y,z")
+        raise InputError(
+            f"anchor {str(anchor_ids[i])!r} lies {np.abs(anchors[i]).max():.4g} m from the origin; "
+            f"anchors must be in a local navigation frame (z up, within {MAX_ANCHOR_M:g} m), not "
+            "e.g. ECEF: subtract a local origin",
+            anchor_src.path,
+            f"{anchor_src.at(i)}, columns x,y,z",
+        )
     spread = np.linalg.svd(anchors - anchors.mean(axis=0), compute_uv=False)
     if spread[1] / math.sqrt(anchors.shape[0]) < MIN_ANCHOR_SPREAD_M:
-        raise InputError(f"the {anchors.shape[0]} anchors {'coincide' if spread[0] < 1e-9 else 'lie on one line'} "
-                         f"(second principal spread {spread[1] / math.sqrt(anchors.shape[0]):.3g} m); ranges "
-                         "cannot fix a position: check the anchor coordinates", anchor_src.path, "columns x,y,z")
+        raise InputError(
+            f"the {anchors.shape[0]} anchors {'coincide' if spread[0] < 1e-9 else 'lie on one line'} "
+            f"(second principal spread {spread[1] / math.sqrt(anchors.shape[0]):.3g} m); ranges "
+            "cannot fix a position: check the anchor coordinates",
+            anchor_src.path,
+            "columns x,y,z",
+        )
 
     # ---- IMU -----------------------------------------------------------------------------
     if imu is None:
@@ -698,8 +751,10 @@ def _assemble(
         acc = _shape_check(acc, (3,), imu_src.path, "accel")
         gyr = _shape_check(gyr, (3,), imu_src.path, "gyro")
         if acc.shape[0] != t.shape[0] or gyr.shape[0] != t.shape[0]:
-            raise InputError(f"IMU arrays disagree in length: t {t.shape[0]}, accel {acc.shape[0]}, "
-                             f"gyro {gyr.shape[0]}", imu_src.path)
+            raise InputError(
+                f"IMU arrays disagree in length: t {t.shape[0]}, accel {acc.shape[0]}, gyro {gyr.shape[0]}",
+                imu_src.path,
+            )
         imu_t, accel, gyro, imu_src = _clean_imu(imu_src, t, acc, gyr, meta, report)
 
     # ---- ranges --------------------------------------------------------------------------
@@ -713,16 +768,22 @@ def _assemble(
         rr = np.asarray(rr, float).reshape(-1)
         ra = np.asarray([_norm_id(a) for a in np.asarray(ra).reshape(-1)], dtype=str)
         if not (rt.shape[0] == rr.shape[0] == ra.shape[0]):
-            raise InputError(f"range arrays disagree in length: t {rt.shape[0]}, anchor {ra.shape[0]}, "
-                             f"range {rr.shape[0]}", range_src.path)
+            raise InputError(
+                f"range arrays disagree in length: t {rt.shape[0]}, anchor {ra.shape[0]}, range {rr.shape[0]}",
+                range_src.path,
+            )
         lookup = {a: i for i, a in enumerate(anchor_ids)}
         idx = np.empty(ra.shape[0], dtype=np.int64)
         for i, a in enumerate(ra):
             j = lookup.get(a)
             if j is None:
                 known = ", ".join(anchor_ids[:12].tolist()) + (" ..." if len(anchor_ids) > 12 else "")
-                raise InputError(f"range names unknown anchor {str(a)!r} (known anchors: {known}); add it to the "
-                                 "anchors file or fix the id", range_src.path, f"{range_src.at(i)}, column anchor")
+                raise InputError(
+                    f"range names unknown anchor {str(a)!r} (known anchors: {known}); add it to the "
+                    "anchors file or fix the id",
+                    range_src.path,
+                    f"{range_src.at(i)}, column anchor",
+                )
             idx[i] = j
         tags = None
         if rtag is not None:
@@ -731,15 +792,21 @@ def _assemble(
                 raise InputError("range tag array length differs from the range rows", range_src.path)
             empty = np.flatnonzero(tags == "")
             if empty.size:
-                raise InputError("empty tag id; fill the tag column on every row (or drop the column)",
-                                 range_src.path, f"{range_src.at(int(empty[0]))}, column tag")
+                raise InputError(
+                    "empty tag id; fill the tag column on every row (or drop the column)",
+                    range_src.path,
+                    f"{range_src.at(int(empty[0]))}, column tag",
+                )
             known_tags = meta.get("tags")
             if known_tags:
                 for i, tg in enumerate(tags):
                     if tg not in known_tags:
-                        raise InputError(f"range names tag {str(tg)!r} that meta.json \"tags\" lacks "
-                                         f"(known: {', '.join(known_tags)}); add its lever arm",
-                                         range_src.path, f"{range_src.at(i)}, column tag")
+                        raise InputError(
+                            f'range names tag {str(tg)!r} that meta.json "tags" lacks '
+                            f"(known: {', '.join(known_tags)}); add its lever arm",
+                            range_src.path,
+                            f"{range_src.at(i)}, column tag",
+                        )
         n0 = rt.shape[0]
         # NaN / inf
         rt2, vals, src2, bad = _drop_nonfinite(range_src, rt, rr[:, None], ("t", "range"), report, "range")
@@ -751,11 +818,16 @@ def _assemble(
         if implaus.any():
             i = int(np.flatnonzero(implaus)[0])
             if implaus.sum() * 2 > rr2.shape[0]:
-                raise InputError(f"{int(implaus.sum())} of {rr2.shape[0]} ranges are negative or above "
-                                 f"{MAX_RANGE_M:g} m (e.g. {float(rr2[i])!r}); ranges must be in metres",
-                                 src2.path, f"{src2.at(i)}, column range")
-            report.append(f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) < 0 or > "
-                          f"{MAX_RANGE_M:g} m (first {float(rr2[i])!r} at {src2.at(i)})")
+                raise InputError(
+                    f"{int(implaus.sum())} of {rr2.shape[0]} ranges are negative or above "
+                    f"{MAX_RANGE_M:g} m (e.g. {float(rr2[i])!r}); ranges must be in metres",
+                    src2.path,
+                    f"{src2.at(i)}, column range",
+                )
+            report.append(
+                f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) < 0 or > "
+                f"{MAX_RANGE_M:g} m (first {float(rr2[i])!r} at {src2.at(i)})"
+            )
             ok = ~implaus
             rt2, rr2, idx, src2 = rt2[ok], rr2[ok], idx[ok], src2.take(ok)
             tags = None if tags is None else tags[ok]
@@ -787,8 +859,10 @@ def _assemble(
             if zero.any():
                 vals = vals.copy()
                 vals[zero, 3:] = np.nan  # dropped with the NaN rows below
-                report.append(f"{truth_src.label}: {int(zero.sum())} zero quaternion(s) treated as missing "
-                              f"(first at {truth_src.at(int(np.flatnonzero(zero)[0]))})")
+                report.append(
+                    f"{truth_src.label}: {int(zero.sum())} zero quaternion(s) treated as missing "
+                    f"(first at {truth_src.at(int(np.flatnonzero(zero)[0]))})"
+                )
         if vals.shape[0] != tt.shape[0]:
             raise InputError("truth arrays disagree in length", truth_src.path)
         truth_t, vals, tsrc = _clean_series(truth_src, tt, vals, names, report, "truth")
@@ -799,8 +873,10 @@ def _assemble(
             off = np.abs(n - 1.0) > QUAT_NORM_TOL
             truth_quat = q.copy()
             if off.any():
-                report.append(f"{tsrc.label}: normalised {int(off.sum())} non-unit quaternion(s) "
-                              f"(max | |q| - 1 | = {np.max(np.abs(n - 1.0)):.3g})")
+                report.append(
+                    f"{tsrc.label}: normalised {int(off.sum())} non-unit quaternion(s) "
+                    f"(max | |q| - 1 | = {np.max(np.abs(n - 1.0)):.3g})"
+                )
                 truth_quat[off] = q[off] / n[off, None]
         if imu_t.size:
             _check_overlap(tsrc.label, tsrc.path, truth_t, imu_t, "truth")
@@ -814,8 +890,10 @@ def _assemble(
         height_m = vals[:, 0]
         absurd = np.abs(height_m) > MAX_HEIGHT_M
         if absurd.any():
-            report.append(f"{hsrc.label}: dropped {int(absurd.sum())} implausible height(s) beyond "
-                          f"±{MAX_HEIGHT_M:g} m (first at {hsrc.at(int(np.flatnonzero(absurd)[0]))})")
+            report.append(
+                f"{hsrc.label}: dropped {int(absurd.sum())} implausible height(s) beyond "
+                f"±{MAX_HEIGHT_M:g} m (first at {hsrc.at(int(np.flatnonzero(absurd)[0]))})"
+            )
             height_t, height_m = height_t[~absurd], height_m[~absurd]
         if height_t.size == 0:
             height_t = height_m = None
@@ -830,11 +908,24 @@ def _assemble(
     meta = dict(meta)
     meta["imu"] = bool(imu_t.size) and bool(meta.get("imu", True))
     return Dataset(
-        anchor_ids=anchor_ids, anchors=anchors, imu_t=imu_t, accel=accel, gyro=gyro,
-        range_t=range_t, range_anchor=range_anchor, range_m=range_m, range_tag=range_tag,
-        truth_t=truth_t, truth_pos=truth_pos, truth_quat=truth_quat,
-        height_t=height_t, height_m=height_m, uwb_pos_t=uwb_pos_t, uwb_pos=uwb_pos,
-        meta=meta, report=report,
+        anchor_ids=anchor_ids,
+        anchors=anchors,
+        imu_t=imu_t,
+        accel=accel,
+        gyro=gyro,
+        range_t=range_t,
+        range_anchor=range_anchor,
+        range_m=range_m,
+        range_tag=range_tag,
+        truth_t=truth_t,
+        truth_pos=truth_pos,
+        truth_quat=truth_quat,
+        height_t=height_t,
+        height_m=height_m,
+        uwb_pos_t=uwb_pos_t,
+        uwb_pos=uwb_pos,
+        meta=meta,
+        report=report,
     )
 
 
@@ -845,7 +936,7 @@ def _assemble(
 def _no_imu_error(path: Path, meta: dict) -> InputError:
     src = meta.get("source", "this recording")
     return InputError(
-        f"this dataset has no IMU (meta.json \"imu\": false; source: {src}); no INS run is possible. "
+        f'this dataset has no IMU (meta.json "imu": false; source: {src}); no INS run is possible. '
         "Use its truth.csv / uwb_positions.csv / anchors.csv for UWB-only evaluation, or read it with "
         "read_dataset(..., allow_no_imu=True)",
         path,
@@ -876,8 +967,11 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     """
     root = Path(path)
     if not root.is_dir():
-        raise InputError("dataset directory not found; give a folder with imu.csv, ranges.csv and anchors.csv "
-                         "(see docs/datasets.md)", root)
+        raise InputError(
+            "dataset directory not found; give a folder with imu.csv, ranges.csv and anchors.csv "
+            "(see docs/datasets.md)",
+            root,
+        )
     report: list[str] = []
     meta_path = root / FILES["meta"]
     meta: dict = {}
@@ -889,8 +983,9 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
         except UnicodeDecodeError:
             raise InputError("not a UTF-8 text file; meta.json must be UTF-8 JSON", meta_path) from None
         except json.JSONDecodeError as exc:
-            raise InputError(f"invalid JSON ({exc.msg}); fix the syntax", meta_path,
-                             f"line {exc.lineno}, column {exc.colno}") from None
+            raise InputError(
+                f"invalid JSON ({exc.msg}); fix the syntax", meta_path, f"line {exc.lineno}, column {exc.colno}"
+            ) from None
         meta = _clean_meta(meta, meta_path)
     has_imu = meta.get("imu", True)
     if not has_imu and not allow_no_imu:
@@ -910,15 +1005,19 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     p = root / FILES["imu"]
     if has_imu:
         cols, lines, _ = _read_csv(p, IMU_COLUMNS)
-        imu = (cols["t"], np.column_stack([cols[c] for c in IMU_COLUMNS[1:4]]),
-               np.column_stack([cols[c] for c in IMU_COLUMNS[4:7]]))
+        imu = (
+            cols["t"],
+            np.column_stack([cols[c] for c in IMU_COLUMNS[1:4]]),
+            np.column_stack([cols[c] for c in IMU_COLUMNS[4:7]]),
+        )
         imu_src = fsrc(p, lines)
 
     ranges = range_src = None
     p = root / FILES["ranges"]
     if has_imu or p.is_file():
-        cols, lines, _ = _read_csv(p, RANGE_COLUMNS, optional=("tag",), strings=("anchor", "tag"),
-                                   allow_no_rows=not has_imu)
+        cols, lines, _ = _read_csv(
+            p, RANGE_COLUMNS, optional=("tag",), strings=("anchor", "tag"), allow_no_rows=not has_imu
+        )
         ranges = (cols["t"], cols["anchor"], cols["range"], cols.get("tag"))
         range_src = fsrc(p, lines)
 
@@ -928,8 +1027,12 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
         cols, lines, header = _read_csv(p, TRUTH_COLUMNS, optional=QUAT_COLUMNS)
         present = [c for c in QUAT_COLUMNS if c in cols]
         if present and len(present) != 4:
-            raise InputError(f"quaternion columns incomplete (have {','.join(present)}); give all of "
-                             f"{','.join(QUAT_COLUMNS)} or none", p, "header")
+            raise InputError(
+                f"quaternion columns incomplete (have {','.join(present)}); give all of "
+                f"{','.join(QUAT_COLUMNS)} or none",
+                p,
+                "header",
+            )
         quat = np.column_stack([cols[c] for c in QUAT_COLUMNS]) if present else None
         truth = (cols["t"], np.column_stack([cols[c] for c in ("x", "y", "z")]), quat)
         truth_src = fsrc(p, lines)
@@ -950,10 +1053,22 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
 
     with np.errstate(all="ignore"):  # corrupt huge values: handled by the checks, not warned about
         return _assemble(
-            anchor_ids=anchor_ids, anchors=anchors, anchor_src=anchor_src,
-            imu=imu, imu_src=imu_src, ranges=ranges, range_src=range_src,
-            truth=truth, truth_src=truth_src, height=height, height_src=height_src,
-            uwb=uwb, uwb_src=uwb_src, meta=meta, report=report, require_imu=bool(has_imu),
+            anchor_ids=anchor_ids,
+            anchors=anchors,
+            anchor_src=anchor_src,
+            imu=imu,
+            imu_src=imu_src,
+            ranges=ranges,
+            range_src=range_src,
+            truth=truth,
+            truth_src=truth_src,
+            height=height,
+            height_src=height_src,
+            uwb=uwb,
+            uwb_src=uwb_src,
+            meta=meta,
+            report=report,
+            require_imu=bool(has_imu),
         )
 
 
@@ -995,8 +1110,10 @@ def write_dataset(ds: Dataset, out_dir: str | Path) -> Path:
     try:
         return _write_dataset(ds, out)
     except OSError as exc:
-        raise InputError(f"cannot write the dataset ({exc.strerror or exc}); choose a writable folder",
-                         getattr(exc, "filename", None) or out) from None
+        raise InputError(
+            f"cannot write the dataset ({exc.strerror or exc}); choose a writable folder",
+            getattr(exc, "filename", None) or out,
+        ) from None
 
 
 def _write_dataset(ds: Dataset, out: Path) -> Path:
@@ -1007,8 +1124,7 @@ def _write_dataset(ds: Dataset, out: Path) -> Path:
         written.add(FILES[key])
         return out / FILES[key]
 
-    _write_rows(mark("anchors"), ANCHOR_COLUMNS,
-                [ds.anchor_ids, ds.anchors[:, 0], ds.anchors[:, 1], ds.anchors[:, 2]])
+    _write_rows(mark("anchors"), ANCHOR_COLUMNS, [ds.anchor_ids, ds.anchors[:, 0], ds.anchors[:, 1], ds.anchors[:, 2]])
     if ds.imu_t.shape[0]:
         write_imu_csv(mark("imu"), ds.imu_t, ds.accel, ds.gyro)
     if ds.range_t.shape[0] or ds.imu_t.shape[0]:
@@ -1075,8 +1191,12 @@ def _range_columns(ds: Dataset, msgs: list, labels: bool = False):
     row_tag = np.asarray(ds.range_tag).astype(str)
     missing = sorted(set(row_tag.tolist()) - set(tags))
     if missing:
-        raise InputError(f"ranges name tag(s) {missing} that meta.json 'tags' does not list; add their lever "
-                         "arms [x, y, z] m to meta.json 'tags'", "meta.json", "tags")
+        raise InputError(
+            f"ranges name tag(s) {missing} that meta.json 'tags' does not list; add their lever "
+            "arms [x, y, z] m to meta.json 'tags'",
+            "meta.json",
+            "tags",
+        )
     pairs = sorted(set(zip(row_tag.tolist(), ds.range_anchor.tolist())), key=lambda p: (p[1], p[0]))
     index = {p: i for i, p in enumerate(pairs)}
     col = np.array([index[(tg, a)] for tg, a in zip(row_tag.tolist(), ds.range_anchor.tolist())], dtype=int)
@@ -1132,23 +1252,31 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         step = float(np.median(np.diff(t)))
         if np.abs(t).max() * eps > 1e-3 * step and t[0] != 0.0:
             t_flight = t - t[0]
-            msgs.append(f"to_flight: IMU times re-based by {float(t[0])!r} s (t = 0 at the first IMU sample) so that "
-                        f"{np.dtype(dtype).name} resolves the {step * 1e3:.3g} ms step")
+            msgs.append(
+                f"to_flight: IMU times re-based by {float(t[0])!r} s (t = 0 at the first IMU sample) so that "
+                f"{np.dtype(dtype).name} resolves the {step * 1e3:.3g} ms step"
+            )
         res = float(np.abs(t_flight).max()) * eps
         if res > 0.01 * step:
-            msgs.append(f"to_flight: warning: {np.dtype(dtype).name} resolves t only to {res:.2g} s at the end of "
-                        f"the flight ({100 * res / step:.2g}% of the IMU step)")
+            msgs.append(
+                f"to_flight: warning: {np.dtype(dtype).name} resolves t only to {res:.2g} s at the end of "
+                f"the flight ({100 * res / step:.2g}% of the IMU step)"
+            )
     anchors, lever, col = _range_columns(ds, msgs)
     ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, anchors.shape[0])
     half0 = 0.5 * (t[1] - t[0])
     half1 = 0.5 * (t[-1] - t[-2])
     outside = int(((ds.range_t < t[0] - half0) | (ds.range_t > t[-1] + half1)).sum())
     if outside:
-        msgs.append(f"to_flight: {outside} of {ds.range_t.shape[0]} range(s) lie outside the IMU span "
-                    f"[{t[0]:.3f}, {t[-1]:.3f}] s and were left out")
+        msgs.append(
+            f"to_flight: {outside} of {ds.range_t.shape[0]} range(s) lie outside the IMU span "
+            f"[{t[0]:.3f}, {t[-1]:.3f}] s and were left out"
+        )
     if coll:
-        msgs.append(f"to_flight: {coll} range(s) fell on an IMU step already holding a range to the same "
-                    "anchor (the later one was kept)")
+        msgs.append(
+            f"to_flight: {coll} range(s) fell on an IMU step already holding a range to the same "
+            "anchor (the later one was kept)"
+        )
     truth_pos = truth_valid = None
     if ds.truth_t is not None and ds.truth_t.shape[0] >= 1:
         if ds.truth_t.shape[0] == 1:
@@ -1161,16 +1289,19 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
             near = np.minimum(np.abs(t - ds.truth_t[j - 1]), np.abs(ds.truth_t[j] - t))
             in_gap = truth_valid & (near > gap)
             if in_gap.any():
-                msgs.append(f"to_flight: {int(in_gap.sum())} IMU step(s) lie in truth gaps > {gap:.3g} s "
-                            "and are marked truth-invalid")
+                msgs.append(
+                    f"to_flight: {int(in_gap.sum())} IMU step(s) lie in truth gaps > {gap:.3g} s "
+                    "and are marked truth-invalid"
+                )
             truth_valid = truth_valid & ~in_gap
     height = height_mask = None
     if ds.height_t is not None and ds.height_t.shape[0] > 0:
         hv, hm_, hcoll = place_ranges(t, ds.height_t, np.zeros(ds.height_t.shape[0], int), ds.height_m, 1)
         height, height_mask = jnp.asarray(hv[:, 0]), jnp.asarray(hm_[:, 0])
         if hcoll:
-            msgs.append(f"to_flight: {hcoll} height reading(s) fell on an IMU step already holding one "
-                        "(the later one was kept)")
+            msgs.append(
+                f"to_flight: {hcoll} height reading(s) fell on an IMU step already holding one (the later one was kept)"
+            )
     flight = Flight(
         t=jnp.asarray(t_flight),
         accel=jnp.asarray(accel),
@@ -1211,8 +1342,7 @@ def summary(ds: Dataset) -> str:
         d = np.diff(ds.imu_t)
         med = float(np.median(d))
         n_gap = int((d > 5 * med).sum())
-        s = (f"IMU {ds.imu_t.shape[0]} samples over {ds.imu_t[-1] - ds.imu_t[0]:.2f} s "
-             f"({1 / med:.1f} Hz median")
+        s = f"IMU {ds.imu_t.shape[0]} samples over {ds.imu_t[-1] - ds.imu_t[0]:.2f} s ({1 / med:.1f} Hz median"
         s += f", {n_gap} gap(s) > {5 * med * 1e3:.0f} ms, max {d.max() * 1e3:.0f} ms)" if n_gap else ")"
         parts.append(s + ";")
     else:
@@ -1221,14 +1351,18 @@ def summary(ds: Dataset) -> str:
     if ds.range_t.shape[0]:
         span = max(ds.range_t[-1] - ds.range_t[0], 1e-9)
         per = np.bincount(ds.range_anchor, minlength=ds.n_anchors)
-        s = (f"{ds.range_t.shape[0]} ranges over {span:.2f} s ({ds.range_t.shape[0] / span:.1f} Hz total, "
-             f"{per.min()}–{per.max()} per anchor")
+        s = (
+            f"{ds.range_t.shape[0]} ranges over {span:.2f} s ({ds.range_t.shape[0] / span:.1f} Hz total, "
+            f"{per.min()}–{per.max()} per anchor"
+        )
         if ds.range_tag is not None:
             s += f", tags {', '.join(np.unique(ds.range_tag).tolist())}"
         parts.append(s + ");")
     if ds.truth_t is not None:
-        parts.append(f"truth {ds.truth_t.shape[0]} samples at {_rate(ds.truth_t):.0f} Hz"
-                     f"{' with attitude' if ds.truth_quat is not None else ' (position only)'};")
+        parts.append(
+            f"truth {ds.truth_t.shape[0]} samples at {_rate(ds.truth_t):.0f} Hz"
+            f"{' with attitude' if ds.truth_quat is not None else ' (position only)'};"
+        )
     if ds.height_t is not None:
         parts.append(f"height {ds.height_t.shape[0]} samples at {_rate(ds.height_t):.0f} Hz;")
     if ds.uwb_pos_t is not None:

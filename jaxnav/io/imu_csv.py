@@ -7,6 +7,7 @@ looks wrong or a clock jump is an :class:`~jaxnav.errors.InputError` naming the 
 The dataset reader (:func:`jaxnav.io.dataset.read_dataset`) applies the same checks but repairs
 what can be repaired, and reports it.
 """
+
 from __future__ import annotations
 
 import csv
@@ -84,17 +85,24 @@ def accel_unit_problem(accel: np.ndarray) -> Optional[tuple[str, str]]:
     if not math.isfinite(g):
         return None
     if ACCEL_G_BAND[0] <= g < ACCEL_G_BAND[1]:
-        return "g", (f"median |accel| is {g:.4g}, which is gravity in units of g (at rest it reads 1); "
-                     f"accel must be m/s²: multiply ax,ay,az by {G0}")
+        return "g", (
+            f"median |accel| is {g:.4g}, which is gravity in units of g (at rest it reads 1); "
+            f"accel must be m/s²: multiply ax,ay,az by {G0}"
+        )
     if ACCEL_MG_BAND[0] <= g < ACCEL_MG_BAND[1]:
-        return "mg", (f"median |accel| is {g:.4g}, which is gravity in milli-g (at rest it reads 1000); "
-                      f"accel must be m/s²: multiply ax,ay,az by {G0 / 1000}")
+        return "mg", (
+            f"median |accel| is {g:.4g}, which is gravity in milli-g (at rest it reads 1000); "
+            f"accel must be m/s²: multiply ax,ay,az by {G0 / 1000}"
+        )
     if g < ACCEL_NO_GRAVITY:
-        return "no_gravity", (f"median |accel| is {g:.3g} m/s²: the accelerometer shows no gravity "
-                              "(gravity removed, or a dead sensor); the INS needs specific force including gravity")
+        return "no_gravity", (
+            f"median |accel| is {g:.3g} m/s²: the accelerometer shows no gravity "
+            "(gravity removed, or a dead sensor); the INS needs specific force including gravity"
+        )
     if not (ACCEL_MS2_BAND[0] <= g <= ACCEL_MS2_BAND[1]):
-        return "implausible", (f"median |accel| is {g:.3g} m/s², far from gravity (9.81); check the "
-                               "accelerometer units")
+        return "implausible", (
+            f"median |accel| is {g:.3g} m/s², far from gravity (9.81); check the accelerometer units"
+        )
     return None
 
 
@@ -110,9 +118,11 @@ def gyro_unit_problem(gyro: np.ndarray) -> Optional[str]:
     if not (math.isfinite(w50) and math.isfinite(w95)):
         return None
     if w50 > GYRO_MEDIAN_MAX_RADS or w95 > GYRO_FULL_SCALE_RADS:
-        return (f"|gyro| median {w50:.3g}, 95th percentile {w95:.3g}: beyond what a gyro in rad/s reads "
-                f"(full scale ~{GYRO_FULL_SCALE_RADS:g} rad/s), so this looks like deg/s; gyro must be rad/s: "
-                "multiply gx,gy,gz by pi/180 = 0.0174533")
+        return (
+            f"|gyro| median {w50:.3g}, 95th percentile {w95:.3g}: beyond what a gyro in rad/s reads "
+            f"(full scale ~{GYRO_FULL_SCALE_RADS:g} rad/s), so this looks like deg/s; gyro must be rad/s: "
+            "multiply gx,gy,gz by pi/180 = 0.0174533"
+        )
     return None
 
 
@@ -156,22 +166,32 @@ def clock_problems(t: np.ndarray) -> tuple[Optional[tuple[str, int]], list[tuple
     d = np.diff(t)
     med = float(np.median(d))
     if med > MAX_MEDIAN_STEP_S:
-        return (f"median IMU time step is {med:.4g} s ({1 / med:.3g} Hz); time stamps must be in "
-                f"seconds{time_unit_hint(med)}", 1), []
+        return (
+            f"median IMU time step is {med:.4g} s ({1 / med:.3g} Hz); time stamps must be in "
+            f"seconds{time_unit_hint(med)}",
+            1,
+        ), []
     big = np.flatnonzero(d > MAX_IMU_GAP_S)
     if big.size:
         i = int(big[0])
-        return (f"IMU time jumps forward by {d[i]:.6g} s (t={float(t[i])!r} to t={float(t[i + 1])!r}; median step "
-                f"{med * 1e3:.3g} ms): the clock jumped or recordings were joined, and the INS cannot "
-                "dead-reckon across it; split the recording there into two datasets or fix the time stamps",
-                i + 1), []
+        return (
+            f"IMU time jumps forward by {d[i]:.6g} s (t={float(t[i])!r} to t={float(t[i + 1])!r}; median step "
+            f"{med * 1e3:.3g} ms): the clock jumped or recordings were joined, and the INS cannot "
+            "dead-reckon across it; split the recording there into two datasets or fix the time stamps",
+            i + 1,
+        ), []
     thr = max(GAP_REPORT_S, GAP_REPORT_STEPS * med)
     gaps = np.flatnonzero(d > thr)
     notes = []
     if gaps.size:
         j = int(gaps[np.argmax(d[gaps])])
-        notes.append((f"warning: {gaps.size} IMU gap(s) longer than {thr:.3g} s (largest {d[j]:.4g} s, "
-                      f"after t={float(t[j])!r}); to_flight bridges each with held steps at the IMU rate", j + 1))
+        notes.append(
+            (
+                f"warning: {gaps.size} IMU gap(s) longer than {thr:.3g} s (largest {d[j]:.4g} s, "
+                f"after t={float(t[j])!r}); to_flight bridges each with held steps at the IMU rate",
+                j + 1,
+            )
+        )
     return None, notes
 
 
@@ -216,23 +236,34 @@ def read_imu_csv(path: str | Path) -> ImuData:
                     header = [h.strip() for h in row]
                     missing = [c for c in IMU_COLUMNS if c not in header]
                     if missing:
-                        raise InputError(f"missing column(s) {','.join(missing)}; the header must contain " + spec,
-                                         path, f"line {reader.line_num}, header")
+                        raise InputError(
+                            f"missing column(s) {','.join(missing)}; the header must contain " + spec,
+                            path,
+                            f"line {reader.line_num}, header",
+                        )
                     cols = [header.index(c) for c in IMU_COLUMNS]
                     continue
                 try:
                     rows.append([float(row[c]) for c in cols])
                 except IndexError:
-                    raise InputError(f"row has {len(row)} field(s) but the header has {len(header)}; every row "
-                                     "needs t and 6 numbers", path, f"line {reader.line_num}") from None
+                    raise InputError(
+                        f"row has {len(row)} field(s) but the header has {len(header)}; every row "
+                        "needs t and 6 numbers",
+                        path,
+                        f"line {reader.line_num}",
+                    ) from None
                 except ValueError:
                     bad = next((IMU_COLUMNS[k] for k, c in enumerate(cols) if not _isfloat(row[c])), "?")
-                    raise InputError("non-numeric value; write a number in every column", path,
-                                     f"line {reader.line_num}, column {bad}") from None
+                    raise InputError(
+                        "non-numeric value; write a number in every column",
+                        path,
+                        f"line {reader.line_num}, column {bad}",
+                    ) from None
                 lines.append(reader.line_num)
     except UnicodeDecodeError as exc:
-        raise InputError(f"not a UTF-8 text file (byte {exc.start}); save it as plain UTF-8 CSV with header {spec}",
-                         path) from None
+        raise InputError(
+            f"not a UTF-8 text file (byte {exc.start}); save it as plain UTF-8 CSV with header {spec}", path
+        ) from None
     except (csv.Error, OSError) as exc:
         raise InputError(f"unreadable CSV ({' '.join(str(exc).split())}); expected header {spec}", path) from None
     if header is None:
@@ -253,14 +284,21 @@ def read_imu_csv(path: str | Path) -> ImuData:
     jump = backward_jump(t)
     if jump is not None:
         i, size, _ = jump
-        raise InputError(f"time goes back by {size:.6g} s (t={float(t[i])!r} after t={float(t[i - 1])!r} on line {ln[i - 1]}): "
-                         "the clock was reset or two recordings were joined; split the file there or fix the "
-                         "time stamps", path, f"line {ln[i]}, column t")
+        raise InputError(
+            f"time goes back by {size:.6g} s (t={float(t[i])!r} after t={float(t[i - 1])!r} on line {ln[i - 1]}): "
+            "the clock was reset or two recordings were joined; split the file there or fix the "
+            "time stamps",
+            path,
+            f"line {ln[i]}, column t",
+        )
     d = np.diff(t)
     if (d < 0).any():
         i = int(np.flatnonzero(d < 0)[0]) + 1
-        raise InputError(f"rows out of time order (t={float(t[i])!r} after t={float(t[i - 1])!r}); sort the file by t", path,
-                         f"line {ln[i]}, column t")
+        raise InputError(
+            f"rows out of time order (t={float(t[i])!r} after t={float(t[i - 1])!r}); sort the file by t",
+            path,
+            f"line {ln[i]}, column t",
+        )
     dup = np.flatnonzero(d == 0)
     if dup.size:
         i = int(dup[0]) + 1
@@ -282,8 +320,12 @@ def read_imu_csv(path: str | Path) -> ImuData:
     absurd = implausible_imu_rows(acc, gyr)
     if absurd.any():
         i = int(np.flatnonzero(absurd)[0])
-        raise InputError(f"{int(absurd.sum())} row(s) with |accel| > {MAX_ACCEL_MS2:g} m/s² or |gyro| > "
-                         f"{MAX_GYRO_RADS:g} rad/s (corrupt rows); remove or repair them", path, f"line {ln[i]}")
+        raise InputError(
+            f"{int(absurd.sum())} row(s) with |accel| > {MAX_ACCEL_MS2:g} m/s² or |gyro| > "
+            f"{MAX_GYRO_RADS:g} rad/s (corrupt rows); remove or repair them",
+            path,
+            f"line {ln[i]}",
+        )
     return ImuData(t, acc, gyr)
 
 

@@ -41,6 +41,7 @@ All times are seconds relative to the earliest stamp used; that origin (Unix ns)
 ``meta.time_offsets.t0_unix_ns``.  Every user error raises :class:`jaxnav.errors.InputError`
 naming the map key, topic or field and the fix.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -177,13 +178,34 @@ class BagMap(NamedTuple):
 
 
 _KEYS = {
-    "": {"name", "source", "lever_arm", "msg_dir", "time", "imu", "ranges", "anchors", "truth", "height",
-         "uwb_positions"},
+    "": {
+        "name",
+        "source",
+        "lever_arm",
+        "msg_dir",
+        "time",
+        "imu",
+        "ranges",
+        "anchors",
+        "truth",
+        "height",
+        "uwb_positions",
+    },
     "imu": {"topic", "frame", "accel_unit", "gyro_unit", "time", "required"},
     "ranges": {"topic", "value", "id", "anchor", "anchors", "tag", "unit", "time", "required"},
     "anchors": {"file", "positions", "topic", "position", "id", "anchor", "note", "time"},
-    "truth": {"topic", "file", "time_offset_s", "parent", "child", "position", "orientation", "note", "time",
-              "required"},
+    "truth": {
+        "topic",
+        "file",
+        "time_offset_s",
+        "parent",
+        "child",
+        "position",
+        "orientation",
+        "note",
+        "time",
+        "required",
+    },
     "uwb_positions": {"topic", "position", "note", "time", "required", "parent", "child"},
     "height": {"topic", "value", "note", "time", "required"},
 }
@@ -197,18 +219,29 @@ def _axes(frame: str, src: str) -> tuple[tuple[int, int, int], tuple[float, floa
     code = frame.strip().upper()
     letters = {"F": (0, 1.0), "B": (0, -1.0), "L": (1, 1.0), "R": (1, -1.0), "U": (2, 1.0), "D": (2, -1.0)}
     if len(code) != 3 or any(c not in letters for c in code):
-        raise InputError(f"frame {frame!r} is not a body-axes code; use 'FLU' (x forward, y left, z up), 'FRD' "
-                         "(x forward, y right, z down) or another 3-letter code over F/B, L/R, U/D", src, "imu.frame")
+        raise InputError(
+            f"frame {frame!r} is not a body-axes code; use 'FLU' (x forward, y left, z up), 'FRD' "
+            "(x forward, y right, z down) or another 3-letter code over F/B, L/R, U/D",
+            src,
+            "imu.frame",
+        )
     C = np.zeros((3, 3))
     for j, c in enumerate(code):
         i, s = letters[c]
         C[i, j] = s
     if abs(abs(np.linalg.det(C)) - 1) > 1e-9:
-        raise InputError(f"frame {frame!r} names an axis twice; each of forward/back, left/right, up/down "
-                         "must appear once", src, "imu.frame")
+        raise InputError(
+            f"frame {frame!r} names an axis twice; each of forward/back, left/right, up/down must appear once",
+            src,
+            "imu.frame",
+        )
     if np.linalg.det(C) < 0:
-        raise InputError(f"frame {frame!r} is left-handed (an IMU frame is right-handed); check the axes "
-                         "(FLU and FRD are the usual ones)", src, "imu.frame")
+        raise InputError(
+            f"frame {frame!r} is left-handed (an IMU frame is right-handed); check the axes "
+            "(FLU and FRD are the usual ones)",
+            src,
+            "imu.frame",
+        )
     perm = tuple(int(np.argmax(np.abs(C[i]))) for i in range(3))
     sign = tuple(float(C[i, perm[i]]) for i in range(3))
     return perm, sign
@@ -217,8 +250,11 @@ def _axes(frame: str, src: str) -> tuple[tuple[int, int, int], tuple[float, floa
 def _check_keys(d: dict, section: str, where: str, src: str) -> None:
     extra = sorted(set(d) - _KEYS[section])
     if extra:
-        raise InputError(f"unknown key {extra[0]!r}; keys allowed here: {', '.join(sorted(_KEYS[section]))}",
-                         src, f"{where}.{extra[0]}" if where else extra[0])
+        raise InputError(
+            f"unknown key {extra[0]!r}; keys allowed here: {', '.join(sorted(_KEYS[section]))}",
+            src,
+            f"{where}.{extra[0]}" if where else extra[0],
+        )
 
 
 def _get(d: dict, key: str, kind, where: str, src: str, default=None):
@@ -238,8 +274,12 @@ def _get(d: dict, key: str, kind, where: str, src: str, default=None):
 def _time(d: dict, where: str, src: str, default: str) -> str:
     t = _get(d, "time", str, where, src, default)
     if t not in TIME_SOURCES:
-        raise InputError(f"time must be 'header' (header stamp, receive time where the message has no header) "
-                         f"or 'receive' (bag receive time), got {t!r}", src, f"{where}.time")
+        raise InputError(
+            f"time must be 'header' (header stamp, receive time where the message has no header) "
+            f"or 'receive' (bag receive time), got {t!r}",
+            src,
+            f"{where}.time",
+        )
     return t
 
 
@@ -247,8 +287,11 @@ def _topic(d: dict, where: str, src: str, required: bool = True) -> Optional[str
     t = _get(d, "topic", str, where, src)
     if t is None:
         if required:
-            raise InputError("missing 'topic' (the ROS topic name; run 'jaxnav convert rosbag BAG --inspect' "
-                             "to list them)", src, where)
+            raise InputError(
+                "missing 'topic' (the ROS topic name; run 'jaxnav convert rosbag BAG --inspect' to list them)",
+                src,
+                where,
+            )
         return None
     if not t.startswith("/"):
         t = "/" + t
@@ -279,18 +322,24 @@ def parse_map(data: dict, *, base_dir: str | Path = ".", source: str = "map") ->
     if "imu" in data:
         d = _get(data, "imu", dict, "", src)
         _check_keys(d, "imu", "imu", src)
-        imu = ImuMap(topic=_topic(d, "imu", src), frame=_get(d, "frame", str, "imu", src, "FLU").upper(),
-                     accel_unit=_get(d, "accel_unit", str, "imu", src, "m/s^2"),
-                     gyro_unit=_get(d, "gyro_unit", str, "imu", src, "rad/s"), time=_time(d, "imu", src, tdef),
-                     required=_get(d, "required", bool, "imu", src, True),
-                     declared=tuple(k for k in ("accel", "gyro") if f"{k}_unit" in d))
+        imu = ImuMap(
+            topic=_topic(d, "imu", src),
+            frame=_get(d, "frame", str, "imu", src, "FLU").upper(),
+            accel_unit=_get(d, "accel_unit", str, "imu", src, "m/s^2"),
+            gyro_unit=_get(d, "gyro_unit", str, "imu", src, "rad/s"),
+            time=_time(d, "imu", src, tdef),
+            required=_get(d, "required", bool, "imu", src, True),
+            declared=tuple(k for k in ("accel", "gyro") if f"{k}_unit" in d),
+        )
         _axes(imu.frame, src)
         if imu.accel_unit not in ACCEL_UNITS:
-            raise InputError(f"unknown accel_unit {imu.accel_unit!r}; use one of {', '.join(ACCEL_UNITS)}", src,
-                             "imu.accel_unit")
+            raise InputError(
+                f"unknown accel_unit {imu.accel_unit!r}; use one of {', '.join(ACCEL_UNITS)}", src, "imu.accel_unit"
+            )
         if imu.gyro_unit not in GYRO_UNITS:
-            raise InputError(f"unknown gyro_unit {imu.gyro_unit!r}; use one of {', '.join(GYRO_UNITS)}", src,
-                             "imu.gyro_unit")
+            raise InputError(
+                f"unknown gyro_unit {imu.gyro_unit!r}; use one of {', '.join(GYRO_UNITS)}", src, "imu.gyro_unit"
+            )
     ranges = []
     raw = data.get("ranges", [])
     if isinstance(raw, dict):
@@ -303,22 +352,34 @@ def parse_map(data: dict, *, base_dir: str | Path = ".", source: str = "map") ->
             raise InputError("expected a table", src, where)
         _check_keys(d, "ranges", where, src)
         anchors = _get(d, "anchors", list, where, src)
-        r = RangeMap(topic=_topic(d, where, src), value=_get(d, "value", str, where, src),
-                     id=_get(d, "id", str, where, src), anchor=_get(d, "anchor", str, where, src),
-                     anchors=None if anchors is None else tuple(_norm_id(a) for a in anchors),
-                     tag=_get(d, "tag", str, where, src), unit=_get(d, "unit", str, where, src, "m"),
-                     time=_time(d, where, src, tdef), required=_get(d, "required", bool, where, src, True),
-                     where=where)
+        r = RangeMap(
+            topic=_topic(d, where, src),
+            value=_get(d, "value", str, where, src),
+            id=_get(d, "id", str, where, src),
+            anchor=_get(d, "anchor", str, where, src),
+            anchors=None if anchors is None else tuple(_norm_id(a) for a in anchors),
+            tag=_get(d, "tag", str, where, src),
+            unit=_get(d, "unit", str, where, src, "m"),
+            time=_time(d, where, src, tdef),
+            required=_get(d, "required", bool, where, src, True),
+            where=where,
+        )
         if r.unit not in RANGE_UNITS:
-            raise InputError(f"unknown range unit {r.unit!r}; use one of {', '.join(RANGE_UNITS)}", src, f"{where}.unit")
+            raise InputError(
+                f"unknown range unit {r.unit!r}; use one of {', '.join(RANGE_UNITS)}", src, f"{where}.unit"
+            )
         names = _placeholders(r.topic)
         if r.anchor is not None and "anchor" in names:
             raise InputError("both 'anchor' and an {anchor} placeholder in the topic; keep one", src, f"{where}.anchor")
         if r.tag is not None and "tag" in names:
             raise InputError("both 'tag' and a {tag} placeholder in the topic; keep one", src, f"{where}.tag")
         if r.id is not None and (r.value is None or "[]" not in r.value or "[]" not in r.id):
-            raise InputError("'id' is for a list of records: give both as record paths, e.g. id = \"nodes[].id\" "
-                             "and value = \"nodes[].dis\"", src, f"{where}.id")
+            raise InputError(
+                "'id' is for a list of records: give both as record paths, e.g. id = \"nodes[].id\" "
+                'and value = "nodes[].dis"',
+                src,
+                f"{where}.id",
+            )
         ranges.append(r)
     anchors = None
     if "anchors" in data:
@@ -328,16 +389,24 @@ def parse_map(data: dict, *, base_dir: str | Path = ".", source: str = "map") ->
         if pos is not None:
             clean = {}
             for a, v in pos.items():
-                if (not isinstance(v, list) or len(v) != 3
-                        or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)):
+                if (
+                    not isinstance(v, list)
+                    or len(v) != 3
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+                ):
                     raise InputError(f"expected [x, y, z] in m, got {v!r}", src, f"anchors.positions.{a}")
                 clean[_norm_id(a)] = tuple(float(x) for x in v)
             pos = clean
-        anchors = AnchorMap(file=_path(_get(d, "file", str, "anchors", src), base), positions=pos,
-                            topic=_topic(d, "anchors", src, required=False),
-                            position=_get(d, "position", str, "anchors", src), id=_get(d, "id", str, "anchors", src),
-                            anchor=_get(d, "anchor", str, "anchors", src), note=_get(d, "note", str, "anchors", src),
-                            time=_time(d, "anchors", src, tdef))
+        anchors = AnchorMap(
+            file=_path(_get(d, "file", str, "anchors", src), base),
+            positions=pos,
+            topic=_topic(d, "anchors", src, required=False),
+            position=_get(d, "position", str, "anchors", src),
+            id=_get(d, "id", str, "anchors", src),
+            anchor=_get(d, "anchor", str, "anchors", src),
+            note=_get(d, "note", str, "anchors", src),
+            time=_time(d, "anchors", src, tdef),
+        )
         n_src = sum(x is not None for x in (anchors.file, anchors.positions, anchors.topic))
         if n_src != 1:
             raise InputError("give exactly one of 'file', 'positions' or 'topic'", src, "anchors")
@@ -345,43 +414,68 @@ def parse_map(data: dict, *, base_dir: str | Path = ".", source: str = "map") ->
     if "truth" in data:
         d = _get(data, "truth", dict, "", src)
         _check_keys(d, "truth", "truth", src)
-        truth = PoseMap(topic=_topic(d, "truth", src, required=False),
-                        file=_path(_get(d, "file", str, "truth", src), base),
-                        time_offset_s=_get(d, "time_offset_s", float, "truth", src, 0.0),
-                        parent=_get(d, "parent", str, "truth", src), child=_get(d, "child", str, "truth", src),
-                        position=_get(d, "position", str, "truth", src),
-                        orientation=_get(d, "orientation", str, "truth", src), note=_get(d, "note", str, "truth", src),
-                        time=_time(d, "truth", src, tdef), required=_get(d, "required", bool, "truth", src, True))
+        truth = PoseMap(
+            topic=_topic(d, "truth", src, required=False),
+            file=_path(_get(d, "file", str, "truth", src), base),
+            time_offset_s=_get(d, "time_offset_s", float, "truth", src, 0.0),
+            parent=_get(d, "parent", str, "truth", src),
+            child=_get(d, "child", str, "truth", src),
+            position=_get(d, "position", str, "truth", src),
+            orientation=_get(d, "orientation", str, "truth", src),
+            note=_get(d, "note", str, "truth", src),
+            time=_time(d, "truth", src, tdef),
+            required=_get(d, "required", bool, "truth", src, True),
+        )
         if (truth.topic is None) == (truth.file is None):
             raise InputError("give exactly one of 'topic' or 'file'", src, "truth")
     uwb = None
     if "uwb_positions" in data:
         d = _get(data, "uwb_positions", dict, "", src)
         _check_keys(d, "uwb_positions", "uwb_positions", src)
-        uwb = PoseMap(topic=_topic(d, "uwb_positions", src), position=_get(d, "position", str, "uwb_positions", src),
-                      parent=_get(d, "parent", str, "uwb_positions", src),
-                      child=_get(d, "child", str, "uwb_positions", src),
-                      note=_get(d, "note", str, "uwb_positions", src), time=_time(d, "uwb_positions", src, tdef),
-                      required=_get(d, "required", bool, "uwb_positions", src, True))
+        uwb = PoseMap(
+            topic=_topic(d, "uwb_positions", src),
+            position=_get(d, "position", str, "uwb_positions", src),
+            parent=_get(d, "parent", str, "uwb_positions", src),
+            child=_get(d, "child", str, "uwb_positions", src),
+            note=_get(d, "note", str, "uwb_positions", src),
+            time=_time(d, "uwb_positions", src, tdef),
+            required=_get(d, "required", bool, "uwb_positions", src, True),
+        )
     height = None
     if "height" in data:
         d = _get(data, "height", dict, "", src)
         _check_keys(d, "height", "height", src)
-        height = HeightMap(topic=_topic(d, "height", src), value=_get(d, "value", str, "height", src),
-                           note=_get(d, "note", str, "height", src), time=_time(d, "height", src, tdef),
-                           required=_get(d, "required", bool, "height", src, True))
+        height = HeightMap(
+            topic=_topic(d, "height", src),
+            value=_get(d, "value", str, "height", src),
+            note=_get(d, "note", str, "height", src),
+            time=_time(d, "height", src, tdef),
+            required=_get(d, "required", bool, "height", src, True),
+        )
     lever = _get(data, "lever_arm", list, "", src)
     if lever is not None:
         if len(lever) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in lever):
-            raise InputError(f"expected [x, y, z] in m (tag position in the body frame), got {lever!r}", src,
-                             "lever_arm")
+            raise InputError(
+                f"expected [x, y, z] in m (tag position in the body frame), got {lever!r}", src, "lever_arm"
+            )
         lever = tuple(float(x) for x in lever)
     if anchors is None:
-        raise InputError("missing [anchors] (file, positions or topic); the anchor positions are needed", src,
-                         "anchors")
-    return BagMap(imu=imu, ranges=tuple(ranges), anchors=anchors, truth=truth, height=height, uwb_positions=uwb,
-                  name=_get(data, "name", str, "", src), source_text=_get(data, "source", str, "", src),
-                  lever_arm=lever, msg_dir=_path(_get(data, "msg_dir", str, "", src), base), source=src)
+        raise InputError(
+            "missing [anchors] (file, positions or topic); the anchor positions are needed", src, "anchors"
+        )
+    return BagMap(
+        imu=imu,
+        ranges=tuple(ranges),
+        anchors=anchors,
+        truth=truth,
+        height=height,
+        uwb_positions=uwb,
+        name=_get(data, "name", str, "", src),
+        source_text=_get(data, "source", str, "", src),
+        lever_arm=lever,
+        msg_dir=_path(_get(data, "msg_dir", str, "", src), base),
+        source=src,
+    )
 
 
 def load_map(path: str | Path) -> BagMap:
@@ -413,7 +507,7 @@ def _topic_regex(topic: str, src: str = "map", field: str = "topic") -> re.Patte
     """``/a/{anchor}/b`` → a regex with a named group per placeholder (one topic-name segment)."""
     out, pos, seen = [], 0, set()
     for m in _PH.finditer(topic):
-        out.append(re.escape(topic[pos:m.start()]))
+        out.append(re.escape(topic[pos : m.start()]))
         name = m.group(1)
         if name in seen:
             raise InputError(f"placeholder {{{name}}} appears twice in {topic!r}", src, field)
@@ -466,8 +560,9 @@ def resolve(msg, path: str):
     try:
         segs = _split_path(path)
     except ValueError as exc:
-        raise _PathError(f"{exc}; a path is dotted field names, with name[] for every element of a sequence "
-                         "or name[k] for element k") from None
+        raise _PathError(
+            f"{exc}; a path is dotted field names, with name[] for every element of a sequence or name[k] for element k"
+        ) from None
     if sum(1 for _, ix in segs if ix == "[]") > 1:
         raise _PathError("only one [] per path is supported")
 
@@ -477,8 +572,10 @@ def resolve(msg, path: str):
             if not hasattr(obj, name) or name.startswith("__"):
                 typ = getattr(obj, "__msgtype__", type(obj).__name__)
                 have = _fields(obj)
-                raise _PathError(f"{name!r} is not a field of {typ}"
-                                 + (f" (fields: {', '.join(have)})" if have else " (it has no fields)"))
+                raise _PathError(
+                    f"{name!r} is not a field of {typ}"
+                    + (f" (fields: {', '.join(have)})" if have else " (it has no fields)")
+                )
             obj = getattr(obj, name)
             if ix is None:
                 continue
@@ -532,9 +629,15 @@ _POSE_PATHS = {
     "geometry_msgs/msg/Vector3Stamped": ("vector", None),
     "geometry_msgs/msg/Vector3": ("", None),
 }
-_SCALAR_PATHS = {"std_msgs/msg/Float64": "data", "std_msgs/msg/Float32": "data", "sensor_msgs/msg/Range": "range",
-                 "std_msgs/msg/Int32": "data", "std_msgs/msg/UInt16": "data", "std_msgs/msg/Int64": "data",
-                 "std_msgs/msg/UInt32": "data"}
+_SCALAR_PATHS = {
+    "std_msgs/msg/Float64": "data",
+    "std_msgs/msg/Float32": "data",
+    "sensor_msgs/msg/Range": "range",
+    "std_msgs/msg/Int32": "data",
+    "std_msgs/msg/UInt16": "data",
+    "std_msgs/msg/Int64": "data",
+    "std_msgs/msg/UInt32": "data",
+}
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 #: Message types holding a list of TransformStamped (``/tf``; ``tf/tfMessage`` in older ROS1 bags).
 TF_TYPES = (TF_TYPE, "tf/msg/tfMessage")
@@ -553,7 +656,7 @@ class _Texts(NamedTuple):
     glitch_hint: str = "the topic sometimes carries another position"
     height_note: str = "height.csv from {topic} (m)"
     uwb_note: str = "uwb_positions.csv = positions computed by the UWB system, from {topic}"
-    no_imu_report: str = ("no {imu}: exported {what} only; no INS run is possible (meta.json imu=false)")
+    no_imu_report: str = "no {imu}: exported {what} only; no INS run is possible (meta.json imu=false)"
     no_imu_note: str = "no IMU in the recording; no INS run is possible"
     time_note: str = "t = stamp - t0 (header stamps where present, bag time otherwise)"
 
@@ -574,16 +677,22 @@ def _bag_paths(path: Path) -> tuple[list[Path], bool]:
     """The paths to give AnyReader and whether the bag is ROS2."""
     if path.is_dir():
         if not (path / "metadata.yaml").is_file():
-            raise InputError("a ROS2 bag folder holds metadata.yaml next to its .db3/.mcap files; this folder has "
-                             "none (give the bag folder, or a ROS1 .bag file)", path)
+            raise InputError(
+                "a ROS2 bag folder holds metadata.yaml next to its .db3/.mcap files; this folder has "
+                "none (give the bag folder, or a ROS1 .bag file)",
+                path,
+            )
         return [path], True
     if not path.is_file():
         raise InputError("bag not found; give a ROS1 .bag file or a ROS2 bag folder", path)
     if path.suffix in (".db3", ".mcap"):
         if (path.parent / "metadata.yaml").is_file():
             return [path.parent], True
-        raise InputError("a ROS2 storage file without metadata.yaml beside it; give the bag folder "
-                         "('ros2 bag reindex' rebuilds a lost metadata.yaml)", path)
+        raise InputError(
+            "a ROS2 storage file without metadata.yaml beside it; give the bag folder "
+            "('ros2 bag reindex' rebuilds a lost metadata.yaml)",
+            path,
+        )
     if path.suffix != ".bag":
         raise InputError(f"unknown bag type {path.suffix!r}; give a ROS1 .bag file or a ROS2 bag folder", path)
     return [path], False
@@ -595,20 +704,21 @@ def _msg_types(msg_dir: Path, src: str) -> dict:
     from rosbags.typesys import get_types_from_msg
 
     if not msg_dir.is_dir():
-        raise InputError("msg_dir is not a folder; give the folder holding <package>/msg/<Type>.msg files", src,
-                         "msg_dir")
+        raise InputError(
+            "msg_dir is not a folder; give the folder holding <package>/msg/<Type>.msg files", src, "msg_dir"
+        )
     typs: dict = {}
     for f in sorted(msg_dir.rglob("*.msg")):
         parts = f.relative_to(msg_dir).parts
         pkg = parts[-3] if len(parts) >= 3 and parts[-2] == "msg" else (parts[-2] if len(parts) >= 2 else None)
         if pkg is None:
-            raise InputError(f"{f.name}: put .msg files in <package>/msg/ so the package name is known", src,
-                             "msg_dir")
+            raise InputError(f"{f.name}: put .msg files in <package>/msg/ so the package name is known", src, "msg_dir")
         try:
             typs.update(get_types_from_msg(f.read_text(encoding="utf-8"), f"{pkg}/msg/{f.stem}"))
         except Exception as exc:
-            raise InputError(f"{f}: not a valid .msg definition ({' '.join(str(exc).split())[:160]})", src,
-                             "msg_dir") from None
+            raise InputError(
+                f"{f}: not a valid .msg definition ({' '.join(str(exc).split())[:160]})", src, "msg_dir"
+            ) from None
     if not typs:
         raise InputError("msg_dir holds no .msg files", src, "msg_dir")
     return typs
@@ -648,8 +758,11 @@ class _Bag:
 
 def _bag_error(path: Path, exc: Exception) -> InputError:
     detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:200]
-    fix = ("a ROS1 bag cut short may be repaired with 'rosbag reindex'" if path.suffix == ".bag" else
-           "a ROS2 bag cut short may be repaired with 'ros2 bag reindex', an .mcap file with 'mcap recover'")
+    fix = (
+        "a ROS1 bag cut short may be repaired with 'rosbag reindex'"
+        if path.suffix == ".bag"
+        else "a ROS2 bag cut short may be repaired with 'ros2 bag reindex', an .mcap file with 'mcap recover'"
+    )
     return InputError(f"not a readable ROS bag, or truncated ({detail}); re-record or re-download it ({fix})", path)
 
 
@@ -667,20 +780,31 @@ def _match(bag: _Bag, topic: str) -> dict[str, dict]:
 def _unknown_topic(bag: _Bag, topic: str, field: str, src: str, want: tuple = ()) -> InputError:
     cands = sorted(t for t, ty in bag.topics.items() if not want or ty in want)
     if want:
-        hint = (f"topics of type {'/'.join(_short(w) for w in want[:3])}: {', '.join(cands)}" if cands
-                else f"the bag has no {'/'.join(_short(w) for w in want[:3])} topic")
+        hint = (
+            f"topics of type {'/'.join(_short(w) for w in want[:3])}: {', '.join(cands)}"
+            if cands
+            else f"the bag has no {'/'.join(_short(w) for w in want[:3])} topic"
+        )
     else:
         hint = f"topics: {', '.join(cands[:30])}"
-    return InputError(f"topic {topic!r} is not in the bag ({hint}); fix the map's {field}.topic "
-                      "('jaxnav convert rosbag BAG --inspect' lists the topics)", src, field)
+    return InputError(
+        f"topic {topic!r} is not in the bag ({hint}); fix the map's {field}.topic "
+        "('jaxnav convert rosbag BAG --inspect' lists the topics)",
+        src,
+        field,
+    )
 
 
 def _check_path(bag: _Bag, msg, topic: str, path: Optional[str], field: str, src: str, key: str) -> Any:
     try:
         return resolve(msg, path or "")
     except _PathError as exc:
-        raise InputError(f"field path {path!r} does not resolve on {topic} ({_short(bag.topics[topic])}): {exc}; "
-                         f"fix the map's {field}.{key}", src, f"{field}.{key}") from None
+        raise InputError(
+            f"field path {path!r} does not resolve on {topic} ({_short(bag.topics[topic])}): {exc}; "
+            f"fix the map's {field}.{key}",
+            src,
+            f"{field}.{key}",
+        ) from None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -711,8 +835,7 @@ def _bind(bag: _Bag, m: BagMap, report: list, label: str) -> list[_Plan]:
             return
         for t in hits:
             if bag.counts.get(t, 0) == 0 and getattr(spec, "required", True):
-                raise InputError(f"topic {t!r} has no messages; record it, or remove {field} from the map", src,
-                                 field)
+                raise InputError(f"topic {t!r} has no messages; record it, or remove {field} from the map", src, field)
         plans.append(_Plan(kind, spec, hits, field))
 
     bind("imu", m.imu, "imu", ("sensor_msgs/msg/Imu",))
@@ -730,16 +853,15 @@ def _first_choice(plan: _Plan, report: list, label: str) -> str:
     names = sorted(plan.topics)
     if len(names) > 1:
         caps = [", ".join(plan.topics[t].values()) or t for t in names]
-        report.append(f"{label}: several topics match {_label(plan.spec.topic)} ({', '.join(caps)}); used "
-                      f"{caps[0]!r}")
+        report.append(f"{label}: several topics match {_label(plan.spec.topic)} ({', '.join(caps)}); used {caps[0]!r}")
     return names[0]
 
 
 class _Extract(NamedTuple):
     imu: list
-    ranges: list           # (ns, anchor, tag, value)
-    anchor_pos: dict       # anchor -> [(ns, x, y, z)]
-    truth: list            # (ns, x, y, z[, qw, qx, qy, qz])
+    ranges: list  # (ns, anchor, tag, value)
+    anchor_pos: dict  # anchor -> [(ns, x, y, z)]
+    truth: list  # (ns, x, y, z[, qw, qx, qy, qz])
     truth_topic: Optional[str]
     height: list
     uwb: list
@@ -780,9 +902,12 @@ def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) ->
     for t in by_topic:
         typ = bag.topics[t]
         if not bag.known(typ):
-            raise InputError(f"topic {t!r} has type {_short(typ)}, whose definition is neither in the bag nor in "
-                             "msg_dir; add its .msg file under msg_dir (<package>/msg/<Type>.msg)", src,
-                             by_topic[t][0][0].field)
+            raise InputError(
+                f"topic {t!r} has type {_short(typ)}, whose definition is neither in the bag nor in "
+                "msg_dir; add its .msg file under msg_dir (<package>/msg/<Type>.msg)",
+                src,
+                by_topic[t][0][0].field,
+            )
     wanted = [c for c in bag.reader.connections if c.topic in by_topic]
     uwb_caps = {}
     with warnings.catch_warnings(record=True) as caught:
@@ -799,8 +924,12 @@ def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) ->
                     if plan.kind == "imu":
                         if first:
                             if conn.msgtype != "sensor_msgs/msg/Imu":
-                                raise InputError(f"topic {topic!r} is {_short(conn.msgtype)}, not sensor_msgs/Imu; "
-                                                 "fix the map's imu.topic", src, "imu.topic")
+                                raise InputError(
+                                    f"topic {topic!r} is {_short(conn.msgtype)}, not sensor_msgs/Imu; "
+                                    "fix the map's imu.topic",
+                                    src,
+                                    "imu.topic",
+                                )
                         a, w = msg.linear_acceleration, msg.angular_velocity
                         av, wv = (a.x, a.y, a.z), (w.x, w.y, w.z)
                         acc = [sign[i] * av[perm[i]] for i in range(3)]
@@ -818,13 +947,29 @@ def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) ->
                         rows = truth if plan.kind == "truth" else uwb
                         if plan.kind == "uwb_positions":
                             uwb_caps = caps
-                        fb = _poses_of(bag, msg, topic, conn.msgtype, spec, field, bag_ns, rows, src,
-                                       with_quat=plan.kind == "truth") or fb
+                        fb = (
+                            _poses_of(
+                                bag,
+                                msg,
+                                topic,
+                                conn.msgtype,
+                                spec,
+                                field,
+                                bag_ns,
+                                rows,
+                                src,
+                                with_quat=plan.kind == "truth",
+                            )
+                            or fb
+                        )
                     elif plan.kind == "height":
                         if first and spec.value is None and conn.msgtype != "sensor_msgs/msg/Range":
-                            raise InputError(f"topic {topic!r} is {_short(conn.msgtype)}; height expects "
-                                             "sensor_msgs/Range, or give the field path as height.value", src,
-                                             "height.value")
+                            raise InputError(
+                                f"topic {topic!r} is {_short(conn.msgtype)}; height expects "
+                                "sensor_msgs/Range, or give the field path as height.value",
+                                src,
+                                "height.value",
+                            )
                         if spec.value is None:
                             r = float(msg.range)
                             lo, hi = float(msg.min_range), float(msg.max_range)
@@ -845,44 +990,81 @@ def _read(bag: _Bag, m: BagMap, plans: list[_Plan], report: list, label: str) ->
     for p in plans:
         for t in p.topics:
             if t in by_topic and (t, p.field) not in checked and getattr(p.spec, "required", True):
-                raise InputError(f"topic {t!r} yielded no messages (the bag may be truncated); record it, or remove "
-                                 f"{p.field} from the map", src, p.field)
-    return _Extract(imu, ranges, dict(anchor_pos), truth, truth_topic, height, uwb, uwb_topic, uwb_caps, n_height_out,
-                    dict(n_empty), dict(n_fb), [str(w.message) for w in caught], bag.topics)
+                raise InputError(
+                    f"topic {t!r} yielded no messages (the bag may be truncated); record it, or remove "
+                    f"{p.field} from the map",
+                    src,
+                    p.field,
+                )
+    return _Extract(
+        imu,
+        ranges,
+        dict(anchor_pos),
+        truth,
+        truth_topic,
+        height,
+        uwb,
+        uwb_topic,
+        uwb_caps,
+        n_height_out,
+        dict(n_empty),
+        dict(n_fb),
+        [str(w.message) for w in caught],
+        bag.topics,
+    )
 
 
 def _scalar(v, topic, field, key, src) -> float:
     try:
         return float(v)
     except (TypeError, ValueError):
-        raise InputError(f"{topic}: {field}.{key} gives {type(v).__name__}, not a number; point it at a numeric "
-                         "field", src, f"{field}.{key}") from None
+        raise InputError(
+            f"{topic}: {field}.{key} gives {type(v).__name__}, not a number; point it at a numeric field",
+            src,
+            f"{field}.{key}",
+        ) from None
 
 
 def _ranges_of(bag, msg, topic, msgtype, spec: RangeMap, caps, ns, out, n_empty, src):
     field = spec.where
     path = spec.value if spec.value is not None else _SCALAR_PATHS.get(msgtype)
     if path is None:
-        raise InputError(f"topic {topic!r} is {_short(msgtype)}: give the field path of the range as "
-                         f"{field}.value (e.g. \"data\", \"dis_arr\" or \"nodes[].dis\")", src, f"{field}.value")
+        raise InputError(
+            f"topic {topic!r} is {_short(msgtype)}: give the field path of the range as "
+            f'{field}.value (e.g. "data", "dis_arr" or "nodes[].dis")',
+            src,
+            f"{field}.value",
+        )
     scale = RANGE_UNITS[spec.unit]
     tag = spec.tag if spec.tag is not None else caps.get("tag")
     v = _check_path(bag, msg, topic, path, field, src, "value")
     if spec.id is not None:  # records
         ids = _check_path(bag, msg, topic, spec.id, field, src, "id")
         if len(ids) != len(v):
-            raise InputError(f"{topic}: {field}.id and {field}.value give {len(ids)} and {len(v)} entries; both "
-                             "must walk the same record list", src, f"{field}.id")
+            raise InputError(
+                f"{topic}: {field}.id and {field}.value give {len(ids)} and {len(v)} entries; both "
+                "must walk the same record list",
+                src,
+                f"{field}.id",
+            )
         for a, d in zip(ids, v):
             out.append((ns, _norm_id(a), tag, _scalar(d, topic, field, "value", src) * scale))
         return
     if isinstance(v, (list, tuple, np.ndarray)):  # an array indexed by anchor
         if spec.anchor is not None or "anchor" in caps:
-            raise InputError(f"{topic}: {field}.value gives an array; name its anchors with {field}.anchors "
-                             "(one id per index), not a single anchor", src, f"{field}.value")
+            raise InputError(
+                f"{topic}: {field}.value gives an array; name its anchors with {field}.anchors "
+                "(one id per index), not a single anchor",
+                src,
+                f"{field}.value",
+            )
         if spec.anchors is not None and len(spec.anchors) != len(v):
-            raise InputError(f"{topic}: {field}.value has {len(v)} entries but {field}.anchors names "
-                             f"{len(spec.anchors)}; give one anchor id per index", src, f"{field}.anchors")
+            raise InputError(
+                f"{topic}: {field}.value has {len(v)} entries but {field}.anchors names "
+                f"{len(spec.anchors)}; give one anchor id per index",
+                src,
+                f"{field}.anchors",
+            )
         for k, d in enumerate(v):
             x = _scalar(d, topic, field, "value", src)
             if not (np.isfinite(x) and x > 0):
@@ -893,8 +1075,11 @@ def _ranges_of(bag, msg, topic, msgtype, spec: RangeMap, caps, ns, out, n_empty,
         return
     anchor = spec.anchor if spec.anchor is not None else caps.get("anchor")
     if anchor is None:
-        raise InputError(f"{topic}: one range per message, but no anchor id: set {field}.anchor, or put {{anchor}} "
-                         "in the topic", src, f"{field}.anchor")
+        raise InputError(
+            f"{topic}: one range per message, but no anchor id: set {field}.anchor, or put {{anchor}} in the topic",
+            src,
+            f"{field}.anchor",
+        )
     out.append((ns, _norm_id(anchor), tag, _scalar(v, topic, field, "value", src) * scale))
 
 
@@ -903,26 +1088,38 @@ def _anchors_of(bag, msg, topic, msgtype, spec: AnchorMap, caps, ns, out, src):
     if path is None:
         path = _POSE_PATHS.get(msgtype, (None,))[0]
         if path is None:
-            raise InputError(f"topic {topic!r} is {_short(msgtype)}: give the field path of the position as "
-                             "anchors.position", src, "anchors.position")
+            raise InputError(
+                f"topic {topic!r} is {_short(msgtype)}: give the field path of the position as anchors.position",
+                src,
+                "anchors.position",
+            )
     v = _check_path(bag, msg, topic, path, "anchors", src, "position")
     if spec.id is not None:
         ids = _check_path(bag, msg, topic, spec.id, "anchors", src, "id")
         if not isinstance(ids, list) or not isinstance(v, list) or len(ids) != len(v):
-            raise InputError(f"{topic}: anchors.id and anchors.position must both walk one record list "
-                             "(e.g. \"nodes[].id\", \"nodes[].pos_3d\")", src, "anchors.id")
+            raise InputError(
+                f"{topic}: anchors.id and anchors.position must both walk one record list "
+                '(e.g. "nodes[].id", "nodes[].pos_3d")',
+                src,
+                "anchors.id",
+            )
         pairs = list(zip(ids, v))
     else:
         a = spec.anchor if spec.anchor is not None else caps.get("anchor")
         if a is None:
-            raise InputError(f"{topic}: no anchor id; put {{anchor}} in anchors.topic, set anchors.anchor, or give "
-                             "anchors.id for a list of records", src, "anchors.anchor")
+            raise InputError(
+                f"{topic}: no anchor id; put {{anchor}} in anchors.topic, set anchors.anchor, or give "
+                "anchors.id for a list of records",
+                src,
+                "anchors.anchor",
+            )
         pairs = [(a, v)]
     for a, p in pairs:
         xyz = _xyz(p)
         if xyz is None:
-            raise InputError(f"{topic}: anchors.position {path!r} is not a point (x, y, z) or a 3-array", src,
-                             "anchors.position")
+            raise InputError(
+                f"{topic}: anchors.position {path!r} is not a point (x, y, z) or a 3-array", src, "anchors.position"
+            )
         out[_norm_id(a)].append((ns, *xyz))
 
 
@@ -933,10 +1130,18 @@ def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, src, 
         items = list(msg.transforms)
     if msgtype in (*TF_TYPES, "geometry_msgs/msg/TransformStamped"):
         if spec.parent is None or spec.child is None:
-            raise InputError(f"{topic} is {_short(msgtype)}: set {field}.parent and {field}.child (the frames, "
-                             "e.g. \"world\" and \"base_link\"; --inspect lists the pairs)", src, f"{field}.child")
-        items = [x for x in items if x.header.frame_id.lstrip("/") == spec.parent.lstrip("/")
-                 and x.child_frame_id.lstrip("/") == spec.child.lstrip("/")]
+            raise InputError(
+                f"{topic} is {_short(msgtype)}: set {field}.parent and {field}.child (the frames, "
+                'e.g. "world" and "base_link"; --inspect lists the pairs)',
+                src,
+                f"{field}.child",
+            )
+        items = [
+            x
+            for x in items
+            if x.header.frame_id.lstrip("/") == spec.parent.lstrip("/")
+            and x.child_frame_id.lstrip("/") == spec.child.lstrip("/")
+        ]
         mt = "geometry_msgs/msg/TransformStamped"
     else:
         mt = msgtype
@@ -944,8 +1149,11 @@ def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, src, 
     pp = spec.position if spec.position is not None else pp
     qp = spec.orientation if spec.orientation is not None else qp
     if pp is None:
-        raise InputError(f"topic {topic!r} is {_short(msgtype)}: give the field path of the position as "
-                         f"{field}.position", src, f"{field}.position")
+        raise InputError(
+            f"topic {topic!r} is {_short(msgtype)}: give the field path of the position as {field}.position",
+            src,
+            f"{field}.position",
+        )
     fell = False
     for it in items:
         ns, fb = _stamp(it, bag_ns, spec.time)
@@ -956,8 +1164,9 @@ def _poses_of(bag, msg, topic, msgtype, spec: PoseMap, field, bag_ns, out, src, 
         if with_quat and qp is not None:
             q = _quat(_check_path(bag, it, topic, qp, field, src, "orientation"))
             if q is None:
-                raise InputError(f"{topic}: {field}.orientation {qp!r} is not a quaternion (w, x, y, z)", src,
-                                 f"{field}.orientation")
+                raise InputError(
+                    f"{topic}: {field}.orientation {qp!r} is not a quaternion (w, x, y, z)", src, f"{field}.orientation"
+                )
             out.append((ns, *p, *q))
         else:
             out.append((ns, *p))
@@ -983,8 +1192,10 @@ def _read_anchor_file(path: Path, src: str) -> dict:
             raise InputError("no anchors in the file; write 'ID: [x, y, z]' lines", path)
         return out
     cols, _, _ = _read_csv(path, ANCHOR_COLUMNS, strings=("anchor",))
-    return {_norm_id(a): (float(x), float(y), float(z)) for a, x, y, z in
-            zip(cols["anchor"], cols["x"], cols["y"], cols["z"])}
+    return {
+        _norm_id(a): (float(x), float(y), float(z))
+        for a, x, y, z in zip(cols["anchor"], cols["x"], cols["y"], cols["z"])
+    }
 
 
 def _read_truth_file(spec: PoseMap, src: str) -> tuple[list, bool]:
@@ -1005,8 +1216,15 @@ def _read_truth_file(spec: PoseMap, src: str) -> tuple[list, bool]:
     return rows, has_q
 
 
-def convert_rosbag(src: str | Path, out_dir: str | Path, bag_map: BagMap | str | Path, *, name: str | None = None,
-                   _texts: Optional[_Texts] = None, _write: bool = True) -> Dataset:
+def convert_rosbag(
+    src: str | Path,
+    out_dir: str | Path,
+    bag_map: BagMap | str | Path,
+    *,
+    name: str | None = None,
+    _texts: Optional[_Texts] = None,
+    _write: bool = True,
+) -> Dataset:
     """Convert a ROS1/ROS2 bag to the canonical dataset in ``out_dir`` following a topic map.
 
     Parameters
@@ -1062,8 +1280,11 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
     a = m.anchors
     if a.topic is not None:
         if not ex.anchor_pos:
-            raise InputError(f"no topic matches {a.topic} (anchors); anchors are unknown "
-                             f"(topics: {', '.join(sorted(ex.topics))})", path, "topics")
+            raise InputError(
+                f"no topic matches {a.topic} (anchors); anchors are unknown (topics: {', '.join(sorted(ex.topics))})",
+                path,
+                "topics",
+            )
     truth_rows, truth_has_q = ex.truth, True
     truth_src = ex.truth_topic
     if m.truth is not None and m.truth.file is not None:
@@ -1071,10 +1292,19 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
         truth_src = str(m.truth.file)
     elif truth_rows and len(truth_rows[0]) == 4:
         truth_has_q = False
-    if m.truth is not None and m.truth.topic is not None and ex.truth_topic is not None and not truth_rows \
-            and m.truth.required:
-        raise InputError(f"no {m.truth.parent} -> {m.truth.child} transform on {ex.truth_topic}; fix truth.parent / "
-                         "truth.child (--inspect lists the frame pairs)", src, "truth.child")
+    if (
+        m.truth is not None
+        and m.truth.topic is not None
+        and ex.truth_topic is not None
+        and not truth_rows
+        and m.truth.required
+    ):
+        raise InputError(
+            f"no {m.truth.parent} -> {m.truth.child} transform on {ex.truth_topic}; fix truth.parent / "
+            "truth.child (--inspect lists the frame pairs)",
+            src,
+            "truth.child",
+        )
 
     known = set(ex.anchor_pos) if a.topic is not None else None
     if a.topic is None:
@@ -1084,13 +1314,26 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
     if unknown:
         n_rows = sum(1 for r in ex.ranges if r[1] in unknown)
         where = f"{_label(a.topic)}" if a.topic is not None else str(a.file or "anchors.positions")
-        raise InputError(f"{n_rows} range message(s) name anchor(s) {', '.join(unknown)} that have no position in "
-                         f"{where} (anchors with a position: {', '.join(sorted(known)) or 'none'}); add them to the "
-                         "anchors, or fix the ranges' anchor ids (anchors = [...] for an array)", path,
-                         f"anchor {unknown[0]}")
+        raise InputError(
+            f"{n_rows} range message(s) name anchor(s) {', '.join(unknown)} that have no position in "
+            f"{where} (anchors with a position: {', '.join(sorted(known)) or 'none'}); add them to the "
+            "anchors, or fix the ranges' anchor ids (anchors = [...] for an array)",
+            path,
+            f"anchor {unknown[0]}",
+        )
 
-    stamps = [min(x[0] for x in seq) for seq in (ex.imu, ex.ranges, ex.height, *ex.anchor_pos.values(), ex.uwb,
-                                                   truth_rows if truth_src == ex.truth_topic else []) if seq]
+    stamps = [
+        min(x[0] for x in seq)
+        for seq in (
+            ex.imu,
+            ex.ranges,
+            ex.height,
+            *ex.anchor_pos.values(),
+            ex.uwb,
+            truth_rows if truth_src == ex.truth_topic else [],
+        )
+        if seq
+    ]
     if not stamps:
         raise InputError("the map's topics gave no time-stamped data", src)
     t0_ns = min(stamps)
@@ -1110,8 +1353,10 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
             A.append(med)
             off = int((dev > ANCHOR_GLITCH_M).sum())
             if off:
-                report.append(f"{label}: anchor {aid}: {off} of {dev.size} reported positions differ from the median "
-                              f"by > 5 cm (up to {dev.max():.2f} m; {tx.glitch_hint}); used the median")
+                report.append(
+                    f"{label}: anchor {aid}: {off} of {dev.size} reported positions differ from the median "
+                    f"by > 5 cm (up to {dev.max():.2f} m; {tx.glitch_hint}); used the median"
+                )
         A = np.asarray(A)
         notes.append(a.note or tx.anchors_topic_note.format(label=_label(a.topic)))
     else:
@@ -1120,7 +1365,9 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
         notes.append(a.note or tx.anchors_file_note.format(file=a.file.name if a.file else "the map"))
 
     if m.truth is not None and truth_rows:
-        notes.append(m.truth.note or f"truth from {truth_src} ({'position + attitude' if truth_has_q else 'position only'})")
+        notes.append(
+            m.truth.note or f"truth from {truth_src} ({'position + attitude' if truth_has_q else 'position only'})"
+        )
     else:
         notes.append("no mocap truth topic")
     if m.lever_arm is None:
@@ -1134,22 +1381,32 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
         "time_offsets": {"applied_s": 0.0, "t0_unix_ns": int(t0_ns), "note": tx.time_note},
         "notes": notes,
     }
-    if m.imu is not None and has_imu and (m.imu.frame != "FLU" or m.imu.accel_unit not in ("m/s^2", "m/s2", "m/s²")
-                                          or m.imu.gyro_unit != "rad/s"):
-        notes.append(f"IMU converted from body axes {m.imu.frame}, {m.imu.accel_unit}, {m.imu.gyro_unit} to FLU "
-                     "(x forward, y left, z up), m/s^2, rad/s")
+    if (
+        m.imu is not None
+        and has_imu
+        and (m.imu.frame != "FLU" or m.imu.accel_unit not in ("m/s^2", "m/s2", "m/s²") or m.imu.gyro_unit != "rad/s")
+    ):
+        notes.append(
+            f"IMU converted from body axes {m.imu.frame}, {m.imu.accel_unit}, {m.imu.gyro_unit} to FLU "
+            "(x forward, y left, z up), m/s^2, rad/s"
+        )
     truth_kw = {}
     if truth_rows:
         tr = np.asarray([r[1:] for r in truth_rows], dtype=float)
-        truth_kw = dict(truth_t=rel([r[0] for r in truth_rows]), truth_pos=tr[:, :3],
-                        truth_quat=tr[:, 3:7] if truth_has_q else None)
+        truth_kw = dict(
+            truth_t=rel([r[0] for r in truth_rows]), truth_pos=tr[:, :3], truth_quat=tr[:, 3:7] if truth_has_q else None
+        )
     imu_label = m.imu.topic if m.imu is not None else "[imu] in the map"
     range_label = "; ".join(_label(r.topic) for r in m.ranges) or "ranges"
-    labels = {"imu": f"{label}: {imu_label}", "ranges": f"{label}: {range_label}",
-              "anchors": f"{label}: {_label(a.topic) if a.topic else (a.file or 'anchors.positions')}",
-              "truth": f"{label}: {truth_src}", "height": f"{label}: {m.height.topic if m.height else 'height'}",
-              "uwb_positions": f"{label}: {_label(m.uwb_positions.topic) if m.uwb_positions else 'uwb_positions'}",
-              "meta": label}
+    labels = {
+        "imu": f"{label}: {imu_label}",
+        "ranges": f"{label}: {range_label}",
+        "anchors": f"{label}: {_label(a.topic) if a.topic else (a.file or 'anchors.positions')}",
+        "truth": f"{label}: {truth_src}",
+        "height": f"{label}: {m.height.topic if m.height else 'height'}",
+        "uwb_positions": f"{label}: {_label(m.uwb_positions.topic) if m.uwb_positions else 'uwb_positions'}",
+        "meta": label,
+    }
     if ex.n_height_out:
         report.append(f"{label}: {m.height.topic}: dropped {ex.n_height_out} reading(s) outside [min_range, max_range]")
 
@@ -1157,30 +1414,51 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
     if ex.uwb:
         uwb_kw = dict(uwb_pos_t=rel([r[0] for r in ex.uwb]), uwb_pos=np.asarray([r[1:4] for r in ex.uwb], float))
         caps = {k: v for k, v in ex.uwb_caps.items()}
-        notes.append(m.uwb_positions.note.format(**caps) if m.uwb_positions.note
-                     else tx.uwb_note.format(topic=ex.uwb_topic, **caps))
+        notes.append(
+            m.uwb_positions.note.format(**caps)
+            if m.uwb_positions.note
+            else tx.uwb_note.format(topic=ex.uwb_topic, **caps)
+        )
 
     if not has_imu:
         if m.imu is not None and m.imu.required:
             raise InputError(f"topic {m.imu.topic!r} has no messages; record it, or remove [imu]", src, "imu")
         notes.append(tx.no_imu_note)
-        what = "/".join(k for k, v in (("anchors", True), ("ranges", ex.ranges), ("truth", truth_rows),
-                                        ("height", ex.height), ("uwb_positions", ex.uwb)) if v)
+        what = "/".join(
+            k
+            for k, v in (
+                ("anchors", True),
+                ("ranges", ex.ranges),
+                ("truth", truth_rows),
+                ("height", ex.height),
+                ("uwb_positions", ex.uwb),
+            )
+            if v
+        )
         report.append(f"{label}: " + tx.no_imu_report.format(imu=imu_label, what=what))
         range_kw = {}
         if ex.ranges:
             rs = ex.ranges
-            range_kw = dict(range_t=rel([r[0] for r in rs]), range_anchor=[r[1] for r in rs],
-                            range_m=[r[3] for r in rs], range_tag=_tags(rs, report, label))
-        ds = make_dataset(anchor_ids, A, meta=meta, report=report, labels=labels, require_imu=False,
-                          **range_kw, **truth_kw, **uwb_kw)
+            range_kw = dict(
+                range_t=rel([r[0] for r in rs]),
+                range_anchor=[r[1] for r in rs],
+                range_m=[r[3] for r in rs],
+                range_tag=_tags(rs, report, label),
+            )
+        ds = make_dataset(
+            anchor_ids, A, meta=meta, report=report, labels=labels, require_imu=False, **range_kw, **truth_kw, **uwb_kw
+        )
         if write:
             write_dataset(ds, out_dir)
         return ds
 
     if not ex.ranges:
-        raise InputError("the bag has an IMU but the map's [[ranges]] gave no range; no ranges to fuse "
-                         "(add a [[ranges]] entry; --inspect suggests one)", src, "ranges")
+        raise InputError(
+            "the bag has an IMU but the map's [[ranges]] gave no range; no ranges to fuse "
+            "(add a [[ranges]] entry; --inspect suggests one)",
+            src,
+            "ranges",
+        )
     imu_arr = np.asarray(ex.imu, dtype=float)
     _check_imu_units(imu_arr[:, 1:4], imu_arr[:, 4:7], m, meta)
     rs = ex.ranges
@@ -1189,9 +1467,23 @@ def _assemble(ex: _Extract, m: BagMap, path: Path, out_dir, name, report: list, 
     if ex.height:
         height_kw = dict(height_t=rel([h[0] for h in ex.height]), height_m=[h[1] for h in ex.height])
         notes.append(m.height.note or tx.height_note.format(topic=m.height.topic))
-    ds = make_dataset(anchor_ids, A, rel([x[0] for x in ex.imu]), imu_arr[:, 1:4], imu_arr[:, 4:7],
-                      rel([r[0] for r in rs]), [r[1] for r in rs], [r[3] for r in rs], range_tag,
-                      meta=meta, report=report, labels=labels, **truth_kw, **height_kw, **uwb_kw)
+    ds = make_dataset(
+        anchor_ids,
+        A,
+        rel([x[0] for x in ex.imu]),
+        imu_arr[:, 1:4],
+        imu_arr[:, 4:7],
+        rel([r[0] for r in rs]),
+        [r[1] for r in rs],
+        [r[3] for r in rs],
+        range_tag,
+        meta=meta,
+        report=report,
+        labels=labels,
+        **truth_kw,
+        **height_kw,
+        **uwb_kw,
+    )
     if write:
         write_dataset(ds, out_dir)
     return ds
@@ -1208,13 +1500,20 @@ def _check_imu_units(acc: np.ndarray, gyr: np.ndarray, m: BagMap, meta: dict) ->
     if "accel" not in declared:
         prob = imu_csv.accel_unit_problem(acc)
         if prob is not None and prob[0] in ("g", "mg"):
-            raise InputError(f"{m.imu.topic}: {prob[1]}; or set accel_unit = \"{prob[0]}\" in the map's [imu]",
-                             m.source, "imu.accel_unit")
+            raise InputError(
+                f'{m.imu.topic}: {prob[1]}; or set accel_unit = "{prob[0]}" in the map\'s [imu]',
+                m.source,
+                "imu.accel_unit",
+            )
     if "gyro" not in declared:
         msg = imu_csv.gyro_unit_problem(gyr)
         if msg is not None:
-            raise InputError(f"{m.imu.topic}: {msg}; or set gyro_unit = \"deg/s\" in the map's [imu] (if the "
-                             "rates are real, gyro_unit = \"rad/s\" says so)", m.source, "imu.gyro_unit")
+            raise InputError(
+                f'{m.imu.topic}: {msg}; or set gyro_unit = "deg/s" in the map\'s [imu] (if the '
+                'rates are real, gyro_unit = "rad/s" says so)',
+                m.source,
+                "imu.gyro_unit",
+            )
 
 
 def _tags(rs: list, report: list, label: str):
@@ -1302,10 +1601,19 @@ def inspect_bag(src: str | Path, msg_dir: str | Path | None = None) -> list[Topi
         ts = times.get(t, [])
         span = (max(ts) - min(ts)) * 1e-9 if len(ts) > 1 else 0.0
         h = header.get(t, set())
-        out.append(TopicInfo(t, bag.topics[t], len(ts), min(ts) if ts else 0, max(ts) if ts else 0,
-                             (len(ts) - 1) / span if span > 0 else 0.0,
-                             "none" if not h or h == {"none"} else ("ok" if h == {"ok"} else "zero"),
-                             samples.get(t, []) if bag.known(bag.topics[t]) else None, dict(tf_pairs.get(t, {}))))
+        out.append(
+            TopicInfo(
+                t,
+                bag.topics[t],
+                len(ts),
+                min(ts) if ts else 0,
+                max(ts) if ts else 0,
+                (len(ts) - 1) / span if span > 0 else 0.0,
+                "none" if not h or h == {"none"} else ("ok" if h == {"ok"} else "zero"),
+                samples.get(t, []) if bag.known(bag.topics[t]) else None,
+                dict(tf_pairs.get(t, {})),
+            )
+        )
     bag.close()
     return out
 
@@ -1317,11 +1625,21 @@ _MOCAP_RX = re.compile(r"vrpn|mocap|vicon|optitrack|qualisys|ground_?truth|/gt\b
 _ID_RX = re.compile(r"^(id|anchor_id|node_id|addr|address|anchor|tag_id|src|dst)$", re.I)
 _DIST_RX = re.compile(r"^(dis|dist|distance|range|ranges|dis_arr|distances|range_m)$|dis|dist|range", re.I)
 _POS_RX = re.compile(r"^(pos|position|pos_3d|xyz|point)$", re.I)
-_POSITION_TYPES = {"geometry_msgs/msg/Pose", "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/Point",
-                   "geometry_msgs/msg/PointStamped", "geometry_msgs/msg/Vector3Stamped",
-                   "geometry_msgs/msg/PoseWithCovarianceStamped"}
-_TRUTH_TYPES = {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/PoseWithCovarianceStamped",
-                "nav_msgs/msg/Odometry", "geometry_msgs/msg/TransformStamped", *TF_TYPES}
+_POSITION_TYPES = {
+    "geometry_msgs/msg/Pose",
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/Point",
+    "geometry_msgs/msg/PointStamped",
+    "geometry_msgs/msg/Vector3Stamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+}
+_TRUTH_TYPES = {
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "nav_msgs/msg/Odometry",
+    "geometry_msgs/msg/TransformStamped",
+    *TF_TYPES,
+}
 
 
 def _q(s: str) -> str:
@@ -1347,8 +1665,13 @@ def _array_fields(msg, prefix="", depth=0) -> list[tuple[str, str, Any]]:
         elif isinstance(v, list) and v and dataclasses.is_dataclass(v[0]):
             fs = _fields(v[0])
             ids = [f for f in fs if _ID_RX.match(f) and _is_num(getattr(v[0], f))]
-            ds = [f for f in fs if _DIST_RX.search(f) and _is_num(getattr(v[0], f))
-                  and isinstance(getattr(v[0], f), (float, np.floating))]
+            ds = [
+                f
+                for f in fs
+                if _DIST_RX.search(f)
+                and _is_num(getattr(v[0], f))
+                and isinstance(getattr(v[0], f), (float, np.floating))
+            ]
             if ids and ds:
                 out.append(("records", f"{path}[].{ds[0]}", f"{path}[].{ids[0]}"))
         elif dataclasses.is_dataclass(v) and depth < 2 and name != "header":
@@ -1395,8 +1718,9 @@ def _imu_guess(info: TopicInfo) -> tuple[str, str, str, list[str]]:
     notes = []
     if not info.samples:
         return "FLU", "m/s^2", "rad/s", ["# no sample messages: check frame and units"]
-    a = np.asarray([(m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z)
-                    for m in info.samples], float)
+    a = np.asarray(
+        [(m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z) for m in info.samples], float
+    )
     w = np.asarray([(m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z) for m in info.samples], float)
     med = np.median(a, axis=0)
     g = float(np.linalg.norm(med))
@@ -1412,17 +1736,23 @@ def _imu_guess(info: TopicInfo) -> tuple[str, str, str, list[str]]:
         gyro = "deg/s"
         notes.append(f"# gyro in deg/s: 95% of |w| are below {p95:.3g}, beyond 35 rad/s (the 2000 deg/s full scale)")
     else:
-        notes.append(f"# 95% of |w| are below {p95:.3g}: rad/s, or deg/s of a slow motion (these cannot be told "
-                     "apart here); check the driver")
+        notes.append(
+            f"# 95% of |w| are below {p95:.3g}: rad/s, or deg/s of a slow motion (these cannot be told "
+            "apart here); check the driver"
+        )
     frame = "FLU"
     k = int(np.argmax(np.abs(med))) if g > 0 else 2
     if k == 2 and med[2] < 0:
         frame = "FRD"
-    notes.append(f"# median specific force over the first {a.shape[0]} messages: "
-                 f"[{med[0]:.3g}, {med[1]:.3g}, {med[2]:.3g}] ({unit})")
+    notes.append(
+        f"# median specific force over the first {a.shape[0]} messages: "
+        f"[{med[0]:.3g}, {med[1]:.3g}, {med[2]:.3g}] ({unit})"
+    )
     if k != 2:
-        notes.append("# gravity is not along the IMU z axis here: the vehicle may not be level at the start, or "
-                     "the IMU is mounted on its side; set frame to the axes as mounted")
+        notes.append(
+            "# gravity is not along the IMU z axis here: the vehicle may not be level at the start, or "
+            "the IMU is mounted on its side; set frame to the axes as mounted"
+        )
     elif frame == "FRD":
         notes.append("# z reads -g at rest: z points down (FRD); converted to FLU")
     return frame, unit, gyro, notes
@@ -1436,12 +1766,16 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
     ``msg_dir``: the ``.msg`` folder the inspection used, written to the draft (absolute path).
     """
     used: set = set()
-    lines = [f"# jaxnav topic map drafted by 'jaxnav convert rosbag {bag_name} --inspect'.",
-             "# Check every entry, then: jaxnav convert rosbag BAG OUT_DIR --map THIS_FILE",
-             "# Topics (type, messages, rate from receive times, header stamps):"]
+    lines = [
+        f"# jaxnav topic map drafted by 'jaxnav convert rosbag {bag_name} --inspect'.",
+        "# Check every entry, then: jaxnav convert rosbag BAG OUT_DIR --map THIS_FILE",
+        "# Topics (type, messages, rate from receive times, header stamps):",
+    ]
     for i in infos:
-        lines.append(f"#   {i.topic}  {_short(i.msgtype)}  {i.count} msgs  {i.rate_hz:.1f} Hz  header: {i.header}"
-                     + ("" if i.samples is not None else "  (type not defined: give msg_dir)"))
+        lines.append(
+            f"#   {i.topic}  {_short(i.msgtype)}  {i.count} msgs  {i.rate_hz:.1f} Hz  header: {i.header}"
+            + ("" if i.samples is not None else "  (type not defined: give msg_dir)")
+        )
     lines.append("")
     if msg_dir is not None:
         lines += [f"msg_dir = {_q(str(Path(msg_dir).resolve()))}  # .msg definitions the bag lacks", ""]
@@ -1452,10 +1786,16 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
         imu = max(imus, key=lambda i: (i.count, "raw" in i.topic))
         used.add(imu.topic)
         frame, au, gu, notes = _imu_guess(imu)
-        lines += ["[imu]", *notes, f"topic = {_q(imu.topic)}",
-                  f"frame = {_q(frame)}  # body axes: FLU (x forward, y left, z up) or FRD (z down)",
-                  f"accel_unit = {_q(au)}  # m/s^2, g or mg", f"gyro_unit = {_q(gu)}  # rad/s or deg/s",
-                  f"time = {_q(_time_of(imu))}", ""]
+        lines += [
+            "[imu]",
+            *notes,
+            f"topic = {_q(imu.topic)}",
+            f"frame = {_q(frame)}  # body axes: FLU (x forward, y left, z up) or FRD (z down)",
+            f"accel_unit = {_q(au)}  # m/s^2, g or mg",
+            f"gyro_unit = {_q(gu)}  # rad/s or deg/s",
+            f"time = {_q(_time_of(imu))}",
+            "",
+        ]
         if len(imus) > 1:
             lines.insert(-1, "# other IMU topics: " + ", ".join(i.topic for i in imus if i is not imu))
     else:
@@ -1471,8 +1811,14 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
         else:
             extra = []
         used.update(i.topic for i in apos if _topic_regex(pat).match(i.topic))
-        anchor_lines = ["[anchors]", "# the median of the positions reported on these topics",
-                        f"topic = {_q(pat)}", *extra, f"time = {_q(_time_of(apos[0]))}", ""]
+        anchor_lines = [
+            "[anchors]",
+            "# the median of the positions reported on these topics",
+            f"topic = {_q(pat)}",
+            *extra,
+            f"time = {_q(_time_of(apos[0]))}",
+            "",
+        ]
     else:
         for i in infos:
             if i.samples and "anchor" in (i.topic + i.msgtype).lower():
@@ -1484,19 +1830,35 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
                         ps = [f for f in fs if _POS_RX.match(f)]
                         if ids and ps and not anchor_lines:
                             used.add(i.topic)
-                            anchor_lines = ["[anchors]", "# the median of the positions reported on this topic",
-                                            f"topic = {_q(i.topic)}", f"id = {_q(f'{name}[].{ids[0]}')}",
-                                            f"position = {_q(f'{name}[].{ps[0]}')}", f"time = {_q(_time_of(i))}", ""]
+                            anchor_lines = [
+                                "[anchors]",
+                                "# the median of the positions reported on this topic",
+                                f"topic = {_q(i.topic)}",
+                                f"id = {_q(f'{name}[].{ids[0]}')}",
+                                f"position = {_q(f'{name}[].{ps[0]}')}",
+                                f"time = {_q(_time_of(i))}",
+                                "",
+                            ]
     if not anchor_lines:
-        anchor_lines = ["[anchors]", "# no anchor positions found in the bag: write them to anchors.csv",
-                        "# (header anchor,x,y,z; m, navigation frame, z up) next to this map, or list them here as",
-                        "# positions = { A0 = [0.0, 0.0, 2.0], A1 = [5.0, 0.0, 2.0], ... }",
-                        "file = \"anchors.csv\"", ""]
+        anchor_lines = [
+            "[anchors]",
+            "# no anchor positions found in the bag: write them to anchors.csv",
+            "# (header anchor,x,y,z; m, navigation frame, z up) next to this map, or list them here as",
+            "# positions = { A0 = [0.0, 0.0, 2.0], A1 = [5.0, 0.0, 2.0], ... }",
+            'file = "anchors.csv"',
+            "",
+        ]
 
     # ranges
     range_lines: list[str] = []
-    scal = [i for i in infos if i.topic not in used and i.msgtype in _SCALAR_PATHS and i.count > 0
-            and (_UWB_RX.search(i.topic) or (i.msgtype != "sensor_msgs/msg/Range" and _RANGE_WORD_RX.search(i.topic)))]
+    scal = [
+        i
+        for i in infos
+        if i.topic not in used
+        and i.msgtype in _SCALAR_PATHS
+        and i.count > 0
+        and (_UWB_RX.search(i.topic) or (i.msgtype != "sensor_msgs/msg/Range" and _RANGE_WORD_RX.search(i.topic)))
+    ]
     groups: dict = defaultdict(list)
     for i in scal:
         groups[(i.msgtype, len(i.topic.split("/")))].append(i)
@@ -1509,33 +1871,60 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
                 entries.append((sp, None, [i]) if sp else (i.topic, i.topic.strip("/").split("/")[-1], [i]))
         for topic, anchor, members in entries:
             used.update(i.topic for i in members)
-            range_lines += ["[[ranges]]", f"# {_short(typ)}: one range per message"
-                            + (", the anchor id from the topic name" if anchor is None else ""),
-                            f"topic = {_q(topic)}"]
+            range_lines += [
+                "[[ranges]]",
+                f"# {_short(typ)}: one range per message"
+                + (", the anchor id from the topic name" if anchor is None else ""),
+                f"topic = {_q(topic)}",
+            ]
             if anchor is not None:
                 range_lines.append(f"anchor = {_q(anchor)}  # check the anchor id")
             range_lines += [f"time = {_q(_time_of(members[0]))}", ""]
     for i in infos:
-        if i.topic in used or not i.samples or i.msgtype.split("/")[0] in ("std_msgs", "sensor_msgs", "geometry_msgs",
-                                                                            "nav_msgs", "tf2_msgs", "rosgraph_msgs"):
+        if (
+            i.topic in used
+            or not i.samples
+            or i.msgtype.split("/")[0]
+            in ("std_msgs", "sensor_msgs", "geometry_msgs", "nav_msgs", "tf2_msgs", "rosgraph_msgs")
+        ):
             continue
         for kind, path, extra in _array_fields(i.samples[0]):
             used.add(i.topic)
             if kind == "array":
-                range_lines += ["[[ranges]]", (f"# {_short(i.msgtype)}: an array of {extra} ranges indexed by "
-                                                "anchor; entries <= 0 are empty slots"),
-                                f"topic = {_q(i.topic)}", f"value = {_q(path)}",
-                                (f"# anchors = [{', '.join(_q(str(k)) for k in range(extra))}]  # anchor id per "
-                                 "index (default: the index)"),
-                                f"time = {_q(_time_of(i))}", ""]
+                range_lines += [
+                    "[[ranges]]",
+                    (
+                        f"# {_short(i.msgtype)}: an array of {extra} ranges indexed by "
+                        "anchor; entries <= 0 are empty slots"
+                    ),
+                    f"topic = {_q(i.topic)}",
+                    f"value = {_q(path)}",
+                    (
+                        f"# anchors = [{', '.join(_q(str(k)) for k in range(extra))}]  # anchor id per "
+                        "index (default: the index)"
+                    ),
+                    f"time = {_q(_time_of(i))}",
+                    "",
+                ]
             else:
-                range_lines += ["[[ranges]]", f"# {_short(i.msgtype)}: a list of records with anchor id and range",
-                                f"topic = {_q(i.topic)}", f"value = {_q(path)}", f"id = {_q(extra)}",
-                                f"time = {_q(_time_of(i))}", ""]
+                range_lines += [
+                    "[[ranges]]",
+                    f"# {_short(i.msgtype)}: a list of records with anchor id and range",
+                    f"topic = {_q(i.topic)}",
+                    f"value = {_q(path)}",
+                    f"id = {_q(extra)}",
+                    f"time = {_q(_time_of(i))}",
+                    "",
+                ]
             break
     if not range_lines:
-        range_lines = ["# no UWB range topic recognised; add one entry per range source, e.g.", "# [[ranges]]",
-                       "# topic = \"/uwb/anchor/{anchor}/range\"", "# value = \"data\"", ""]
+        range_lines = [
+            "# no UWB range topic recognised; add one entry per range source, e.g.",
+            "# [[ranges]]",
+            '# topic = "/uwb/anchor/{anchor}/range"',
+            '# value = "data"',
+            "",
+        ]
 
     # height
     height_lines: list[str] = []
@@ -1543,26 +1932,51 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
     if hs:
         h = max(hs, key=lambda i: (bool(_HEIGHT_RX.search(i.topic)), i.count))
         used.add(h.topic)
-        height_lines = ["[height]", ("# a downward range sensor (sensor_msgs/Range); readings outside "
-                                     "[min_range, max_range] are dropped"), f"topic = {_q(h.topic)}", f"time = {_q(_time_of(h))}", ""]
+        height_lines = [
+            "[height]",
+            ("# a downward range sensor (sensor_msgs/Range); readings outside [min_range, max_range] are dropped"),
+            f"topic = {_q(h.topic)}",
+            f"time = {_q(_time_of(h))}",
+            "",
+        ]
 
     # UWB-system positions (e.g. a Decawave tag position) and truth
     uwb_lines: list[str] = []
-    ups = [i for i in infos if i.topic not in used and i.msgtype in _POSITION_TYPES and i.count > 0
-           and (_UWB_RX.search(i.topic) or "tag" in i.topic.lower())]
+    ups = [
+        i
+        for i in infos
+        if i.topic not in used
+        and i.msgtype in _POSITION_TYPES
+        and i.count > 0
+        and (_UWB_RX.search(i.topic) or "tag" in i.topic.lower())
+    ]
     ups = [i for i in ups if not _MOCAP_RX.search(i.topic)]
     if ups:
         u = max(ups, key=lambda i: i.count)
         used.add(u.topic)
-        uwb_lines = ["[uwb_positions]", "# positions computed by the UWB system (for comparison only)",
-                     f"topic = {_q(u.topic)}", f"time = {_q(_time_of(u))}", ""]
+        uwb_lines = [
+            "[uwb_positions]",
+            "# positions computed by the UWB system (for comparison only)",
+            f"topic = {_q(u.topic)}",
+            f"time = {_q(_time_of(u))}",
+            "",
+        ]
     truth_lines: list[str] = []
-    cands = [i for i in infos if i.topic not in used and i.count > 0
-             and (i.msgtype in _TRUTH_TYPES or (i.msgtype in _POSITION_TYPES and _MOCAP_RX.search(i.topic)))]
+    cands = [
+        i
+        for i in infos
+        if i.topic not in used
+        and i.count > 0
+        and (i.msgtype in _TRUTH_TYPES or (i.msgtype in _POSITION_TYPES and _MOCAP_RX.search(i.topic)))
+    ]
     if cands:
+
         def score(i):
-            return (2 if _MOCAP_RX.search(i.topic) else 1 if "odom" in i.topic.lower() else 0,
-                    i.msgtype not in TF_TYPES, i.count)
+            return (
+                2 if _MOCAP_RX.search(i.topic) else 1 if "odom" in i.topic.lower() else 0,
+                i.msgtype not in TF_TYPES,
+                i.count,
+            )
 
         tr = max(cands, key=score)
         truth_lines = ["[truth]", f"# {_short(tr.msgtype)}", f"topic = {_q(tr.topic)}"]
@@ -1572,16 +1986,23 @@ def suggest_map(infos: list[TopicInfo], bag_name: str = "BAG", msg_dir: str | Pa
                 pairs = {(m.header.frame_id.lstrip("/"), m.child_frame_id.lstrip("/")): 1 for m in tr.samples}
             if pairs:
                 (par, ch), _ = max(pairs.items(), key=lambda kv: kv[1])
-                truth_lines += [f"parent = {_q(par)}", f"child = {_q(ch)}",
-                                "# frame pairs on this topic (parent -> child: count): "
-                                + ", ".join(f"{p} -> {c}: {n}" for (p, c), n in sorted(pairs.items()))]
+                truth_lines += [
+                    f"parent = {_q(par)}",
+                    f"child = {_q(ch)}",
+                    "# frame pairs on this topic (parent -> child: count): "
+                    + ", ".join(f"{p} -> {c}: {n}" for (p, c), n in sorted(pairs.items())),
+                ]
         truth_lines += [f"time = {_q(_time_of(tr))}", ""]
         others = [i.topic for i in cands if i is not tr]
         if others:
             truth_lines.insert(-1, "# other pose topics: " + ", ".join(others))
     else:
-        truth_lines = ["# no pose topic for truth; motion capture in a CSV file (t,x,y,z[,qw,qx,qy,qz]) is read with",
-                       "# [truth]", "# file = \"mocap.csv\"",
-                       "# time_offset_s = 0.0  # added to the CSV's t [s] to give Unix time (the bag clock)", ""]
+        truth_lines = [
+            "# no pose topic for truth; motion capture in a CSV file (t,x,y,z[,qw,qx,qy,qz]) is read with",
+            "# [truth]",
+            '# file = "mocap.csv"',
+            "# time_offset_s = 0.0  # added to the CSV's t [s] to give Unix time (the bag clock)",
+            "",
+        ]
     lines += range_lines + anchor_lines + truth_lines + height_lines + uwb_lines
     return "\n".join(lines).rstrip() + "\n"

@@ -10,6 +10,7 @@ writer reorders).  Lines starting with ``#`` are comments.  ``evo_ape tum truth.
 associates poses by timestamp (``--t_max_diff``, default 10 ms) and, without ``-a``/``-s``, applies
 no alignment.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

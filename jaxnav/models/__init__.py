@@ -1,4 +1,5 @@
 """State models.  Each module holds one model's transition, measurement and analytic F, G, H."""
+
 from jaxnav.models import basic, eskf, two_level
 from jaxnav.models.base import FilterParams, InitStd, Model, default_init_std, default_params
 

@@ -9,6 +9,7 @@ systems show (−0.4 … 0 m on the Crazyflie flights), estimated online from th
 are one private builder, :func:`_append_states` (B linear scalar states composed
 block-diagonally with the base's F, G, Q, reset, injection and structured ``predict_cov``).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -17,8 +18,9 @@ import numpy as np
 from jaxnav.models.base import FilterParams, Model
 
 
-def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str | None = None,
-                    common_only: bool = False) -> Model:
+def with_range_bias(
+    model: Model, n_cols: int, shared: bool = False, name: str | None = None, common_only: bool = False
+) -> Model:
     """``model`` with range-bias states appended to the state and to the error state.
 
     ``shared=False``: one bias per range column, ``r_j = h_j(x) + b_j``, initial 1-σ
@@ -66,13 +68,36 @@ def with_range_bias(model: Model, n_cols: int, shared: bool = False, name: str |
     else:
         blocks = (("range_bias", ne, ne + B),)
     tag = "common_" if common_only else ("shared_" if shared else "")
-    return _append_states(model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=q, mean=np.zeros(B), sd=sd,
-                          name=name or f"{model.name}+{tag}bias", blocks=blocks, noise_name="w_rb",
-                          measure=measure, measure_jac=measure_jac)
+    return _append_states(
+        model,
+        B,
+        phi=lambda dt, dtype: jnp.ones((), dtype),
+        q=q,
+        mean=np.zeros(B),
+        sd=sd,
+        name=name or f"{model.name}+{tag}bias",
+        blocks=blocks,
+        noise_name="w_rb",
+        measure=measure,
+        measure_jac=measure_jac,
+    )
 
 
-def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tuple, noise_name: str,
-                   measure=None, measure_jac=None, measure_height=None, measure_height_jac=None) -> Model:
+def _append_states(
+    model: Model,
+    B: int,
+    phi,
+    q,
+    mean,
+    sd,
+    name: str,
+    blocks: tuple,
+    noise_name: str,
+    measure=None,
+    measure_jac=None,
+    measure_height=None,
+    measure_height_jac=None,
+) -> Model:
     """``model`` with B additive scalar states appended, each a first-order linear process
     ``s_{k+1} = φ s_k + w_k`` (``phi(dt, dtype)`` → scalar or (B,); ``Var(w) = q(dt, dtype, params)``
     (B,)), initial mean ``mean`` and 1-σ ``sd`` (B,), or ``sd(params, dtype)``.  The sensor models default to the base's on ``x[:n]``
@@ -84,8 +109,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
         return jnp.concatenate([model.transition(x[:n], u, dt, params), phi(dt, x.dtype) * x[n:]])
 
     def transition_noise(x, u, w, dt, params):
-        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params),
-                                phi(dt, x.dtype) * x[n:] + w[m:]])
+        return jnp.concatenate([model.transition_noise(x[:n], u, w[:m], dt, params), phi(dt, x.dtype) * x[n:] + w[m:]])
 
     def jacobians(x, u, dt, params):
         F0, G0 = model.jacobians(x[:n], u, dt, params)
@@ -99,6 +123,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
         return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q(dt, Q0.dtype, params)))
 
     if measure is None:
+
         def measure(x, anchor, lever, col=0):
             return model.measure(x[:n], anchor, lever, col)
 
@@ -107,6 +132,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
 
     mh, mhj = measure_height, measure_height_jac
     if model.measure_height is not None and mh is None:
+
         def mh(x):
             return model.measure_height(x[:n])
 
@@ -115,6 +141,7 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
 
     mv = mvj = None
     if model.measure_velocity is not None:
+
         def mv(x):
             return model.measure_velocity(x[:n])
 
@@ -138,17 +165,21 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
 
     plus = minus = reset = None
     if model.boxplus is not None:
+
         def plus(x, dx):
             return jnp.concatenate([model.plus(x[:n], dx[:ne]), x[n:] + dx[ne:]])
 
         def minus(x1, x0):
             return jnp.concatenate([model.minus(x1[:n], x0[:n]), x1[n:] - x0[n:]])
+
     if model.reset_jac is not None:
+
         def reset(x, dx):
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
 
     pcov = None
     if model.predict_cov is not None and model.structured():
+
         def pcov(x, u, dt, params, P, C=None):
             """The base's structured ``predict_cov`` with the new states: F = blockdiag(F₀, φ),
             G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, q), (P symmetric)."""
@@ -160,21 +191,43 @@ def _append_states(model: Model, B: int, phi, q, mean, sd, name: str, blocks: tu
             return P1, None if C is None else jnp.concatenate([FC[:, B:], f[:, None] * C[ne:]])
 
     return model._replace(
-        name=name, dim=n + B, noise_dim=m + B, blocks=model.blocks + blocks,
+        name=name,
+        dim=n + B,
+        noise_dim=m + B,
+        blocks=model.blocks + blocks,
         noise_blocks=model.noise_blocks + ((noise_name, m, m + B),),
-        transition=transition, transition_noise=transition_noise, jacobians=jacobians,
-        process_cov=process_cov, measure=measure, measure_jac=measure_jac, inject=inject,
-        inject_jac=inject_jac, init=init, position=lambda x: model.position(x[:n]),
+        transition=transition,
+        transition_noise=transition_noise,
+        jacobians=jacobians,
+        process_cov=process_cov,
+        measure=measure,
+        measure_jac=measure_jac,
+        inject=inject,
+        inject_jac=inject_jac,
+        init=init,
+        position=lambda x: model.position(x[:n]),
         attitude=lambda x: model.attitude(x[:n]),
-        err_dim=-1 if model.err_dim < 0 else ne + B, boxplus=plus, boxminus=minus, reset_jac=reset,
-        measure_height=mh, measure_height_jac=mhj, measure_velocity=mv, measure_velocity_jac=mvj,
+        err_dim=-1 if model.err_dim < 0 else ne + B,
+        boxplus=plus,
+        boxminus=minus,
+        reset_jac=reset,
+        measure_height=mh,
+        measure_height_jac=mhj,
+        measure_velocity=mv,
+        measure_velocity_jac=mvj,
         # the base's reset_block stays valid (J = I on the new states)
-        predict_cov=pcov, structured_for=(n + B, ne + B) if model.structured() else None,
+        predict_cov=pcov,
+        structured_for=(n + B, ne + B) if model.structured() else None,
     )
 
 
-def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple | None = None,
-                 rw: float = 0.0, name: str | None = None) -> Model:
+def with_latency(
+    model: Model,
+    ranges: tuple | None = (0.0, 0.1),
+    height: tuple | None = None,
+    rw: float = 0.0,
+    name: str | None = None,
+) -> Model:
     """``model`` with constant sensor-delay states [s] appended: ``d_r`` (every range column) and/or
     ``d_h`` (the height sensor); ``ranges`` / ``height`` are ``(prior mean, prior 1-σ)`` or None.
 
@@ -205,6 +258,7 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
 
     measure = measure_jac = mh = mhj = None
     if use_r:
+
         def measure(x, anchor, lever, col=0):
             u_los, _ = los(x, anchor)
             return model.measure(x[:n], anchor, lever, col) - x[n + ir] * (u_los @ x[3:6])
@@ -215,7 +269,9 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
             dp = (v - u_los * (u_los @ v)) / r
             H = jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
             return H.at[0:3].add(-d * dp).at[3:6].add(-d * u_los).at[ne + ir].set(-(u_los @ v))
+
     if use_h:
+
         def mh(x):
             return model.measure_height(x[:n]) - x[n + ih] * x[5]
 
@@ -223,13 +279,24 @@ def with_latency(model: Model, ranges: tuple | None = (0.0, 0.1), height: tuple 
             H = jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
             return H.at[5].add(-x[n + ih]).at[ne + ih].set(-x[5])
 
-    blocks = ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + \
-        ((("latency_h", ne + ih, ne + ih + 1),) if use_h else ())
+    blocks = ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + (
+        (("latency_h", ne + ih, ne + ih + 1),) if use_h else ()
+    )
     return _append_states(
-        model, B, phi=lambda dt, dtype: jnp.ones((), dtype), q=lambda dt, dtype, params: jnp.full(B, rw * rw * dt, dtype),
-        mean=[float(p[0]) for p in priors], sd=[float(p[1]) for p in priors],
-        name=name or f"{model.name}+latency", blocks=blocks, noise_name="w_lat",
-        measure=measure, measure_jac=measure_jac, measure_height=mh, measure_height_jac=mhj)
+        model,
+        B,
+        phi=lambda dt, dtype: jnp.ones((), dtype),
+        q=lambda dt, dtype, params: jnp.full(B, rw * rw * dt, dtype),
+        mean=[float(p[0]) for p in priors],
+        sd=[float(p[1]) for p in priors],
+        name=name or f"{model.name}+latency",
+        blocks=blocks,
+        noise_name="w_lat",
+        measure=measure,
+        measure_jac=measure_jac,
+        measure_height=mh,
+        measure_height_jac=mhj,
+    )
 
 
 def with_height_noise_growth(model: Model, length: float, name: str | None = None) -> Model:
@@ -255,7 +322,6 @@ def with_height_noise_growth(model: Model, length: float, name: str | None = Non
     return model._replace(name=name or f"{model.name}+hgrow", measure_height=mh, measure_height_jac=mhj)
 
 
-
 def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> Model:
     """``model`` with a first-order Gauss–Markov range error per range column appended:
     ``r_j = h_j(x) + e_j``, ``e_{k+1} = φ e_k + w_k``, ``φ = exp(−Δt/τ)``, ``Var(w_k) = σ_j²(1 − φ²)``
@@ -277,6 +343,15 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
         return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), (jnp.arange(B) == col).astype(x.dtype)])
 
     return _append_states(
-        model, B, phi=phi, q=lambda dt, dtype, params: jnp.asarray(sig**2, dtype) * (1.0 - phi(dt, dtype) ** 2),
-        mean=np.zeros(B), sd=sig, name=name or f"{model.name}+gm", blocks=(("range_gm", ne, ne + B),),
-        noise_name="w_gm", measure=measure, measure_jac=measure_jac)
+        model,
+        B,
+        phi=phi,
+        q=lambda dt, dtype, params: jnp.asarray(sig**2, dtype) * (1.0 - phi(dt, dtype) ** 2),
+        mean=np.zeros(B),
+        sd=sig,
+        name=name or f"{model.name}+gm",
+        blocks=(("range_gm", ne, ne + B),),
+        noise_name="w_gm",
+        measure=measure,
+        measure_jac=measure_jac,
+    )

@@ -3,6 +3,7 @@
 A :class:`Model` is closed over by the filter engine (never traced as data); a
 :class:`FilterParams` is a pytree of arrays only, so ``jit``, ``vmap`` and ``grad`` act on it.
 """
+
 from __future__ import annotations
 
 from typing import Callable, NamedTuple
@@ -97,8 +98,9 @@ class FilterParams(NamedTuple):
     nlos_sd: ArrayLike = 0.5
 
 
-def default_params(sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf,
-                   init: InitStd | None = None) -> FilterParams:
+def default_params(
+    sigma_r: float = 0.1, noise: ImuNoise | None = None, gate: float = jnp.inf, init: InitStd | None = None
+) -> FilterParams:
     """Table 1 noise (τ_b = 100 s), σ_r = 0.1 m, the broad initial uncertainty, no gating."""
     return FilterParams(
         noise=table1_mpu6000() if noise is None else noise,
@@ -192,16 +194,23 @@ class Model(NamedTuple):
     def factors_ok(self) -> bool:
         """Whether ``predict_factors`` was written for exactly this model (same dimensions and the
         same ``predict_cov``; a combinator that replaces either falls back to dense factors)."""
-        return (self.predict_factors is not None and self.structured()
-                and self.factors_for == (self.dim, self.n_err, self.predict_cov))
+        return (
+            self.predict_factors is not None
+            and self.structured()
+            and self.factors_for == (self.dim, self.n_err, self.predict_cov)
+        )
 
     def reduced_ok(self) -> bool:
         """Whether the ``reduced`` hook was written for exactly this model: same dimensions and the
         same ``predict_cov`` and ``inject`` (a combinator that adds states or replaces either one
         falls back to the full covariance)."""
         r = self.reduced
-        return (r is not None and self.structured() and self.reset_jac is None
-                and r.of == (self.dim, self.n_err, self.predict_cov, self.inject))
+        return (
+            r is not None
+            and self.structured()
+            and self.reset_jac is None
+            and r.of == (self.dim, self.n_err, self.predict_cov, self.inject)
+        )
 
     def structured(self) -> bool:
         """Whether the optional structured hooks were written for this model's dimensions (a model
@@ -267,8 +276,12 @@ def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = Fa
         A = top @ P
         AT = A @ top.T
     tb = A[:, r:] * phi  # Φ_t P Φ_bᵀ with Φ_b = [0, diag(φ)]
-    return jnp.concatenate([jnp.concatenate([AT, tb], axis=1),
-                            jnp.concatenate([tb.T, P[r:, r:] * jnp.outer(phi, phi)], axis=1)]) + GQG
+    return (
+        jnp.concatenate(
+            [jnp.concatenate([AT, tb], axis=1), jnp.concatenate([tb.T, P[r:, r:] * jnp.outer(phi, phi)], axis=1)]
+        )
+        + GQG
+    )
 
 
 def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):

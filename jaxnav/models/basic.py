@@ -5,6 +5,7 @@ State ``x = [p (3), v (3), q (4)]`` (10,).  Transition eqs 70–72 with the raw 
 ``w = [n_a, n_w]`` with ``E[n nᵀ] = σ_w²/Δt`` per sample (eq 20), ``G = ∂f/∂u``.
 No sensor-error states: an IMU bias is not modelled (that is what the two-level model adds).
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp

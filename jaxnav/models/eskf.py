@@ -51,6 +51,7 @@ Reset (after each scalar update the engine injects ``dx`` with ``x ← x ⊞ dx`
 ``P ← J P Jᵀ``): ``J = blockdiag(I, I, J_r(dθ), I, I)``, whose first-order form is Solà's
 ``I − ½[dθ]×``; the exact ``J_r`` is used so that the checker agrees to 1e-9.
 """
+
 from __future__ import annotations
 
 import jax.numpy as jnp
@@ -120,8 +121,7 @@ def transition_noise(x: Array, u: Array, w: Array, dt, params: FilterParams) -> 
     om = u[3:] - x[BG] - w[3:6]
     p1, v1, q1 = ins_step(x[P], x[V], x[Q], a, om, dt, gravity_vector(params.g0, x.dtype))
     phi_a, phi_g = _phis(params, dt, x.dtype)
-    return jnp.concatenate([p1, v1, rot.quat_normalize(q1), phi_a * x[BA] + w[6:9],
-                            phi_g * x[BG] + w[9:12]])
+    return jnp.concatenate([p1, v1, rot.quat_normalize(q1), phi_a * x[BA] + w[6:9], phi_g * x[BG] + w[9:12]])
 
 
 def transition(x: Array, u: Array, dt, params: FilterParams) -> Array:
@@ -136,9 +136,14 @@ def _blocks(x: Array, u: Array, dt, params: FilterParams):
     Om = (u[3:] - x[BG]) * dt
     C = rot.rotation_matrix(x[Q])
     phi_a, phi_g = _phis(params, dt, x.dtype)
-    return dict(dv_dth=-dt * rot.matmul_small(C, rot.skew(a)), dv_dba=-dt * C,
-                dth_dth=rot.rotation_matrix(rot.quat_exp(Om)).T, dth_dbg=-dt * right_jacobian(Om),
-                phi_a=phi_a, phi_g=phi_g)
+    return dict(
+        dv_dth=-dt * rot.matmul_small(C, rot.skew(a)),
+        dv_dba=-dt * C,
+        dth_dth=rot.rotation_matrix(rot.quat_exp(Om)).T,
+        dth_dbg=-dt * right_jacobian(Om),
+        phi_a=phi_a,
+        phi_g=phi_g,
+    )
 
 
 def jacobians(x: Array, u: Array, dt, params: FilterParams):
@@ -167,18 +172,25 @@ def predict_factors(x: Array, u: Array, dt, params: FilterParams):
     b = _blocks(x, u, dt, params)
     eye = jnp.eye(3, dtype=dtype)
     z = lambda r, c: jnp.zeros((r, c), dtype)  # noqa: E731
-    top = jnp.concatenate([
-        jnp.concatenate([eye, eye * dt, 0.5 * dt * b["dv_dth"], 0.5 * dt * b["dv_dba"], z(3, 3)], axis=1),
-        jnp.concatenate([z(3, 3), eye, b["dv_dth"], b["dv_dba"], z(3, 3)], axis=1),
-        jnp.concatenate([z(3, 6), b["dth_dth"], z(3, 3), b["dth_dbg"]], axis=1)])
+    top = jnp.concatenate(
+        [
+            jnp.concatenate([eye, eye * dt, 0.5 * dt * b["dv_dth"], 0.5 * dt * b["dv_dba"], z(3, 3)], axis=1),
+            jnp.concatenate([z(3, 3), eye, b["dv_dth"], b["dv_dba"], z(3, 3)], axis=1),
+            jnp.concatenate([z(3, 6), b["dth_dth"], z(3, 3), b["dth_dbg"]], axis=1),
+        ]
+    )
     phi = jnp.concatenate([b["phi_a"], b["phi_g"]])
     q = process_var(params, dt)
     g_pv = jnp.concatenate([0.5 * dt * b["dv_dba"], b["dv_dba"]])  # (6, 3) on the accel noise
     pv = rot.matmul_small(g_pv * q[0:3], g_pv.T)
     th = rot.matmul_small(b["dth_dbg"] * q[3:6], b["dth_dbg"].T)
-    GQG = jnp.concatenate([jnp.concatenate([pv, z(6, 9)], axis=1),
-                           jnp.concatenate([z(3, 6), th, z(3, 6)], axis=1),
-                           jnp.concatenate([z(6, 9), jnp.diag(q[6:12])], axis=1)])
+    GQG = jnp.concatenate(
+        [
+            jnp.concatenate([pv, z(6, 9)], axis=1),
+            jnp.concatenate([z(3, 6), th, z(3, 6)], axis=1),
+            jnp.concatenate([z(6, 9), jnp.diag(q[6:12])], axis=1),
+        ]
+    )
     return top, phi, GQG
 
 
@@ -197,8 +209,7 @@ def process_var(params: FilterParams, dt) -> Array:
     The structured prediction reads it directly: taking the diagonal of ``Q`` would put a
     scatter-add in reverse mode, which keeps XLA from compiling the step loop into one kernel."""
     n = params.noise
-    return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,
-                            dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+    return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt, dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
 
 
 def process_cov(params: FilterParams, dt) -> Array:

@@ -46,6 +46,7 @@ Two configurations (:class:`TwoLevelConfig`):
   zero with zero covariance: the 26-state vector is redundant (rank ≤ 16), which is why the
   error-state filter keeps the covariance on the tangent space instead.
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -68,7 +69,16 @@ from jaxnav.noise_model import gm_phi
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
 DP, DV, DQ = slice(10, 13), slice(13, 16), slice(16, 20)
 DA, DW = slice(20, 23), slice(23, 26)
-BLOCKS = (("p", 0, 3), ("v", 3, 6), ("q", 6, 10), ("dp", 10, 13), ("dv", 13, 16), ("dq", 16, 20), ("da", 20, 23), ("dw", 23, 26))
+BLOCKS = (
+    ("p", 0, 3),
+    ("v", 3, 6),
+    ("q", 6, 10),
+    ("dp", 10, 13),
+    ("dv", 13, 16),
+    ("dq", 16, 20),
+    ("da", 20, 23),
+    ("dw", 23, 26),
+)
 N = 26
 
 
@@ -153,8 +163,12 @@ def _jac_blocks(x, u, dt, params, cfg) -> dict:
     n = params.noise
     b = dict(
         # nominal (eqs 70–72): F_22, F_23, F_33 (+ F_13, the Δt² trapezoid term)
-        dp_dq=0.5 * dt * J.dv_dq, dv_dq=J.dv_dq, dq_dq=J.dq_dq,
-        dp_da=0.5 * dt * J.dv_da if bn else None, dv_da=J.dv_da if bn else None, dq_dw=J.dq_dw if bn else None,
+        dp_dq=0.5 * dt * J.dv_dq,
+        dv_dq=J.dv_dq,
+        dq_dq=J.dq_dq,
+        dp_da=0.5 * dt * J.dv_da if bn else None,
+        dv_da=J.dv_da if bn else None,
+        dq_dw=J.dq_dw if bn else None,
         # δv (eq 74): F_55, F_56, F_57 and the second-order coupling to q
         ev_q=(rot.d_rotate_dq(dq, a_m) + rot.d_rotate_dq(q, da)) * dt,
         ev_dq=rot.d_rotate_dq(q, a_m) * dt,
@@ -164,7 +178,8 @@ def _jac_blocks(x, u, dt, params, cfg) -> dict:
         eq_dq=jnp.eye(4, dtype=dtype) + rot.omega_matrix(w_m) * dt,
         eq_dw=rot.xi_matrix(q) * dt,
         # mechanism error model (eqs 76–77): F_77, F_88 (Appendix A's "F_78" is F_88)
-        phi_a=gm_phi(n.tau_b_acc, dt) * jnp.ones((), dtype), phi_w=gm_phi(n.tau_b_gyr, dt) * jnp.ones((), dtype),
+        phi_a=gm_phi(n.tau_b_acc, dt) * jnp.ones((), dtype),
+        phi_w=gm_phi(n.tau_b_gyr, dt) * jnp.ones((), dtype),
     )
     if cfg.noise != "paper":
         eye3 = jnp.eye(3, dtype=dtype)
@@ -188,8 +203,16 @@ def _raw_jacobians(x, u, dt, params, cfg):
         [z(3, 3), eye3, b["dv_dq"], z(3, 3), z(3, 3), z(3, 4), o(b["dv_da"], 3, 3), z(3, 3)],
         [z(4, 3), z(4, 3), b["dq_dq"], z(4, 3), z(4, 3), z(4, 4), z(4, 3), o(b["dq_dw"], 4, 3)],
         # δp (eq 73): F_44, F_45 (+ ½Δt times the δv rows)
-        [z(3, 3), z(3, 3), 0.5 * dt * b["ev_q"], eye3, eye3 * dt, 0.5 * dt * b["ev_dq"], 0.5 * dt * b["ev_da"],
-         z(3, 3)],
+        [
+            z(3, 3),
+            z(3, 3),
+            0.5 * dt * b["ev_q"],
+            eye3,
+            eye3 * dt,
+            0.5 * dt * b["ev_dq"],
+            0.5 * dt * b["ev_da"],
+            z(3, 3),
+        ],
         [z(3, 3), z(3, 3), b["ev_q"], z(3, 3), eye3, b["ev_dq"], b["ev_da"], z(3, 3)],
         [z(4, 3), z(4, 3), b["eq_q"], z(4, 3), z(4, 3), b["eq_dq"], z(4, 3), b["eq_dw"]],
         [z(3, 20), b["phi_a"] * eye3, z(3, 3)],
@@ -198,18 +221,22 @@ def _raw_jacobians(x, u, dt, params, cfg):
     F = jnp.concatenate([jnp.concatenate(r, axis=1) for r in rows])
 
     if cfg.noise == "paper":  # eq 82: G = [0 … I Δt 0; 0 … 0 I Δt]ᵀ
-        G = jnp.concatenate([z(20, 6), jnp.concatenate([eye3 * dt, z(3, 3)], axis=1),
-                             jnp.concatenate([z(3, 3), eye3 * dt], axis=1)])
+        G = jnp.concatenate(
+            [z(20, 6), jnp.concatenate([eye3 * dt, z(3, 3)], axis=1), jnp.concatenate([z(3, 3), eye3 * dt], axis=1)]
+        )
     else:  # columns: accel noise, gyro noise, bias increments (eqs 19, 76–77)
-        G = jnp.concatenate([
-            jnp.concatenate([b["g_pa"], z(3, 9)], axis=1),
-            jnp.concatenate([b["g_va"], z(3, 9)], axis=1),
-            jnp.concatenate([z(4, 3), b["g_qw"], z(4, 6)], axis=1),
-            jnp.concatenate([0.5 * dt * b["g_ea"], z(3, 9)], axis=1),
-            jnp.concatenate([b["g_ea"], z(3, 9)], axis=1),
-            jnp.concatenate([z(4, 3), b["g_eq"], z(4, 6)], axis=1),
-            jnp.concatenate([z(3, 6), eye3, z(3, 3)], axis=1),
-            jnp.concatenate([z(3, 9), eye3], axis=1)])
+        G = jnp.concatenate(
+            [
+                jnp.concatenate([b["g_pa"], z(3, 9)], axis=1),
+                jnp.concatenate([b["g_va"], z(3, 9)], axis=1),
+                jnp.concatenate([z(4, 3), b["g_qw"], z(4, 6)], axis=1),
+                jnp.concatenate([0.5 * dt * b["g_ea"], z(3, 9)], axis=1),
+                jnp.concatenate([b["g_ea"], z(3, 9)], axis=1),
+                jnp.concatenate([z(4, 3), b["g_eq"], z(4, 6)], axis=1),
+                jnp.concatenate([z(3, 6), eye3, z(3, 3)], axis=1),
+                jnp.concatenate([z(3, 9), eye3], axis=1),
+            ]
+        )
     return F, G
 
 
@@ -234,24 +261,30 @@ def _reduced_phi_gamma(x, u, dt, params, cfg, Nq, q):
     mm = rot.matmul_small
     # reset rows: p + δp, v + δv, Nq (q + δq) (see _reset_rows); columns p, v, q, δa, δw
     dpa = 0.5 * dt * b["ev_da"] + o(b["dp_da"], 3, 3)
-    top = jnp.concatenate([
-        jnp.concatenate([eye3, eye3 * dt, b["dp_dq"] + 0.5 * dt * b["ev_q"], dpa, z(3, 3)], axis=1),
-        jnp.concatenate([z(3, 3), eye3, b["dv_dq"] + b["ev_q"], b["ev_da"] + o(b["dv_da"], 3, 3), z(3, 3)],
-                        axis=1),
-        jnp.concatenate([z(4, 6), mm(Nq, b["dq_dq"] + b["eq_q"]), z(4, 3), mm(Nq, b["eq_dw"] + o(b["dq_dw"], 4, 3))],
-                        axis=1)])
+    top = jnp.concatenate(
+        [
+            jnp.concatenate([eye3, eye3 * dt, b["dp_dq"] + 0.5 * dt * b["ev_q"], dpa, z(3, 3)], axis=1),
+            jnp.concatenate([z(3, 3), eye3, b["dv_dq"] + b["ev_q"], b["ev_da"] + o(b["dv_da"], 3, 3), z(3, 3)], axis=1),
+            jnp.concatenate(
+                [z(4, 6), mm(Nq, b["dq_dq"] + b["eq_q"]), z(4, 3), mm(Nq, b["eq_dw"] + o(b["dq_dw"], 4, 3))], axis=1
+            ),
+        ]
+    )
     phi = jnp.concatenate([jnp.broadcast_to(b["phi_a"], (3,)), jnp.broadcast_to(b["phi_w"], (3,))])
     if cfg.noise == "paper":  # eq 82: Γ = [0; I Δt] on the bias rows only
-        GQG = jnp.concatenate([jnp.zeros((10, 16), dtype),
-                               jnp.concatenate([z(6, 10), jnp.diag(dt * dt * q)], axis=1)])
+        GQG = jnp.concatenate([jnp.zeros((10, 16), dtype), jnp.concatenate([z(6, 10), jnp.diag(dt * dt * q)], axis=1)])
     else:  # Γ rows: p, v on the accel noise; q on the gyro noise; the biases on their increments
         g_pv = jnp.concatenate([b["g_pa"] + 0.5 * dt * b["g_ea"], b["g_va"] + b["g_ea"]])  # (6, 3)
         g_q = mm(Nq, b["g_qw"] + b["g_eq"])  # (4, 3)
         pv = mm(g_pv * q[0:3], g_pv.T)
         qq = mm(g_q * q[3:6], g_q.T)
-        GQG = jnp.concatenate([jnp.concatenate([pv, z(6, 10)], axis=1),
-                               jnp.concatenate([z(4, 6), qq, z(4, 6)], axis=1),
-                               jnp.concatenate([z(6, 10), jnp.diag(q[6:12])], axis=1)])
+        GQG = jnp.concatenate(
+            [
+                jnp.concatenate([pv, z(6, 10)], axis=1),
+                jnp.concatenate([z(4, 6), qq, z(4, 6)], axis=1),
+                jnp.concatenate([z(6, 10), jnp.diag(q[6:12])], axis=1),
+            ]
+        )
     return top, phi, GQG
 
 
@@ -348,10 +381,17 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
     def process_var(params: FilterParams, dt):  # the diagonal of Q (read directly: see eskf.process_var)
         n = params.noise
         if cfg.noise == "paper":  # eqs 78–79
-            return jnp.concatenate([dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt,
-                                    dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt])
-        return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt,  # eqs 20 and 19, kept apart
-                                dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+            return jnp.concatenate(
+                [dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt, dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt]
+            )
+        return jnp.concatenate(
+            [
+                n.sigma_w_acc**2 / dt,
+                n.sigma_w_gyr**2 / dt,  # eqs 20 and 19, kept apart
+                dt * n.sigma_b_acc**2,
+                dt * n.sigma_b_gyr**2,
+            ]
+        )
 
     def process_cov(params: FilterParams, dt):
         return jnp.diag(process_var(params, dt))
@@ -378,6 +418,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
 
     predict_cov = None
     if cfg.reset:
+
         def inject(x, Pm):  # T P Tᵀ with T = _reset_jac(x), structured
             return _reset(x), _reset_cov(x, Pm)
 
@@ -412,6 +453,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
 
         inject_jac = _reset_jac
     else:
+
         def inject(x, Pm):  # P̂_k is returned unchanged by Algorithm 1 (step 6 → 9)
             return _inject_keep(x), Pm
 
@@ -431,15 +473,24 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
     if cfg.reset:
         # the reset zeroes the δp, δv, δq rows of T F and T G: from the first prediction on, P is
         # zero outside KEEP × KEEP, and the engine carries the (16, 16) block alone
-        reduced = ReducedCov(dim=len(KEEP), take=_take_keep, expand=lambda v: _scatter_keep(v[:, None], 1)[:, 0],
-                             take_cov=_take_keep_cov, expand_cov=_scatter_keep, predict_cov=predict_core,
-                             inject=inject_core, of=(N, N, predict_cov, inject), factors=core_factors)
+        reduced = ReducedCov(
+            dim=len(KEEP),
+            take=_take_keep,
+            expand=lambda v: _scatter_keep(v[:, None], 1)[:, 0],
+            take_cov=_take_keep_cov,
+            expand_cov=_scatter_keep,
+            predict_cov=predict_core,
+            inject=inject_core,
+            of=(N, N, predict_cov, inject),
+            factors=core_factors,
+        )
     return Model(
         name=name or ("two_level" if cfg == TwoLevelConfig.sound() else f"two_level[{cfg}]"),
         dim=N,
         noise_dim=6 if cfg.noise == "paper" else 12,
         blocks=BLOCKS,
-        noise_blocks=(("wbar_a", 0, 3), ("wbar_w", 3, 6)) if cfg.noise == "paper"
+        noise_blocks=(("wbar_a", 0, 3), ("wbar_w", 3, 6))
+        if cfg.noise == "paper"
         else (("n_a", 0, 3), ("n_w", 3, 6), ("w_ba", 6, 9), ("w_bw", 9, 12)),
         transition=transition,
         transition_noise=transition_noise,

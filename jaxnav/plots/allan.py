@@ -1,4 +1,5 @@
 """The paper's Figure 6: Allan deviation of the six IMU axes with the fitted mechanism error model."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """Figure 5 of the paper: raw vs SURE-Shrink-denoised IMU data and their amplitude spectra."""
+
 from __future__ import annotations
 
 from pathlib import Path

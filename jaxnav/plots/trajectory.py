@@ -1,4 +1,5 @@
 """The paper's Figures 7–9: trajectories per axis, an enlarged part, and errors versus time."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -18,8 +19,7 @@ def plot_trajectories(t, truth, uwb_pos, uwb_valid, estimates: dict, path, title
     t (T,) [s]; truth (T, 3); uwb_pos (T, 3) with uwb_valid (T,); estimates: name → (T, 3).
     """
     names = list(estimates)
-    fig, axs = plt.subplots(max(len(names), 1), 3, figsize=(13, 2.6 * max(len(names), 1)), squeeze=False,
-                            sharex=True)
+    fig, axs = plt.subplots(max(len(names), 1), 3, figsize=(13, 2.6 * max(len(names), 1)), squeeze=False, sharex=True)
     for i, name in enumerate(names):
         for j in range(3):
             ax = axs[i, j]
