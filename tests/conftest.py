@@ -36,17 +36,19 @@ matplotlib.use("Agg")
 #: the modules that compile the most, heaviest first: scheduled before the rest, so that the last
 #: module handed to an xdist worker is a short one and the two workers finish together
 HEAVY_FIRST = (
-    "test_noise_ml.py",
     "test_fast_paths.py",
-    "test_pipeline.py",
-    "test_eskf.py",
     "test_batch.py",
+    "test_pipeline.py",
+    "test_cooperative.py",
+    "test_noise_ml.py",
+    "test_eskf.py",
     "test_reliability.py",
-    "test_notebook.py",
-    "test_faults.py",
+    "test_runtime.py",
     "test_consistency.py",
+    "test_faults.py",
     "test_rosbag.py",
     "test_jacobians.py",
+    "test_notebook.py",
     "test_augment.py",
     "test_noise.py",
 )
