@@ -672,10 +672,10 @@ def test_cli_convert_tiers_corrupt_truncated_and_unknown_anchor(tmp_path, capsys
     cli_error(capsys, ["convert", "tiers", str(half), str(tmp_path / "o2")], "half.bag", "truncated")
     junk = tmp_path / "junk.bag"
     junk.write_bytes(np.random.default_rng(1).bytes(4096))
-    cli_error(capsys, ["convert", "tiers", str(junk), str(tmp_path / "o3")], "junk.bag", "not a readable ROS1 bag")
+    cli_error(capsys, ["convert", "tiers", str(junk), str(tmp_path / "o3")], "junk.bag", "not a readable ROS bag")
     unk = tmp_path / "unknown.bag"
     write_bag(unk, range_anchors=["AN0", "AN1", "AN2", "AN3", "AN9"], duration=0.5)
-    cli_error(capsys, ["convert", "tiers", str(unk), str(tmp_path / "o4")], "AN9", "never publish")
+    cli_error(capsys, ["convert", "tiers", str(unk), str(tmp_path / "o4")], "AN9", "have no position")
     few = tmp_path / "few.bag"
     write_bag(few, anchors={"AN0": ANCHORS["0"], "AN1": ANCHORS["1"]}, duration=0.5)
     cli_error(capsys, ["convert", "tiers", str(few), str(tmp_path / "o5")], "at least 3")
