@@ -1,7 +1,7 @@
 """Accuracy of every method on every real flight in ../shared/data (or $JAXNAV_DATA).
 
 Usage: ``python benchmarks/accuracy.py [--json] [--out FILE.json] [--methods m1,m2] [--flights substr]
-[--set JSON]``
+[--set JSON] [--placement stamp|nearest]``
 
 The JSON object (every method's metrics per flight, the machine) is written to ``--out``, by default
 ``benchmarks/results/accuracy.json`` (the committed file that docs/real_data.md's table quotes);
@@ -74,6 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--flights", default="", help="only flights whose name contains this")
     ap.add_argument("--set", default="{}", help="JSON object of RunConfig fields to override (ablations)")
+    ap.add_argument("--placement", default="stamp", choices=("stamp", "nearest"), help="to_flight's reading placement")
     args = ap.parse_args(argv)
     override = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(args.set).items()}
     methods = tuple(m for m in args.methods.split(",") if m)
@@ -84,7 +85,7 @@ def main(argv=None) -> int:
                 continue
             t0 = time.perf_counter()
             ds = load()
-            fl = to_flight(ds)
+            fl = to_flight(ds, placement=args.placement)
             kind = kind_of(ds.meta)
             res, info = run_methods(fl, methods, preset(kind)._replace(**override))
             s = summarize(fl, res)

@@ -23,7 +23,7 @@ import numpy as np
 from jaxnav import filter as kf
 from jaxnav.config import RunConfig
 from jaxnav.errors import InputError
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, imu_samples
 from jaxnav.initial import gravity_alignment
 from jaxnav.multilateration import Fixes, multilaterate, static_fix
 
@@ -120,11 +120,13 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
     t1 = t[valid][0]
     sel = valid & (t <= t1 + window_s)
     pos = np.asarray(fx.position)
-    n_align = max(2, int(np.searchsorted(t, t[0] + cfg.align_s)))
-    acc, gyr = np.asarray(flight.accel)[:n_align], np.asarray(flight.gyro)[:n_align]
+    # the IMU's own statistics from its samples (a flight's reading steps repeat them)
+    t_imu, acc_imu, gyr_imu = imu_samples(flight)
+    n_align = max(2, int(np.searchsorted(t_imu, t_imu[0] + cfg.align_s)))
+    acc, gyr = acc_imu[:n_align], gyr_imu[:n_align]
     static = is_static(acc, gyr)
     p0 = np.median(pos[sel], axis=0)
-    t_still = static_duration(t, np.asarray(flight.accel), np.asarray(flight.gyro)) if static else 0.0
+    t_still = static_duration(t_imu, acc_imu, gyr_imu) if static else 0.0
     if static and max_age > 0.15:
         # sparse ranging: the first "fix" mixes ranges seconds apart, possibly after take-off;
         # a vehicle standing still sees one position in all of its ranges — solve for it
@@ -158,7 +160,7 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
             res = r[s, j] - np.linalg.norm(pos[s] - anchors[j], axis=1) - bias[s]
             mad = 1.4826 * np.median(np.abs(res - np.median(res)))
             sigma[j] = max(mad * inflate, cfg.sigma_r_floor)
-    rest = at_rest_prefix(t, np.asarray(flight.gyro), t_still)
+    rest = at_rest_prefix(t_imu, gyr_imu, t_still)
     return Calibration(
         np.asarray(p0, float),
         np.asarray(v0, float),
@@ -169,7 +171,7 @@ def calibrate(flight: Flight, cfg: RunConfig, window_s: float = 1.0) -> Calibrat
         int(sel.sum()),
         fx,
         rest,
-        *static_gyro_bias(t, np.asarray(flight.gyro), rest),
+        *static_gyro_bias(t_imu, gyr_imu, rest),
     )
 
 
@@ -243,6 +245,13 @@ def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[flo
     per range per 75 ms, ~150 nats in all — small per range, not flat), towards delays no logged
     range can have, so a grid over [0, 100] ms returns its boundary 0 (docs/design_notes.md).
     """
+    if flight.imu_step is not None:
+        raise InputError(
+            "the UWB latency search shifts readings by whole IMU steps, which needs readings on the IMU "
+            "steps: convert with to_flight(..., placement='nearest'), or estimate the delay online with "
+            "the configuration's latency_r instead of latency_grid",
+            field="latency_grid",
+        )
     dt = float(np.median(np.diff(np.asarray(flight.t))))
     steps = sorted({int(round(d / dt)) for d in grid_s})
     if len(steps) <= 1:

@@ -1,9 +1,16 @@
-"""The in-memory flight: one pytree holding IMU, UWB ranges on the IMU grid, anchors and truth.
+"""The in-memory flight: one pytree holding IMU, readings on one time grid, anchors and truth.
 
 A :class:`Flight` is what every estimator scans over.  It is multi-rate and asynchronous by
-construction: the IMU defines the time grid (``t``, shape ``(T,)``), and each UWB range is placed
-on the grid step nearest to its time stamp, with a boolean mask saying which of the ``M`` anchors
-have a range at that step.  Several anchors may arrive at one step; most steps carry none.
+construction.  Its time grid ``t`` (shape ``(T,)``) holds every IMU sample time and every reading
+time (:func:`reading_grid`): a range or height taken between two IMU samples gets a grid step of
+its own at its stamp, so that the filter predicts to the stamp with the IMU sample that covers it
+(zero-order hold, the mechanization's own assumption) and applies the reading there, exactly.
+Several ranges to one anchor between two IMU samples are all used; two at the same stamp get two
+steps with a zero-length prediction between them.  ``range_mask`` says which of the ``M`` columns
+have a range at a step; several anchors may arrive at one step.  ``imu_step`` marks the steps that
+are IMU samples; the others repeat the IMU sample before them.  A flight built with
+``placement="nearest"`` (:func:`jaxnav.io.dataset.to_flight`), or by the simulator, has only IMU
+steps and readings on the nearest one.
 
 Conventions
 -----------
@@ -28,6 +35,11 @@ Conventions
 * ``anchor_track``: optional ``(T, M, 3)`` anchor positions per step [m], for columns whose
   "anchor" moves (another robot's tag, :mod:`jaxnav.cooperative`); where given, the filters use it
   instead of ``anchors`` (which then holds a representative position, e.g. the mean).
+* ``imu_step``: optional ``(T,)`` bool, True at the steps that are IMU samples (the first step of
+  each IMU stamp); the other steps are reading times, whose ``accel``/``gyro`` repeat the IMU
+  sample before them.  None: every step is an IMU sample.  Statistics of the IMU itself (rest
+  detection, gravity alignment, denoising) use :func:`imu_samples`; errors against truth are
+  evaluated on the IMU steps (:func:`eval_steps`), the same times whatever the readings.
 * ``imu_held``: optional ``(T,)`` accelerometer white-noise density [m/s²/√Hz] of the unknown
   motion, non-zero on the steps that bridge a gap in the IMU log (:func:`bridge_imu_gaps`): their
   IMU sample is a hold, not a measurement, so the filters predict them with the accelerometer and
@@ -62,6 +74,7 @@ class Flight(NamedTuple):
     range_sd: Optional[Array] = None  # (T, M) m, per-range 1-σ replacing sigma_r where finite and > 0
     anchor_track: Optional[Array] = None  # (T, M, 3) m, per-step anchor positions (moving anchors)
     imu_held: Optional[Array] = None  # (T,) m/s²/√Hz, noise of the held steps bridging an IMU gap
+    imu_step: Optional[Array] = None  # (T,) bool, step is an IMU sample (else a reading time)
 
     @property
     def n_steps(self) -> int:
@@ -147,6 +160,125 @@ def bridge_imu_gaps(
     pieces.append((t[start:], accel[start:], gyro[start:], np.zeros(t.shape[0] - start)))
     ts, As, Gs, Hs = (list(p) for p in zip(*pieces))
     return np.concatenate(ts), np.concatenate(As), np.concatenate(Gs), np.concatenate(Hs), msgs
+
+
+class Grid(NamedTuple):
+    """A flight's time grid built by :func:`reading_grid`.
+
+    t : (T,) grid times [s], non-decreasing (a stamp repeats where one column has several
+        readings at it).  imu_index : (T,) int, the IMU sample whose interval holds each step
+        (its ``u`` drives the step's prediction).  imu_step : (T,) bool, the step is that IMU
+        sample itself (its first copy).  steps : one (R_s,) int array per stream, the grid step
+        of each reading (−1: outside the IMU span).
+    """
+
+    t: np.ndarray
+    imu_index: np.ndarray
+    imu_step: np.ndarray
+    steps: list
+
+
+def reading_grid(t_imu: np.ndarray, streams, snap_frac: float = 1e-3) -> Grid:
+    """The time grid of a flight whose readings keep their own stamps.
+
+    Every IMU stamp and every reading stamp inside the IMU span becomes a grid step.  A reading
+    within ``snap_frac`` of the median IMU step of an IMU stamp is put on it (a clock's rounding,
+    not a different time).  Readings up to half a step before the first IMU sample go onto it,
+    readings up to half a step after the last one get their own steps (driven by the last
+    sample); farther ones are left out (step −1).  Where one column of a stream has ``k``
+    readings at one stamp, the stamp gets ``k`` consecutive steps (zero-length predictions between
+    them), one reading on each: nothing is dropped.
+
+    Parameters
+    ----------
+    t_imu : (N,) strictly increasing IMU times [s], N ≥ 2.
+    streams : sequence of ``(t (R,), column (R,) int)``, e.g. the ranges with their column
+        index and the heights with column 0.  Columns of different streams never collide.
+    snap_frac : snapping tolerance as a fraction of the median IMU step.
+
+    Returns
+    -------
+    :class:`Grid`.
+    """
+    t_imu = np.asarray(t_imu, float)
+    N = t_imu.shape[0]
+    step = float(np.median(np.diff(t_imu)))
+    lo = t_imu[0] - 0.5 * (t_imu[1] - t_imu[0])
+    hi = t_imu[-1] + 0.5 * (t_imu[-1] - t_imu[-2])
+    times, keys, which = [], [], []
+    for s, (tr, col) in enumerate(streams):
+        tr = np.asarray(tr, float).reshape(-1)
+        col = np.asarray(col, np.int64).reshape(-1)
+        inside = (tr >= lo) & (tr <= hi)
+        tt = np.maximum(tr[inside], t_imu[0])
+        j = np.clip(np.searchsorted(t_imu, tt), 1, N - 1)
+        j = np.where(np.abs(tt - t_imu[j - 1]) <= np.abs(t_imu[j] - tt), j - 1, j)
+        tt = np.where(np.abs(tt - t_imu[j]) <= snap_frac * step, t_imu[j], tt)
+        times.append(tt)
+        keys.append(col[inside] * len(streams) + s)
+        which.append(np.flatnonzero(inside))
+    rt = np.concatenate(times) if times else np.zeros(0)
+    key = np.concatenate(keys) if keys else np.zeros(0, np.int64)
+    # rank of each reading among the readings of its column at its stamp
+    order = np.lexsort((np.arange(rt.shape[0]), key, rt))
+    rs, ks = rt[order], key[order]
+    new = np.ones(rs.shape[0], bool)
+    new[1:] = (rs[1:] != rs[:-1]) | (ks[1:] != ks[:-1])
+    start = np.maximum.accumulate(np.where(new, np.arange(rs.shape[0]), 0))
+    rank = np.empty(rt.shape[0], np.int64)
+    rank[order] = np.arange(rs.shape[0]) - start
+    stamps = np.union1d(t_imu, rt)
+    mult = np.ones(stamps.shape[0], np.int64)
+    at = np.searchsorted(stamps, rt)
+    np.maximum.at(mult, at, rank + 1)
+    first = np.concatenate([[0], np.cumsum(mult)[:-1]])
+    t = np.repeat(stamps, mult)
+    imu_step = np.zeros(t.shape[0], bool)
+    imu_step[first[np.searchsorted(stamps, t_imu)]] = True
+    imu_index = np.cumsum(imu_step) - 1
+    pos = first[at] + rank
+    out, k = [], 0
+    for s, (tr, _) in enumerate(streams):
+        n = np.asarray(tr).reshape(-1).shape[0]
+        st = np.full(n, -1, np.int64)
+        m = which[s].shape[0]
+        st[which[s]] = pos[k : k + m]
+        k += m
+        out.append(st)
+    return Grid(t, imu_index, imu_step, out)
+
+
+def imu_samples(flight: Flight) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The IMU samples of a flight, without the reading steps: ``(t (N,), accel (N, 3), gyro (N, 3))``
+    as NumPy arrays."""
+    t, a, g = (np.asarray(v) for v in (flight.t, flight.accel, flight.gyro))
+    if flight.imu_step is None:
+        return t, a, g
+    m = np.asarray(flight.imu_step, bool)
+    return t[m], a[m], g[m]
+
+
+def with_imu(flight: Flight, accel, gyro) -> Flight:
+    """The flight with new IMU samples ``accel``, ``gyro`` (N, 3) (one row per IMU step, as from
+    :func:`imu_samples`), repeated onto the reading steps that follow each."""
+    dt_a, dt_g = flight.accel.dtype, flight.gyro.dtype
+    if flight.imu_step is not None:
+        idx = np.cumsum(np.asarray(flight.imu_step, bool)) - 1
+        accel, gyro = np.asarray(accel)[idx], np.asarray(gyro)[idx]
+    return flight._replace(accel=jnp.asarray(accel, dt_a), gyro=jnp.asarray(gyro, dt_g))
+
+
+def eval_steps(flight: Flight) -> np.ndarray:
+    """(T,) bool: the steps where an estimate is compared with truth — the IMU steps with valid
+    truth, so that a flight's errors are evaluated at the same times however its readings are
+    placed."""
+    T = int(np.shape(flight.t)[0])
+    m = np.ones(T, bool) if flight.truth_valid is None else np.asarray(flight.truth_valid, bool)
+    if flight.truth_pos is None:
+        m = np.zeros(T, bool)
+    if flight.imu_step is not None:
+        m = m & np.asarray(flight.imu_step, bool)
+    return m
 
 
 def place_ranges(

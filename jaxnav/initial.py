@@ -10,7 +10,7 @@ import numpy as np
 
 from jaxnav import rotation as rot
 from jaxnav.errors import InputError
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, imu_samples
 from jaxnav.multilateration import multilaterate
 
 
@@ -57,6 +57,7 @@ def initial_guess(flight: Flight, align_s: float = 0.5, vel_window_s: float = 2.
         p0, v0 = coef[0], coef[1]
     else:
         p0, v0 = pp[0], np.zeros(3)
-    n_align = max(1, int(np.searchsorted(t, t[0] + align_s)))
-    q0 = gravity_alignment(np.asarray(flight.accel)[:n_align], yaw)
+    t_imu, acc_imu, _ = imu_samples(flight)
+    n_align = max(1, int(np.searchsorted(t_imu, t_imu[0] + align_s)))
+    q0 = gravity_alignment(acc_imu[:n_align], yaw)
     return InitialGuess(np.asarray(p0), np.asarray(v0), q0, int(sel.sum()))

@@ -38,7 +38,7 @@ from jaxnav.calibrate import (
 )
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, eval_steps, imu_samples, with_imu
 from jaxnav.metrics import position_errors
 from jaxnav.models import MODELS
 from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
@@ -108,8 +108,9 @@ def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Fli
     """The flight with its IMU denoised by SURE-Shrink (eqs 7–14), per axis, offline."""
     from jaxnav.denoise import denoise_imu
 
-    acc, gyr = denoise_imu(np.asarray(flight.accel), np.asarray(flight.gyro), wavelet=wavelet, levels=levels)
-    return flight._replace(accel=jnp.asarray(acc, flight.accel.dtype), gyro=jnp.asarray(gyr, flight.gyro.dtype))
+    _, a, g = imu_samples(flight)  # the IMU samples themselves: the reading steps repeat them
+    acc, gyr = denoise_imu(a, g, wavelet=wavelet, levels=levels)
+    return with_imu(flight, acc, gyr)
 
 
 def build_model(name: str, cfg: RunConfig, n_cols: int, heights: bool = False, sigma_r=None) -> Model:
@@ -223,7 +224,7 @@ def check_gyro_units(flight: Flight, cfg: RunConfig, cal: Calibration, params: F
         x0, P0 = model.init(params, jnp.asarray(cal.p0, dtype), jnp.asarray(cal.v0, dtype), jnp.asarray(cal.q0, dtype))
         return gyro_unit_likelihoods(model, params, flight, x0, P0)
 
-    msg = gyro_unit_error(np.asarray(flight.gyro), likelihoods)
+    msg = gyro_unit_error(imu_samples(flight)[2], likelihoods)
     if msg is not None:
         raise InputError(msg, field="imu.csv columns gx,gy,gz")
 
@@ -323,14 +324,17 @@ def run_methods(
 
 
 def summarize(flight: Flight, results: dict[str, MethodResult]) -> dict:
-    """Error statistics of each method against the flight's truth (where truth is valid)."""
+    """Error statistics of each method against the flight's truth: a filter's at the IMU steps
+    where truth is valid (:func:`jaxnav.flight.eval_steps`), multilateration's at its fixes."""
     if flight.truth_pos is None:
         return {name: {"seconds": r.seconds, "healthy": r.first_bad < 0} for name, r in results.items()}
     truth = np.asarray(flight.truth_pos)
-    tv = np.ones(truth.shape[0], bool) if flight.truth_valid is None else np.asarray(flight.truth_valid)
+    tv = eval_steps(flight)
+    # multilateration fixes exist at reading steps only: they are evaluated where they are
+    tv_fix = eval_steps(flight._replace(imu_step=None))
     rows = {}
     for name, r in results.items():
-        s = position_errors(r.position, truth, r.valid & tv)
+        s = position_errors(r.position, truth, r.valid & (tv if r.estimates is not None else tv_fix))
         s["seconds"] = r.seconds
         s["healthy"] = r.first_bad < 0
         if r.first_bad >= 0:

@@ -13,8 +13,11 @@ from jaxnav.plots.trajectory import plot_errors, plot_trajectories, plot_zoom
 
 def result_json(dataset: str, flight: Flight, summary: dict) -> dict:
     """The one JSON object printed by ``--json``:
-    ``{"dataset", "n_imu", "methods": {name: {"mean_error_m", "rmse_m", "max_error_m", ...}}}``."""
-    return {"dataset": dataset, "n_imu": int(flight.t.shape[0]), "methods": summary}
+    ``{"dataset", "n_imu", "n_steps", "methods": {name: {"mean_error_m", "rmse_m", "max_error_m", ...}}}``
+    (``n_imu`` IMU steps, ``n_steps`` grid steps: the IMU steps and the reading times between them)."""
+    T = int(flight.t.shape[0])
+    n_imu = T if flight.imu_step is None else int(np.sum(np.asarray(flight.imu_step)))
+    return {"dataset": dataset, "n_imu": n_imu, "n_steps": T, "methods": summary}
 
 
 def table(summary: dict) -> str:
@@ -90,10 +93,12 @@ def write_trajectories(out: Path, t, results: dict, truth=None) -> dict[str, Pat
 
 def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     """Constant time offset [s] between truth and each estimate that minimises the mean error,
-    searched over ±``window`` — reported only; the metrics use no alignment."""
-    t = np.asarray(flight.t)
-    truth = np.asarray(flight.truth_pos)
-    tv = np.ones(len(t), bool) if flight.truth_valid is None else np.asarray(flight.truth_valid)
+    searched over ±``window`` in whole IMU steps (on the IMU steps of the flight) — reported only;
+    the metrics use no alignment."""
+    keep = np.ones(np.shape(flight.t)[0], bool) if flight.imu_step is None else np.asarray(flight.imu_step, bool)
+    t = np.asarray(flight.t)[keep]
+    truth = np.asarray(flight.truth_pos)[keep]
+    tv = np.ones(len(t), bool) if flight.truth_valid is None else np.asarray(flight.truth_valid)[keep]
     dt = float(np.median(np.diff(t)))
     shifts = np.arange(-int(window / dt), int(window / dt) + 1)
     out = {}
@@ -102,10 +107,10 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
         for s in shifts.tolist():
             a = slice(max(0, s), len(t) + min(0, s))
             b = slice(max(0, -s), len(t) + min(0, -s))
-            v = r.valid[b] & tv[a]
+            v = r.valid[keep][b] & tv[a]
             if v.sum() < 10:
                 continue
-            e = np.linalg.norm(r.position[b][v] - truth[a][v], axis=1).mean()
+            e = np.linalg.norm(r.position[keep][b][v] - truth[a][v], axis=1).mean()
             if e < best_e:
                 best, best_e = float(s * dt), float(e)
         out[name] = best

@@ -260,3 +260,118 @@ def _simulate(key: Array, cfg: SimConfig, sp: SimParams, g0: float) -> tuple[Fli
 
 
 _simulate_jit = jax.jit(_simulate, static_argnames=("cfg", "g0"))
+
+
+class AsyncSimConfig(NamedTuple):
+    """Static settings of :func:`simulate_async` (hashable).
+
+    trajectory, duration [s] : as :class:`SimConfig`.  imu_rate [Hz] : the logged IMU rate (a ROS
+    topic throttled to 20 Hz, say).  uwb_rate [Hz] : ranges per anchor per second; each anchor
+    has its own phase and every range a jitter uniform in ``±jitter/2`` of the UWB period, so the
+    stamps are not on the IMU grid.  oversample : truth steps per IMU step (the motion is
+    integrated on that finer grid; each IMU sample is the mean of the true specific force and rate
+    over its interval, as an integrating IMU reports).
+    """
+
+    trajectory: str = "circle"
+    duration: float = 60.0
+    imu_rate: float = 20.0
+    uwb_rate: float = 50.0
+    oversample: int = 20
+    jitter: float = 0.5
+
+
+def box_anchors() -> Array:
+    """Eight anchors at the corners of a 7 m × 7 m × 2.4 m box (a typical LinkTrack / Loco room set-up)."""
+    xy = jnp.array([[-3.5, -3.5], [3.5, -3.5], [3.5, 3.5], [-3.5, 3.5]])
+    low = jnp.concatenate([xy, jnp.full((4, 1), 0.2)], axis=1)
+    high = jnp.concatenate([xy[jnp.array([1, 2, 3, 0])], jnp.full((4, 1), 2.6)], axis=1)
+    return jnp.concatenate([low, high])
+
+
+def simulate_async(key: Array, cfg: AsyncSimConfig = AsyncSimConfig(), sp: SimParams | None = None, g0: float = GRAVITY):
+    """A low-rate IMU with fast, asynchronous multi-anchor UWB, as a recording.
+
+    The motion of :func:`simulate` is integrated at ``imu_rate × oversample``; the IMU log holds
+    one sample per IMU interval (the interval's mean true specific force and rate, plus the IMU
+    errors of ``sp.noise`` at the IMU rate: white, Gauss–Markov bias, turn-on bias); every anchor
+    ranges at ``uwb_rate`` with its own phase and jitter (see :class:`AsyncSimConfig`), the true
+    range taken at the range's own stamp (truth interpolated from the fine grid) plus
+    ``sp.sigma_r`` noise, NLOS errors and dropouts as in :func:`simulate`.
+
+    Returns
+    -------
+    A :class:`jaxnav.io.dataset.Dataset` (truth on the fine grid), to be put on a grid by
+    :func:`jaxnav.io.dataset.to_flight` like any recording.
+    """
+    import numpy as np
+
+    from jaxnav.io.dataset import make_dataset
+
+    sp = default_sim_params(anchors=box_anchors()) if sp is None else sp
+    fine_rate = cfg.imu_rate * cfg.oversample
+    k_fine, k_ba0, k_bg0, k_ea, k_eg, k_ph, k_jit, k_r, k_drop, k_nlos, k_mag = jax.random.split(key, 11)
+    quiet = sp._replace(
+        noise=sp.noise._replace(
+            sigma_w_acc=jnp.zeros(3), sigma_b_acc=jnp.zeros(3), sigma_w_gyr=jnp.zeros(3), sigma_b_gyr=jnp.zeros(3)
+        ),
+        bias0_acc=jnp.zeros(3),
+        bias0_gyr=jnp.zeros(3),
+        vib_acc=jnp.zeros(3),
+        vib_gyr=jnp.zeros(3),
+    )
+    fine_cfg = SimConfig(cfg.trajectory, cfg.duration, fine_rate, 10**9)
+    fine, truth = simulate(k_fine, fine_cfg, quiet, g0)
+    os_ = int(cfg.oversample)
+    n = int(fine.t.shape[0]) // os_
+    dt = 1.0 / cfg.imu_rate
+    t_imu = np.arange(n) * dt
+    f_mean = np.asarray(truth.accel)[: n * os_].reshape(n, os_, 3).mean(1)
+    w_mean = np.asarray(truth.gyro)[: n * os_].reshape(n, os_, 3).mean(1)
+    nz = sp.noise
+    b0a = jax.random.normal(k_ba0, (3,)) * sp.bias0_acc
+    b0g = jax.random.normal(k_bg0, (3,)) * sp.bias0_gyr
+    err_a, _ = imu_error(k_ea, n, dt, nz.sigma_w_acc, nz.sigma_b_acc, nz.tau_b_acc, b0a)
+    err_g, _ = imu_error(k_eg, n, dt, nz.sigma_w_gyr, nz.sigma_b_gyr, nz.tau_b_gyr, b0g)
+
+    anchors = np.asarray(sp.anchors, float)
+    M = anchors.shape[0]
+    period = 1.0 / cfg.uwb_rate
+    per = int(np.floor((t_imu[-1] - period) / period))
+    phase = np.asarray(jax.random.uniform(k_ph, (M,), maxval=period))
+    jit = np.asarray(jax.random.uniform(k_jit, (per, M), minval=-0.5, maxval=0.5)) * cfg.jitter * period
+    tr = (phase[None, :] + period * np.arange(per)[:, None] + jit).reshape(-1)
+    anchor = np.tile(np.arange(M), per)
+    inside = (tr >= 0.0) & (tr <= t_imu[-1])
+    tr, anchor = tr[inside], anchor[inside]
+    tf = np.asarray(fine.t, float)
+    pos = np.asarray(truth.pos, float)
+    p_at = np.stack([np.interp(tr, tf, pos[:, j]) for j in range(3)], axis=-1)
+    q_near = np.asarray(truth.quat)[np.clip(np.rint(tr * fine_rate).astype(int), 0, tf.shape[0] - 1)]
+    C = np.asarray(jax.vmap(rot.rotation_matrix)(jnp.asarray(q_near)))
+    tag = p_at + C @ np.asarray(sp.lever, float)
+    true_r = np.linalg.norm(tag - anchors[anchor], axis=-1)
+    R = tr.shape[0]
+    nlos = np.asarray(jax.random.uniform(k_nlos, (R,))) < float(sp.nlos_prob)
+    mag = np.asarray(jax.random.uniform(k_mag, (R,), minval=sp.nlos_range[0], maxval=sp.nlos_range[1]))
+    meas = true_r + float(sp.sigma_r) * np.asarray(jax.random.normal(k_r, (R,))) + np.where(nlos, mag, 0.0)
+    keep = np.asarray(jax.random.uniform(k_drop, (R,))) >= float(sp.dropout)
+    order = np.argsort(tr[keep], kind="stable")
+    return make_dataset(
+        [f"A{j}" for j in range(M)],
+        anchors,
+        imu_t=t_imu,
+        accel=f_mean + np.asarray(err_a),
+        gyro=w_mean + np.asarray(err_g),
+        range_t=tr[keep][order],
+        range_anchor=np.array([f"A{j}" for j in anchor[keep][order]]),
+        range_m=meas[keep][order],
+        truth_t=tf,
+        truth_pos=pos,
+        truth_quat=np.asarray(truth.quat, float),
+        meta={
+            "name": f"sim-async:{cfg.trajectory}:{cfg.imu_rate:g}Hz-imu:{M}x{cfg.uwb_rate:g}Hz-uwb",
+            "source": "jaxnav.sim.simulate_async",
+            "lever_arm": [float(v) for v in np.asarray(sp.lever)],
+        },
+    )

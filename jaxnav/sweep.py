@@ -367,6 +367,8 @@ def _filled(
         fl = fl._replace(anchor_track=jnp.broadcast_to(jnp.asarray(fl.anchors, dt), (T,) + fl.anchors.shape))
     if held and fl.imu_held is None:
         fl = fl._replace(imu_held=jnp.zeros(T, dt))
+    if fl.imu_step is None:  # every step an IMU sample; padded steps are not (metrics skip them)
+        fl = fl._replace(imu_step=jnp.ones(T, bool))
     return fl
 
 
@@ -518,6 +520,8 @@ def step_stats(est: kf.Estimates, flight: Flight, cap: float = 16.0, params: Fil
     that filter assumes (:func:`jaxnav.calibrate.mixture_nll`)."""
     valid, truth = flight.truth_valid, flight.truth_pos
     assert valid is not None and truth is not None, "step_stats needs a padded flight (truth_valid and truth_pos set)"
+    if flight.imu_step is not None:  # errors at the IMU steps (jaxnav.flight.eval_steps)
+        valid = valid & flight.imu_step
     err = jnp.where(valid, safe_norm(est.position - truth.astype(est.position.dtype)), 0.0)
     m = flight.range_mask
     S = jnp.where(m, est.innovation_var, 1.0)

@@ -16,6 +16,12 @@ def add_parser(sub):
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json)")
     p.add_argument("--float32", action="store_true", help="run the filters in float32")
+    p.add_argument(
+        "--placement",
+        choices=("stamp", "nearest"),
+        default="stamp",
+        help="readings at their own time stamps (default) or on the nearest IMU step, one per anchor and step",
+    )
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
     p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
     p.add_argument(
@@ -56,6 +62,7 @@ def run(args) -> int:
 
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
+    import numpy as np
 
     from jaxnav.config import kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
@@ -63,7 +70,7 @@ def run(args) -> int:
     from jaxnav.report import repairs, result_json, table, time_offset, write_figures, write_report, write_trajectories
 
     ds = read_dataset(args.dir)
-    flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None)
+    flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None, placement=args.placement)
     kind = args.kind or kind_of(ds.meta)
     cfg = preset(kind)
     if args.noise:
@@ -121,7 +128,11 @@ def run(args) -> int:
         out = Path(args.out)
         figs = write_figures(out, flight, results, title=ds.name)
         truth = None if ds.truth_t is None else (ds.truth_t, ds.truth_pos, ds.truth_quat)
-        tum = write_trajectories(out, ds.imu_t, results, truth)
+        # the grid's times in the dataset's time base (a float32 flight's clock starts at 0)
+        t_grid = np.asarray(flight.t, float)
+        if ds.imu_t.shape[0] and abs(t_grid[0] - ds.imu_t[0]) > 1e-6:
+            t_grid = t_grid - t_grid[0] + ds.imu_t[0]
+        tum = write_trajectories(out, t_grid, results, truth)
         obj["trajectories"] = {k: str(v) for k, v in tum.items()}
         write_report(out / "report.md", ds, flight, summary, info, obj, figs)
         (out / "results.json").write_text(json.dumps(obj, indent=1))
@@ -129,7 +140,8 @@ def run(args) -> int:
         print(json.dumps(obj))
     else:
         print(
-            f"dataset {ds.name}: {flight.t.shape[0]} IMU steps, {flight.anchors.shape[0]} range columns, "
+            f"dataset {ds.name}: {obj['n_imu']} IMU steps ({obj['n_steps']} with the reading times), "
+            f"{flight.anchors.shape[0]} range columns, "
             f"kind {kind}, UWB latency {info.latency_s * 1e3:.0f} ms, common range offset {info.calibration.bias0:+.3f} m"
         )
         print(table(summary))

@@ -52,6 +52,7 @@ def run(args) -> int:
     from jaxnav.errors import InputError
     from jaxnav.io.convert_miluv import convert_miluv, miluv_peer_ranges
     from jaxnav.io.dataset import to_flight
+    from jaxnav.flight import eval_steps
     from jaxnav.metrics import position_errors
 
     robots = [r.strip() for r in args.robots.split(",") if r.strip()]
@@ -86,7 +87,7 @@ def run(args) -> int:
         if f.truth_pos is not None:
 
             def ev(p, f=f):
-                return position_errors(np.asarray(p), np.asarray(f.truth_pos), np.asarray(f.truth_valid))[
+                return position_errors(np.asarray(p), np.asarray(f.truth_pos), eval_steps(f))[
                     "mean_error_m"
                 ]
 

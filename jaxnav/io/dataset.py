@@ -1208,48 +1208,161 @@ def _range_columns(ds: Dataset, msgs: list, labels: bool = False):
     return anchors, lever, col
 
 
-def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
-    """Put a dataset on its IMU grid as a :class:`jaxnav.flight.Flight`.
+PLACEMENTS = ("stamp", "nearest")
+
+#: share of a recording's range stamps carrying several anchors of one tag above which the stamps
+#: are taken for log times (see :func:`logged_range_times`)
+LOGGED_SHARED_FRACTION = 0.5
+
+
+def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: np.ndarray | None = None):
+    """Measurement times of ranges whose stamps are log times, and which rows are new readings.
+
+    Two-way ranging measures one anchor at a time, so where most stamps carry ranges to several
+    anchors of one tag (more than :data:`LOGGED_SHARED_FRACTION` of them), the stamps are the
+    times a logger sampled the latest range of each anchor, not the times of the ranges: each was
+    measured after its column's previous log and before its own.  Its time is taken as the
+    midpoint of that interval (the unbiased estimate for a time uniform in it; the column's median
+    interval where the previous log is farther than three of them), and a value equal to the
+    column's previous one is the same measurement logged again, not a new reading.
+
+    Parameters
+    ----------
+    t, col, rng : (R,) sorted stamps [s], range column and value [m] per row.
+    group : (R,) tag per row (stamps are compared within a tag), or None (one tag).
+
+    Returns
+    -------
+    ``(times (R,), new (R,) bool, message or None)``: unchanged times, all new and None when the
+    stamps are not log times.
+    """
+    t = np.asarray(t, float)
+    R = t.shape[0]
+    if R < 8:
+        return t, np.ones(R, bool), None
+    g = np.zeros(R, int) if group is None else np.unique(np.asarray(group).astype(str), return_inverse=True)[1]
+    stamps, inv = np.unique(np.stack([t, g.astype(float)], 1), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    n_anchor = np.zeros(stamps.shape[0], int)
+    pairs = np.unique(np.stack([inv, col], 1), axis=0)
+    np.add.at(n_anchor, pairs[:, 0], 1)
+    shared = float(np.mean(n_anchor >= 2))
+    if shared <= LOGGED_SHARED_FRACTION:
+        return t, np.ones(R, bool), None
+    times = t.copy()
+    new = np.ones(R, bool)
+    for c in np.unique(col):
+        i = np.flatnonzero(col == c)
+        if i.size < 2:
+            continue
+        d = np.diff(t[i])
+        med = float(np.median(d)) if d.size else 0.0
+        span = np.concatenate([[med], np.where(d > 3 * med, med, d)])
+        times[i] = t[i] - 0.5 * span
+        new[i[1:]] = np.diff(rng[i]) != 0
+    lag = float(np.median(t - times))
+    msg = (
+        f"to_flight: {100 * shared:.0f}% of the range stamps carry several anchors of one tag, so they are "
+        f"log times (two-way ranging measures one anchor at a time): each range was placed at the midpoint "
+        f"of its anchor's log interval ({1e3 * lag:.3g} ms before its stamp, median), and "
+        f"{int((~new).sum())} value(s) equal to their anchor's previous one (logged again, not measured "
+        f"again) were left out"
+    )
+    return times, new, msg
+
+
+def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement: str = "stamp"):
+    """Put a dataset on one time grid as a :class:`jaxnav.flight.Flight`.
 
     Gaps in the IMU log are bridged with held steps at its median rate
-    (:func:`jaxnav.flight.bridge_imu_gaps`, ``Flight.imu_held``), so the ranges inside a gap keep
-    their times.  Ranges go to the nearest IMU step with :func:`jaxnav.flight.place_ranges`; truth positions are
-    interpolated with :func:`jaxnav.flight.interpolate_truth` and additionally marked invalid at
-    steps farther than ``max(0.1 s, 5 × median truth step)`` from any truth sample (gaps).  With one
-    tag the Flight has one range column per anchor and the lever arm :attr:`Dataset.lever_arm`; with
-    several tags (``range_tag`` + ``meta["tags"]``) it has one column per (tag, anchor) pair, each
-    with its own anchor position and lever arm (see :func:`range_columns`).
+    (:func:`jaxnav.flight.bridge_imu_gaps`, ``Flight.imu_held``).  With ``placement="stamp"``
+    (default) every range and height reading inside the IMU span keeps its own time: the grid holds
+    the IMU stamps and the reading stamps (:func:`jaxnav.flight.reading_grid`, ``Flight.imu_step``),
+    so none is dropped and each is predicted at its stamp; where the stamps are log times (ranges to
+    several anchors under one stamp) each range's time is estimated from them first
+    (:func:`logged_range_times`).  ``placement="nearest"`` puts each
+    reading on the nearest IMU step instead, keeping one per (column, step) (the later one; the
+    others are counted in the report): a grid of IMU steps only.  Truth positions are
+    interpolated onto the grid with :func:`jaxnav.flight.interpolate_truth` and additionally marked
+    invalid at steps farther than ``max(0.1 s, 5 × median truth step)`` from any truth sample
+    (gaps).  With one tag the Flight has one range column per anchor and the lever arm
+    :attr:`Dataset.lever_arm`; with several tags (``range_tag`` + ``meta["tags"]``) it has one
+    column per (tag, anchor) pair, each with its own anchor position and lever arm (see
+    :func:`range_columns`).
 
     Parameters
     ----------
     ds : the dataset (must have IMU).
     dtype : optional floating dtype for the Flight leaves (e.g. ``jnp.float32``).
     return_report : also return the list of messages this placement produced.
+    placement : ``"stamp"`` or ``"nearest"`` (see above).
 
     Returns
     -------
-    Flight, or ``(Flight, list[str])`` with ``return_report``.  The messages (range-cell collisions,
-    ranges outside the IMU span, truth gaps, lever-arm choice) are also appended to ``ds.report``.
+    Flight, or ``(Flight, list[str])`` with ``return_report``.  The messages (readings outside the
+    IMU span, readings merged by the nearest placement, truth gaps, lever-arm choice) are also
+    appended to ``ds.report``.
 
     Raises
     ------
     InputError
-        If the dataset has no IMU.
+        If the dataset has no IMU, or ``placement`` is unknown.
     """
     import jax.numpy as jnp
 
-    from jaxnav.flight import Flight, bridge_imu_gaps, interpolate_truth, place_ranges, with_dtype
+    from jaxnav.flight import Flight, bridge_imu_gaps, interpolate_truth, place_ranges, reading_grid, with_dtype
 
     if not ds.has_imu:
         raise _no_imu_error(Path(str((ds.meta or {}).get("name", "dataset"))), ds.meta or {})
+    if placement not in PLACEMENTS:
+        raise InputError(f"placement must be one of {list(PLACEMENTS)} (got {placement!r})", field="placement")
     msgs: list[str] = []
-    t, accel, gyro, held, bridged = bridge_imu_gaps(ds.imu_t, ds.accel, ds.gyro)
+    t_imu, accel, gyro, held, bridged = bridge_imu_gaps(ds.imu_t, ds.accel, ds.gyro)
     msgs += [f"to_flight: {m}" for m in bridged]
+    anchors, lever, col = _range_columns(ds, msgs)
+    M = anchors.shape[0]
+    has_h = ds.height_t is not None and ds.height_t.shape[0] > 0
+    height = height_mask = imu_step = None
+    if placement == "stamp" and t_imu.shape[0] >= 2:
+        range_t, fresh, logged = logged_range_times(ds.range_t, col, ds.range_m, ds.range_tag)
+        if logged:
+            msgs.append(logged)
+        streams = [(range_t, col)] + ([(ds.height_t, np.zeros(ds.height_t.shape[0], int))] if has_h else [])
+        grid = reading_grid(t_imu, streams)
+        t = grid.t
+        accel, gyro = accel[grid.imu_index], gyro[grid.imu_index]
+        held = None if held is None else held[grid.imu_index]
+        ranges = np.zeros((t.shape[0], M))
+        mask = np.zeros((t.shape[0], M), bool)
+        ok = (grid.steps[0] >= 0) & fresh
+        ranges[grid.steps[0][ok], col[ok]] = ds.range_m[ok]
+        mask[grid.steps[0][ok], col[ok]] = True
+        if has_h:
+            okh = grid.steps[1] >= 0
+            hv = np.zeros(t.shape[0])
+            hv[grid.steps[1][okh]] = ds.height_m[okh]
+            hm_ = np.zeros(t.shape[0], bool)
+            hm_[grid.steps[1][okh]] = True
+            height, height_mask = jnp.asarray(hv), jnp.asarray(hm_)
+        if not grid.imu_step.all():
+            imu_step = jnp.asarray(grid.imu_step)
+        coll = 0
+    else:
+        t = t_imu
+        ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, M)
+        if has_h:
+            hv, hm_, hcoll = place_ranges(t, ds.height_t, np.zeros(ds.height_t.shape[0], int), ds.height_m, 1)
+            height, height_mask = jnp.asarray(hv[:, 0]), jnp.asarray(hm_[:, 0])
+            if hcoll:
+                msgs.append(
+                    f"to_flight: {hcoll} height reading(s) fell on an IMU step already holding one "
+                    "(the later one was kept; placement='stamp' keeps every one)"
+                )
     t_flight = t
     if dtype is not None and np.dtype(dtype).kind == "f" and t.shape[0] > 1:
         # a low-precision Flight cannot hold absolute stamps: re-base them to the first IMU stamp
         eps = float(np.finfo(np.dtype(dtype)).eps)
-        step = float(np.median(np.diff(t)))
+        step = float(np.median(np.diff(t_imu)))
         if np.abs(t).max() * eps > 1e-3 * step and t[0] != 0.0:
             t_flight = t - t[0]
             msgs.append(
@@ -1262,20 +1375,18 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
                 f"to_flight: warning: {np.dtype(dtype).name} resolves t only to {res:.2g} s at the end of "
                 f"the flight ({100 * res / step:.2g}% of the IMU step)"
             )
-    anchors, lever, col = _range_columns(ds, msgs)
-    ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, anchors.shape[0])
-    half0 = 0.5 * (t[1] - t[0])
-    half1 = 0.5 * (t[-1] - t[-2])
-    outside = int(((ds.range_t < t[0] - half0) | (ds.range_t > t[-1] + half1)).sum())
+    half0 = 0.5 * (t_imu[1] - t_imu[0])
+    half1 = 0.5 * (t_imu[-1] - t_imu[-2])
+    outside = int(((ds.range_t < t_imu[0] - half0) | (ds.range_t > t_imu[-1] + half1)).sum())
     if outside:
         msgs.append(
             f"to_flight: {outside} of {ds.range_t.shape[0]} range(s) lie outside the IMU span "
-            f"[{t[0]:.3f}, {t[-1]:.3f}] s and were left out"
+            f"[{t_imu[0]:.3f}, {t_imu[-1]:.3f}] s and were left out"
         )
     if coll:
         msgs.append(
             f"to_flight: {coll} range(s) fell on an IMU step already holding a range to the same "
-            "anchor (the later one was kept)"
+            "anchor (the later one was kept; placement='stamp' keeps every one)"
         )
     truth_pos = truth_valid = None
     if ds.truth_t is not None and ds.truth_t.shape[0] >= 1:
@@ -1290,18 +1401,10 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
             in_gap = truth_valid & (near > gap)
             if in_gap.any():
                 msgs.append(
-                    f"to_flight: {int(in_gap.sum())} IMU step(s) lie in truth gaps > {gap:.3g} s "
+                    f"to_flight: {int(in_gap.sum())} step(s) lie in truth gaps > {gap:.3g} s "
                     "and are marked truth-invalid"
                 )
             truth_valid = truth_valid & ~in_gap
-    height = height_mask = None
-    if ds.height_t is not None and ds.height_t.shape[0] > 0:
-        hv, hm_, hcoll = place_ranges(t, ds.height_t, np.zeros(ds.height_t.shape[0], int), ds.height_m, 1)
-        height, height_mask = jnp.asarray(hv[:, 0]), jnp.asarray(hm_[:, 0])
-        if hcoll:
-            msgs.append(
-                f"to_flight: {hcoll} height reading(s) fell on an IMU step already holding one (the later one was kept)"
-            )
     flight = Flight(
         t=jnp.asarray(t_flight),
         accel=jnp.asarray(accel),
@@ -1315,6 +1418,7 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False):
         height=height,
         height_mask=height_mask,
         imu_held=None if held is None else jnp.asarray(held),
+        imu_step=imu_step,
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)

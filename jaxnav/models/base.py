@@ -258,6 +258,17 @@ class ReducedCov(NamedTuple):
     factors: Callable | None = None
 
 
+#: [s] the shortest step a white-noise density is discretised over: a zero-length step (two
+#: readings of one column at one stamp, :func:`jaxnav.flight.reading_grid`) has ``G = 0`` on the
+#: white terms, and the floor keeps its ``σ_w²/Δt`` finite so that ``0 · σ_w²/Δt`` is 0, not NaN
+MIN_WHITE_DT = 1e-6
+
+
+def white_dt(dt):
+    """``max(dt, MIN_WHITE_DT)``: the step of the white-noise terms ``σ_w²/Δt`` (eq 20)."""
+    return jnp.maximum(dt, MIN_WHITE_DT)
+
+
 def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = False) -> Array:
     """``Φ P Φᵀ + Γ Q Γᵀ`` for ``Φ = [[Φ_t], [0, diag(φ)]]`` (eq 59): the first r rows ``Φ_t``
     (r, n) couple the states, the last n − r rows (the Gauss–Markov biases, eqs 76–77) only scale

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac, white_dt
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
 BLOCKS = (("p", 0, 3), ("v", 3, 6), ("q", 6, 10))
@@ -51,7 +51,7 @@ def jacobians(x, u, dt, params: FilterParams):
 
 def process_cov(params: FilterParams, dt):
     n = params.noise
-    return jnp.diag(jnp.concatenate([n.sigma_w_acc**2, n.sigma_w_gyr**2]) / dt)
+    return jnp.diag(jnp.concatenate([n.sigma_w_acc**2, n.sigma_w_gyr**2]) / white_dt(dt))
 
 
 def measure(x, anchor, lever, col=0):

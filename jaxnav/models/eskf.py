@@ -59,7 +59,7 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_step
-from jaxnav.models.base import FilterParams, Model, height_and_jac, predict_split, range_and_jac
+from jaxnav.models.base import FilterParams, Model, height_and_jac, predict_split, range_and_jac, white_dt
 from jaxnav.noise_model import gm_phi
 
 # nominal-state slices (16,)
@@ -209,7 +209,8 @@ def process_var(params: FilterParams, dt) -> Array:
     The structured prediction reads it directly: taking the diagonal of ``Q`` would put a
     scatter-add in reverse mode, which keeps XLA from compiling the step loop into one kernel."""
     n = params.noise
-    return jnp.concatenate([n.sigma_w_acc**2 / dt, n.sigma_w_gyr**2 / dt, dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
+    w = white_dt(dt)  # a zero-length step: 0, not 0 · inf (base.MIN_WHITE_DT)
+    return jnp.concatenate([n.sigma_w_acc**2 / w, n.sigma_w_gyr**2 / w, dt * n.sigma_b_acc**2, dt * n.sigma_b_gyr**2])
 
 
 def process_cov(params: FilterParams, dt) -> Array:

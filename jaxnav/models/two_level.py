@@ -63,6 +63,7 @@ from jaxnav.models.base import (
     predict_split,
     quat_cov_from_att,
     range_and_jac,
+    white_dt,
 )
 from jaxnav.noise_model import gm_phi
 
@@ -380,14 +381,15 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
 
     def process_var(params: FilterParams, dt):  # the diagonal of Q (read directly: see eskf.process_var)
         n = params.noise
+        w = white_dt(dt)  # a zero-length step: finite (base.MIN_WHITE_DT)
         if cfg.noise == "paper":  # eqs 78–79
             return jnp.concatenate(
-                [dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / dt, dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / dt]
+                [dt * n.sigma_b_acc**2 + n.sigma_w_acc**2 / w, dt * n.sigma_b_gyr**2 + n.sigma_w_gyr**2 / w]
             )
         return jnp.concatenate(
             [
-                n.sigma_w_acc**2 / dt,
-                n.sigma_w_gyr**2 / dt,  # eqs 20 and 19, kept apart
+                n.sigma_w_acc**2 / w,
+                n.sigma_w_gyr**2 / w,  # eqs 20 and 19, kept apart
                 dt * n.sigma_b_acc**2,
                 dt * n.sigma_b_gyr**2,
             ]
