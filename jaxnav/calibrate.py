@@ -279,7 +279,10 @@ GYRO_SUSPECT_P95 = 3.0
 def head(flight: Flight, n: int) -> Flight:
     """The first ``n`` IMU steps of a flight (every per-step leaf cut, anchors and lever kept)."""
     keep = ("anchors", "lever_arm")
-    cut: dict = {k: (v if k in keep or v is None else v[:n]) for k, v in zip(flight._fields, flight)}
+    cut: dict = {
+        k: (v if k in keep or v is None else jax.tree_util.tree_map(lambda a: a[:n], v))
+        for k, v in zip(flight._fields, flight)
+    }
     return flight._replace(**cut)
 
 

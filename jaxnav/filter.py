@@ -46,6 +46,7 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.flight import Flight, step_lengths
+from jaxnav.measurements import Measurement, Readings, lookup
 from jaxnav.models.base import FilterParams, Model, predict_split
 
 
@@ -66,6 +67,9 @@ class Estimates(NamedTuple):
     x_pred, P_pred : priors at ``t_{k+1}`` (for smoothing), only with ``store_predictions=True``.
 
     F : (T, n, n) transition Jacobians of each step, only with ``store_predictions=True``.
+
+    reading_nis : name → (T, d) NIS of each whitened component of the plug-in readings
+        (``Flight.readings``, :mod:`jaxnav.measurements`), zero where none; None without them.
     """
 
     x: Array
@@ -82,6 +86,7 @@ class Estimates(NamedTuple):
     x_pred: Optional[Array] = None
     P_pred: Optional[Array] = None
     F: Optional[Array] = None
+    reading_nis: Optional[dict] = None
 
 
 #: what reverse mode keeps of a step's intermediates (the rest is recomputed from the carry)
@@ -266,6 +271,30 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
     return jax.lax.cond(jnp.any(jnp.asarray(params.nlos_prob) > 0), lambda: columns(True), lambda: columns(False))
 
 
+def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r: Readings, red=None):
+    """The readings of one plug-in measurement at one step (:mod:`jaxnav.measurements`).
+
+    With ``R = L Lᵀ`` (Cholesky), the whitened reading ``L⁻¹ z`` has independent unit-variance
+    components, predicted by ``L⁻¹ h(x)`` with Jacobian ``L⁻¹ H``; each is one
+    :func:`scalar_update` (Joseph form, ``spec.gate`` on its NIS, no Huber), re-linearised at the
+    state the previous component left.  r : the step's :class:`~jaxnav.measurements.Readings` row
+    (value (d,), cov (d, d), mask ()).  Returns ``(x, P, nis (d,), any accepted)``."""
+    d = spec.dim
+    eye = jnp.eye(d, dtype=x.dtype)
+    cov = jnp.where(r.mask, r.cov.astype(x.dtype), eye)  # a safe factor where nothing is read
+    L = jnp.linalg.cholesky(cov)
+    zw = jax.scipy.linalg.solve_triangular(L, r.value.astype(x.dtype), lower=True)
+    gp = params._replace(gate=jnp.asarray(spec.gate, x.dtype), huber_k=jnp.asarray(jnp.inf, x.dtype))
+    nis, acc = [], jnp.zeros((), bool)
+    for i in range(d):  # sequential: each component at the state the previous one left
+        h = jax.scipy.linalg.solve_triangular(L, spec.predict(model, x, r.aux), lower=True)
+        H = jax.scipy.linalg.solve_triangular(L, spec.jacobian(model, x, r.aux), lower=True)
+        x, P, _, _, ni, oki = scalar_update(model, gp, x, P, zw[i], r.mask, h[i], H[i], jnp.ones((), x.dtype), red)
+        nis.append(ni)
+        acc = acc | oki
+    return x, P, jnp.stack(nis), acc
+
+
 def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
     """``F P Fᵀ + G Q Gᵀ`` (eq 59) with the dense ``model.jacobians``; returns (P1, F)."""
     F, G = model.jacobians(x, u, dt, params)
@@ -432,11 +461,16 @@ def _run(
     trk = flight.anchor_track.astype(x0.dtype) if moving else jnp.zeros((T, 0), x0.dtype)
     held = flight.imu_held is not None  # static switch: steps bridging an IMU gap
     hq = flight.imu_held.astype(x0.dtype) if held else jnp.zeros((T, 0), x0.dtype)
+    # plug-in measurements (jaxnav.measurements), in a fixed order; static: their names
+    rd = {} if flight.readings is None else dict(flight.readings)
+    specs = tuple(lookup(name) for name in sorted(rd))
     # the zero-velocity update is a known state, not a sensor: never gated or reweighted
     zparams = params._replace(gate=jnp.asarray(jnp.inf, x0.dtype), huber_k=jnp.asarray(jnp.inf, x0.dtype))
 
-    def anything_at(mk, hmk, sk):  # whether a step has any reading (the static switches as below)
+    def anything_at(mk, hmk, sk, rk=None):  # whether a step has any reading (the static switches as below)
         a = jnp.any(mk, axis=-1)
+        for spec in specs:
+            a = a | rk[spec.name].mask
         if use_height:  # static switches: a flight without heights or rest steps keeps the old program
             a = a | hmk
         if use_zupt:
@@ -445,8 +479,9 @@ def _run(
 
     def make_correct(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def correct(x, P, since, inp):
-            """Steps 1–2 at one IMU step: ``(x, P, since, y, S, nis, ok, h_nis, h_ok)``."""
+            """Steps 1–2 at one IMU step: ``(x, P, since, y, S, nis, ok, h_nis, h_ok, r_nis)``."""
             uk, dtk, zk, mk, hk, hmk, sk, sdk, ak = inp[:9]
+            rk = inp[10]
 
             def measured(xPs):  # steps 1–2: range, height and zero-velocity updates, injection, recovery
                 x, P, since = xPs
@@ -484,12 +519,17 @@ def _run(
                             sz * sz,
                             red,
                         )
+                r_nis, r_ok = {}, jnp.zeros((), bool)
+                for spec in specs:  # plug-in measurements, each whitened into scalar updates
+                    x, P, r_nis[spec.name], oki = plugin_update(model, params, spec, x, P, rk[spec.name], red)
+                    r_ok = r_ok | oki
                 xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
                 any_ok = (jnp.any(ok) | h_ok | sk) if use_zupt else (jnp.any(ok) | h_ok)
+                any_ok = any_ok | r_ok
                 x = jnp.where(any_ok, xi, x)
                 P = jnp.where(any_ok, Pi, P)
                 P, since = _recover(params, P, since, jnp.any(mk), jnp.any(ok), dtk)
-                return x, P, since, y, S, nis, ok, h_nis, h_ok
+                return x, P, since, y, S, nis, ok, h_nis, h_ok, r_nis
 
             def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
                 x, P, since = xPs
@@ -504,16 +544,17 @@ def _run(
                     jnp.zeros(mk.shape, bool),
                     jnp.zeros((), x.dtype),
                     jnp.zeros((), bool),
+                    {s.name: jnp.zeros((s.dim,), x.dtype) for s in specs},
                 )
 
             # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
             # real branch for one flight or a vmap over parameters only; where the flights (so the
             # masks) are batched, vmap turns it into a select of both branches.
-            return jax.lax.cond(anything_at(mk, hmk, sk), measured, quiet, (x, P, since))
+            return jax.lax.cond(anything_at(mk, hmk, sk, rk), measured, quiet, (x, P, since))
 
         return correct
 
-    def outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F):
+    def outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F, r_nis=None):
         full, P_diag = (
             ((lambda M: M), jnp.diagonal(P)) if red is None else (red.expand_cov, red.expand(jnp.diagonal(P)))
         )
@@ -530,6 +571,8 @@ def _run(
             height_nis=h_nis,
             height_accepted=h_ok,
         )
+        if specs:
+            out["reading_nis"] = r_nis
         if full_cov is True:
             out["P"] = full(P)
         elif full_cov:
@@ -547,11 +590,11 @@ def _run(
         def step(carry, inp):
             x, P, since = carry
             uk, dtk = inp[0], inp[1]
-            x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, inp)
+            x, P, since, y, S, nis, ok, h_nis, h_ok, r_nis = correct(x, P, since, inp)
             # a held IMU sample (a step bridging a gap in the log) is no measurement: its white
             # noise densities are raised to those of the unknown motion (Flight.imu_held)
             xp, Pp, F = predict_step(x, P, uk, dtk, held_params(params, inp[9]) if held else params)
-            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F)
+            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, h_nis, h_ok, xp, Pp, F, r_nis)
 
         def predict_step(x, P, uk, dtk, params):
             factors = prediction_factors(model, params, red) if fused and has_factors else None
@@ -583,7 +626,7 @@ def _run(
         def fast(carry, inp):
             x, P, since = carry
             ub, dtb = inp[0], inp[1]
-            x, P, since, y, S, nis, ok, h_nis, h_ok = correct(x, P, since, jax.tree_util.tree_map(lambda a: a[0], inp))
+            x, P, since, y, S, nis, ok, h_nis, h_ok, _ = correct(x, P, since, jax.tree_util.tree_map(lambda a: a[0], inp))
             since = since + jnp.sum(dtb[1:])  # the quiet steps' clock
             xL, xb = jax.lax.scan(lambda xk, i: (model.transition(xk, i[0], i[1], params), xk), x, (ub, dtb))
             fac = jax.vmap(factors)(xb, ub, dtb)
@@ -627,10 +670,10 @@ def _run(
         return blk
 
     since0 = jnp.zeros((), x0.dtype) if since0 is None else jnp.asarray(since0, x0.dtype)
-    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st, rsd, trk, hq)
+    xs = (u, dt, flight.ranges, flight.range_mask, hz, hm, st, rsd, trk, hq, rd)
     red = model.reduced if model.reduced_ok() else None
-    if held:
-        block = None  # the blocked path's covariance chain has no held steps
+    if held or specs:
+        block = None  # the blocked path's covariance chain has no held steps nor plug-in readings
     tm = jax.tree_util.tree_map
     pieces = []  # per-step outputs of consecutive pieces of the flight, concatenated at the end
     carry, k = (x0, P0, since0), 0

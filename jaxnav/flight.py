@@ -45,6 +45,9 @@ Conventions
   IMU sample is a hold, not a measurement, so the filters predict them with the accelerometer and
   gyro densities raised to it (:func:`jaxnav.filter.held_params`) and follow the ranges across the
   gap.  None: every step is measured.
+* ``readings``: optional dict, sensor name → :class:`jaxnav.measurements.Readings` on the grid
+  (value ``(T, d)``, covariance ``(T, d, d)``, mask ``(T,)``): plug-in measurements such as a
+  position fix, fused by the engine through their :class:`~jaxnav.measurements.Measurement`.
 """
 
 from __future__ import annotations
@@ -75,6 +78,7 @@ class Flight(NamedTuple):
     anchor_track: Optional[Array] = None  # (T, M, 3) m, per-step anchor positions (moving anchors)
     imu_held: Optional[Array] = None  # (T,) m/s²/√Hz, noise of the held steps bridging an IMU gap
     imu_step: Optional[Array] = None  # (T,) bool, step is an IMU sample (else a reading time)
+    readings: Optional[dict] = None  # name -> jaxnav.measurements.Readings, plug-in sensors
 
     @property
     def n_steps(self) -> int:
@@ -341,9 +345,9 @@ def with_dtype(flight: Flight, dtype) -> Flight:
     """Cast the floating-point leaves of a flight to ``dtype`` (e.g. ``jnp.float32``)."""
 
     def cast(x):
-        if x is None:
-            return None
         x = jnp.asarray(x)
         return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
-    return Flight(*[cast(v) for v in flight])
+    import jax
+
+    return jax.tree_util.tree_map(cast, flight)

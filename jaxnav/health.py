@@ -224,10 +224,7 @@ def _pad_slice(flight: Flight, start: int, length: int) -> Flight:
     stop = min(start + length, T)
     pad = length - (stop - start)
     new = {}
-    for name in Flight._fields:
-        a = getattr(flight, name)
-        if a is None or name in _STATIC_LEAVES or name == "t" or a.ndim == 0 or a.shape[0] != T:
-            continue
+    def cut(a, name):
         a = a[start:stop]
         if pad > 0:
             if name in _REPEAT_LEAVES:
@@ -235,7 +232,16 @@ def _pad_slice(flight: Flight, start: int, length: int) -> Flight:
             else:
                 tail = jnp.zeros((pad,) + a.shape[1:], a.dtype)
             a = jnp.concatenate([a, tail], axis=0)
-        new[name] = a
+        return a
+
+    for name in Flight._fields:
+        a = getattr(flight, name)
+        if name == "readings" and a is not None:  # plug-in readings: every leaf is per step
+            new[name] = jax.tree_util.tree_map(lambda v: cut(v, name), a)
+            continue
+        if a is None or name in _STATIC_LEAVES or name == "t" or a.ndim == 0 or a.shape[0] != T:
+            continue
+        new[name] = cut(a, name)
     t = flight.t[start:stop]
     if pad > 0:
         dt = jnp.median(jnp.diff(flight.t)) if T > 1 else jnp.asarray(1.0, flight.t.dtype)
@@ -254,6 +260,10 @@ def _drop_measurements(flight: Flight, k: int) -> Flight:
         new[name] = getattr(flight, name).at[k].set(False)
         if getattr(flight, value, None) is not None:
             new[value] = getattr(flight, value).at[k].set(0)
+    if flight.readings is not None:
+        new["readings"] = {
+            n: r._replace(value=r.value.at[k].set(0), mask=r.mask.at[k].set(False)) for n, r in flight.readings.items()
+        }
     return flight._replace(**new)
 
 
@@ -320,7 +330,9 @@ def _concat(pieces: list, T: int):
         if vals[0] is None:
             out[f] = None
             continue
-        out[f] = jnp.concatenate([v[:n] for v, (_, _, n) in zip(vals, pieces)], axis=0)
+        out[f] = jax.tree_util.tree_map(
+            lambda *v: jnp.concatenate([a[:n] for a, (_, _, n) in zip(v, pieces)], axis=0), *vals
+        )
     est = kf.Estimates(**out)
     assert est.x.shape[0] == T
     return est

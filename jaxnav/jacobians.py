@@ -3,7 +3,8 @@
 For each model and each of many random states (including near-zero and large rotations, tiny
 and large time steps), the analytic ``F = ∂f/∂x``, ``G = ∂f/∂w`` (the noise enters where the
 model says: through the IMU inputs or the bias increments), the range Jacobian ``H`` and the
-injection Jacobian ``T`` are compared with forward-mode autodiff of the model's own functions.
+injection Jacobian ``T`` are compared with forward-mode autodiff of the model's own functions, and
+so is the ``H`` of every registered plug-in measurement (:data:`jaxnav.measurements.MEASUREMENTS`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import rotation as rot
+from jaxnav.measurements import MEASUREMENTS
 from jaxnav.models.base import FilterParams, Model, default_params
 
 
@@ -101,6 +103,15 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
     return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad
 
 
+@partial(jax.jit, static_argnames=("model", "spec"))
+def _plugin_matrices(model: Model, spec, x):
+    """A plug-in measurement's analytic H and ``jax.jacfwd`` of its prediction through ``⊞``."""
+    d0 = jnp.zeros(model.n_err, x.dtype)
+    H = spec.jacobian(model, x, None)
+    H_ad = jax.jacfwd(lambda d: spec.predict(model, model.plus(x, d), None))(d0)
+    return H, H_ad
+
+
 def sample_points(key, model: Model, n_states: int):
     """States and inputs for the check: near-zero (1e-7 rad), small, moderate, large (π-ish)
     rotations of the state and of the gyro increment; every third input almost zero."""
@@ -151,6 +162,9 @@ def check_model(
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
         if model.reset_jac is not None:
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))
+    for spec in MEASUREMENTS.values():  # every registered plug-in measurement (jaxnav.measurements)
+        H, H_ad = jax.vmap(lambda x, spec=spec: _plugin_matrices(model, spec, x))(xs)
+        _merge(res["H"], _blockwise(((spec.name, 0, spec.dim),), rows, H, H_ad))
     res["n_states"] = n_states
     return res
 

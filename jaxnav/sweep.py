@@ -403,9 +403,13 @@ def pad_flight(
         for k in time_leaves(fl):
             if k == "t":
                 continue
-            a = getattr(fl, k)
-            tail = jnp.repeat(a[-1:], n, axis=0) if k in EDGE_LEAVES else jnp.zeros((n,) + a.shape[1:], a.dtype)
-            rep[k] = jnp.concatenate([a, tail])
+            edge = k in EDGE_LEAVES
+
+            def pad(a, edge=edge):  # plug-in readings are a pytree: padded leaf by leaf, never present
+                tail = jnp.repeat(a[-1:], n, axis=0) if edge else jnp.zeros((n,) + a.shape[1:], a.dtype)
+                return jnp.concatenate([a, tail])
+
+            rep[k] = jax.tree_util.tree_map(pad, getattr(fl, k))
         fl = fl._replace(**rep)
     if n_cols > M:
         k = n_cols - M
@@ -472,6 +476,11 @@ def make_batch(prepared: Sequence[Prepared]) -> Batch:
     rsd = any(getattr(p.flight, "range_sd", None) is not None for p in prepared)
     trk = any(getattr(p.flight, "anchor_track", None) is not None for p in prepared)
     held = any(getattr(p.flight, "imu_held", None) is not None for p in prepared)
+    kinds_read = {tuple(sorted(p.flight.readings or {})) for p in prepared}
+    if len(kinds_read) > 1:
+        raise InputError(
+            f"flights of one sweep must carry the same plug-in readings (Flight.readings); got {sorted(kinds_read)}"
+        )
     flights = stack([pad_flight(p.flight, T, M, height, still, rsd, trk, held) for p in prepared])
     params = stack([_pad_params(p.params, M, cfg.sigma_r) for p in prepared])
     starts = stack([p.start for p in prepared])

@@ -22,6 +22,13 @@ def add_parser(sub):
         default="stamp",
         help="readings at their own time stamps (default) or on the nearest IMU step, one per anchor and step",
     )
+    p.add_argument(
+        "--fuse-positions",
+        type=float,
+        default=None,
+        metavar="SD",
+        help="fuse uwb_positions.csv (the UWB system's own solution) as 3-D position fixes with this 1-σ [m]",
+    )
     p.add_argument("--noise", default=None, help="IMU noise JSON (the output of `jaxnav allan --json`)")
     p.add_argument("--no-height", action="store_true", help="ignore height.csv (ablation)")
     p.add_argument(
@@ -70,7 +77,9 @@ def run(args) -> int:
     from jaxnav.report import repairs, result_json, table, time_offset, write_figures, write_report, write_trajectories
 
     ds = read_dataset(args.dir)
-    flight = to_flight(ds, dtype=jnp.float32 if args.float32 else None, placement=args.placement)
+    flight = to_flight(
+        ds, dtype=jnp.float32 if args.float32 else None, placement=args.placement, positions_sd=args.fuse_positions
+    )
     kind = args.kind or kind_of(ds.meta)
     cfg = preset(kind)
     if args.noise:

@@ -1271,7 +1271,28 @@ def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: n
     return times, new, msg
 
 
-def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement: str = "stamp"):
+def _position_fixes(T: int, steps: np.ndarray, ds: Dataset, sd: float, msgs: list):
+    """The UWB system's positions as :class:`jaxnav.measurements.Readings` on a grid of T steps."""
+    import jax.numpy as jnp
+
+    from jaxnav.measurements import Readings
+
+    ok = steps >= 0
+    value = np.zeros((T, 3))
+    mask = np.zeros(T, bool)
+    value[steps[ok]] = ds.uwb_pos[ok]
+    mask[steps[ok]] = True
+    cov = np.broadcast_to(np.eye(3) * sd**2, (T, 3, 3)).copy()
+    msgs.append(
+        f"to_flight: {int(mask.sum())} of {steps.shape[0]} UWB-system positions fused as position fixes "
+        f"(1-σ {sd:g} m per axis)"
+    )
+    return Readings(jnp.asarray(value), jnp.asarray(cov), jnp.asarray(mask))
+
+
+def to_flight(
+    ds: Dataset, dtype=None, *, return_report: bool = False, placement: str = "stamp", positions_sd: float | None = None
+):
     """Put a dataset on one time grid as a :class:`jaxnav.flight.Flight`.
 
     Gaps in the IMU log are bridged with held steps at its median rate
@@ -1296,6 +1317,9 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement
     dtype : optional floating dtype for the Flight leaves (e.g. ``jnp.float32``).
     return_report : also return the list of messages this placement produced.
     placement : ``"stamp"`` or ``"nearest"`` (see above).
+    positions_sd : fuse the UWB system's own positions (``uwb_positions.csv``) as 3-D position
+        fixes (:data:`jaxnav.measurements.POSITION_FIX`, ``Flight.readings["position"]``) with
+        this 1-σ per axis [m]; None (default): they stay for comparison only.
 
     Returns
     -------
@@ -1323,12 +1347,25 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement
     M = anchors.shape[0]
     has_h = ds.height_t is not None and ds.height_t.shape[0] > 0
     height = height_mask = imu_step = None
+    fuse = positions_sd is not None and ds.uwb_pos_t is not None and ds.uwb_pos_t.shape[0] > 0
+    if positions_sd is not None and not (np.isfinite(positions_sd) and positions_sd > 0):
+        raise InputError(f"positions_sd must be a positive number of metres (got {positions_sd!r})", field="positions_sd")
+    if positions_sd is not None and not fuse:
+        raise InputError(
+            "positions_sd asks to fuse the UWB system's positions, but the dataset has no uwb_positions.csv",
+            field="uwb_positions.csv",
+        )
+    fix_steps = None
     if placement == "stamp" and t_imu.shape[0] >= 2:
         range_t, fresh, logged = logged_range_times(ds.range_t, col, ds.range_m, ds.range_tag)
         if logged:
             msgs.append(logged)
         streams = [(range_t, col)] + ([(ds.height_t, np.zeros(ds.height_t.shape[0], int))] if has_h else [])
+        if fuse:
+            streams.append((ds.uwb_pos_t, np.zeros(ds.uwb_pos_t.shape[0], int)))
         grid = reading_grid(t_imu, streams)
+        if fuse:
+            fix_steps = grid.steps[-1]
         t = grid.t
         accel, gyro = accel[grid.imu_index], gyro[grid.imu_index]
         held = None if held is None else held[grid.imu_index]
@@ -1350,6 +1387,10 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement
     else:
         t = t_imu
         ranges, mask, coll = place_ranges(t, ds.range_t, col, ds.range_m, M)
+        if fuse:
+            j = np.clip(np.searchsorted(t, ds.uwb_pos_t), 1, t.shape[0] - 1)
+            j = np.where(np.abs(ds.uwb_pos_t - t[j - 1]) <= np.abs(t[j] - ds.uwb_pos_t), j - 1, j)
+            fix_steps = np.where((ds.uwb_pos_t >= t[0]) & (ds.uwb_pos_t <= t[-1]), j, -1)
         if has_h:
             hv, hm_, hcoll = place_ranges(t, ds.height_t, np.zeros(ds.height_t.shape[0], int), ds.height_m, 1)
             height, height_mask = jnp.asarray(hv[:, 0]), jnp.asarray(hm_[:, 0])
@@ -1419,6 +1460,7 @@ def to_flight(ds: Dataset, dtype=None, *, return_report: bool = False, placement
         height_mask=height_mask,
         imu_held=None if held is None else jnp.asarray(held),
         imu_step=imu_step,
+        readings=None if fix_steps is None else {"position": _position_fixes(t.shape[0], fix_steps, ds, positions_sd, msgs)},
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)
