@@ -626,7 +626,9 @@ def _run(
         def fast(carry, inp):
             x, P, since = carry
             ub, dtb = inp[0], inp[1]
-            x, P, since, y, S, nis, ok, h_nis, h_ok, _ = correct(x, P, since, jax.tree_util.tree_map(lambda a: a[0], inp))
+            x, P, since, y, S, nis, ok, h_nis, h_ok, _ = correct(
+                x, P, since, jax.tree_util.tree_map(lambda a: a[0], inp)
+            )
             since = since + jnp.sum(dtb[1:])  # the quiet steps' clock
             xL, xb = jax.lax.scan(lambda xk, i: (model.transition(xk, i[0], i[1], params), xk), x, (ub, dtb))
             fac = jax.vmap(factors)(xb, ub, dtb)

@@ -224,6 +224,7 @@ def _pad_slice(flight: Flight, start: int, length: int) -> Flight:
     stop = min(start + length, T)
     pad = length - (stop - start)
     new = {}
+
     def cut(a, name):
         a = a[start:stop]
         if pad > 0:

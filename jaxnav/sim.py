@@ -289,7 +289,9 @@ def box_anchors() -> Array:
     return jnp.concatenate([low, high])
 
 
-def simulate_async(key: Array, cfg: AsyncSimConfig = AsyncSimConfig(), sp: SimParams | None = None, g0: float = GRAVITY):
+def simulate_async(
+    key: Array, cfg: AsyncSimConfig = AsyncSimConfig(), sp: SimParams | None = None, g0: float = GRAVITY
+):
     """A low-rate IMU with fast, asynchronous multi-anchor UWB, as a recording.
 
     The motion of :func:`simulate` is integrated at ``imu_rate × oversample``; the IMU log holds

@@ -399,7 +399,7 @@ def pad_flight(
         t_last = fl.t[-1]
         eps = jnp.finfo(fl.t.dtype).eps
         step = jnp.maximum(jnp.asarray(PAD_DT, fl.t.dtype), 16 * eps * jnp.abs(t_last))
-        rep = {"t": jnp.concatenate([fl.t, t_last + step * jnp.arange(1, n + 1, dtype=fl.t.dtype)])}
+        rep: dict[str, Any] = {"t": jnp.concatenate([fl.t, t_last + step * jnp.arange(1, n + 1, dtype=fl.t.dtype)])}
         for k in time_leaves(fl):
             if k == "t":
                 continue

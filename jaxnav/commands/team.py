@@ -50,9 +50,9 @@ def run(args) -> int:
     from jaxnav.config import kind_of, preset
     from jaxnav.cooperative import run_team
     from jaxnav.errors import InputError
+    from jaxnav.flight import eval_steps
     from jaxnav.io.convert_miluv import convert_miluv, miluv_peer_ranges
     from jaxnav.io.dataset import to_flight
-    from jaxnav.flight import eval_steps
     from jaxnav.metrics import position_errors
 
     robots = [r.strip() for r in args.robots.split(",") if r.strip()]
@@ -87,9 +87,7 @@ def run(args) -> int:
         if f.truth_pos is not None:
 
             def ev(p, f=f):
-                return position_errors(np.asarray(p), np.asarray(f.truth_pos), eval_steps(f))[
-                    "mean_error_m"
-                ]
+                return position_errors(np.asarray(p), np.asarray(f.truth_pos), eval_steps(f))["mean_error_m"]
 
             for name, rr in (("solo", res.solo[r]), ("peers", res.peer[r])):
                 row[name] = {"eskf_m": ev(rr.est.position), "eskf_smoothed_m": ev(rr.smoothed.position)}

@@ -1349,7 +1349,9 @@ def to_flight(
     height = height_mask = imu_step = None
     fuse = positions_sd is not None and ds.uwb_pos_t is not None and ds.uwb_pos_t.shape[0] > 0
     if positions_sd is not None and not (np.isfinite(positions_sd) and positions_sd > 0):
-        raise InputError(f"positions_sd must be a positive number of metres (got {positions_sd!r})", field="positions_sd")
+        raise InputError(
+            f"positions_sd must be a positive number of metres (got {positions_sd!r})", field="positions_sd"
+        )
     if positions_sd is not None and not fuse:
         raise InputError(
             "positions_sd asks to fuse the UWB system's positions, but the dataset has no uwb_positions.csv",
@@ -1460,7 +1462,9 @@ def to_flight(
         height_mask=height_mask,
         imu_held=None if held is None else jnp.asarray(held),
         imu_step=imu_step,
-        readings=None if fix_steps is None else {"position": _position_fixes(t.shape[0], fix_steps, ds, positions_sd, msgs)},
+        readings=None
+        if fix_steps is None
+        else {"position": _position_fixes(t.shape[0], fix_steps, ds, positions_sd, msgs)},
     )
     if dtype is not None:
         flight = with_dtype(flight, dtype)
