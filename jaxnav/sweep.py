@@ -101,35 +101,40 @@ from jaxnav.flight import Flight
 from jaxnav.models import MODELS
 from jaxnav.models.base import FilterParams, Model
 
-#: name → FilterParams paths (see the module docstring).
-PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "sigma_w_acc": (("noise", "sigma_w_acc"),),
-    "sigma_b_acc": (("noise", "sigma_b_acc"),),
-    "tau_b_acc": (("noise", "tau_b_acc"),),
-    "sigma_w_gyr": (("noise", "sigma_w_gyr"),),
-    "sigma_b_gyr": (("noise", "sigma_b_gyr"),),
-    "tau_b_gyr": (("noise", "tau_b_gyr"),),
-    "sigma_w": (("noise", "sigma_w_acc"), ("noise", "sigma_w_gyr")),
-    "sigma_b": (("noise", "sigma_b_acc"), ("noise", "sigma_b_gyr")),
-    "tau_b": (("noise", "tau_b_acc"), ("noise", "tau_b_gyr")),
-    "sigma_r": (("sigma_r",),),
-    "sigma_r_col": (("sigma_r",),),
-    "init_pos": (("init", "pos"),),
-    "init_vel": (("init", "vel"),),
-    "init_att": (("init", "att"),),
-    "init_acc_bias": (("init", "acc_bias"),),
-    "init_gyr_bias": (("init", "gyr_bias"),),
-    "gate": (("gate",),),
-    "huber_k": (("huber_k",),),
-    "range_bias0": (("range_bias0",),),
-    "range_bias_dev": (("range_bias_dev",),),
-    "range_bias_rw": (("range_bias_rw",),),
-    "sigma_h": (("sigma_h",),),
-    "sigma_zupt": (("sigma_zupt",),),
-    "nlos_prob": (("nlos_prob",),),
-    "nlos_mean": (("nlos_mean",),),
-    "nlos_sd": (("nlos_sd",),),
+#: nested parameter groups whose fields keep their own names (the IMU noise: ``sigma_w_acc`` …);
+#: the fields of other groups are named ``<group>_<field>`` (``init_pos`` …)
+FLAT_GROUPS = frozenset({"noise"})
+
+#: names that set several leaves at once, or one leaf per range column (see :data:`PER_COLUMN`)
+ALIASES: dict[str, tuple[str, ...]] = {
+    "sigma_w": ("sigma_w_acc", "sigma_w_gyr"),
+    "sigma_b": ("sigma_b_acc", "sigma_b_gyr"),
+    "tau_b": ("tau_b_acc", "tau_b_gyr"),
+    "sigma_r_col": ("sigma_r",),
 }
+
+
+def _derive_paths() -> dict[str, tuple[tuple[str, ...], ...]]:
+    """Every numeric leaf of :class:`~jaxnav.models.base.FilterParams` by name, from its fields
+    (nested NamedTuples by the :data:`FLAT_GROUPS` rule), plus the :data:`ALIASES`."""
+    from jaxnav.models.base import default_params
+
+    p = default_params()
+    paths: dict[str, tuple[tuple[str, ...], ...]] = {}
+    for f in FilterParams._fields:
+        v = getattr(p, f)
+        if hasattr(v, "_fields"):
+            for g in v._fields:
+                paths[g if f in FLAT_GROUPS else f"{f}_{g}"] = ((f, g),)
+        else:
+            paths[f] = ((f,),)
+    for alias, members in ALIASES.items():
+        paths[alias] = tuple(path for m in members for path in paths[m])
+    return paths
+
+
+#: name → FilterParams paths (see the module docstring), derived from the fields of FilterParams
+PARAM_PATHS: dict[str, tuple[tuple[str, ...], ...]] = _derive_paths()
 
 #: Parameters that :mod:`jaxnav.tune` scales by one multiplier per range column (a vector θ
 #: block of the leaf's length) instead of one for the whole leaf; in a sweep ``sigma_r_col=v``

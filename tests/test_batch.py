@@ -384,3 +384,33 @@ def test_cli_bad_param_exit_2_one_line(argv, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(f"jaxnav {argv[0]}: error:")
+
+
+def test_parameter_names_cover_every_leaf():
+    """The names sweeps and tuning accept are derived from FilterParams: every numeric leaf has
+    one, and setting it by name changes that leaf alone."""
+    import jax
+
+    from jaxnav.models.base import default_params
+    from jaxnav.sweep import ALIASES, PARAM_PATHS, set_param
+
+    p = default_params()._replace(nlos_prob=jnp.asarray(0.1))
+    leaves = {
+        tuple(getattr(k, "name", getattr(k, "idx", k)) for k in path)
+        for path, _ in jax.tree_util.tree_flatten_with_path(p)[0]
+    }
+    named = {path for name, paths in PARAM_PATHS.items() if name not in ALIASES for path in paths}
+    assert named == leaves
+    for name, paths in PARAM_PATHS.items():
+        if name in ALIASES:
+            continue
+        q = set_param(p, name, 7.0)
+        (path,) = paths
+        changed = {
+            tuple(getattr(k, "name", k) for k in kp)
+            for (kp, a), (_, b) in zip(
+                jax.tree_util.tree_flatten_with_path(p)[0], jax.tree_util.tree_flatten_with_path(q)[0]
+            )
+            if not np.array_equal(np.asarray(a), np.asarray(b))
+        }
+        assert changed == {path}, name
