@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 import tempfile
 from pathlib import Path
 
@@ -127,7 +128,7 @@ def test_round_trip_is_exact(tmp_path):
 
 def test_to_flight_places_ranges_and_truth(tmp_path):
     ds = synthetic(tags=False)
-    f, msgs = to_flight(ds, return_report=True)
+    f, msgs = to_flight(ds, return_report=True, placement="nearest")
     T, M = ds.imu_t.size, ds.n_anchors
     assert f.ranges.shape == (T, M) and f.range_mask.shape == (T, M) and f.anchors.shape == (M, 3)
     k = np.abs(ds.imu_t[:, None] - ds.range_t[None, :]).argmin(0)
@@ -139,6 +140,9 @@ def test_to_flight_places_ranges_and_truth(tmp_path):
     np.testing.assert_array_equal(np.asarray(f.lever_arm), 0.0)
     f32 = to_flight(ds, dtype=np.float32)
     assert f32.accel.dtype == np.float32 and f32.range_mask.dtype == bool
+    # at their own stamps (the default): every range kept, the truth interpolated at each step
+    fs = to_flight(ds)
+    assert int(np.asarray(fs.range_mask).sum()) == 60 and fs.truth_pos.shape == (fs.t.shape[0], 3)
 
 
 def test_to_flight_reports_collisions_outside_and_per_tag_columns():
@@ -155,7 +159,7 @@ def test_to_flight_reports_collisions_outside_and_per_tag_columns():
         ["1", "1", "1", "2"],
         meta={"tags": {"1": [0.2, 0, 0], "2": [0, 0.2, 0]}},
     )
-    f, msgs = to_flight(ds, return_report=True)
+    f, msgs = to_flight(ds, return_report=True, placement="nearest")
     text = " | ".join(msgs)
     assert "1 range(s) fell on an IMU step" in text
     assert "1 of 4 range(s) lie outside the IMU span" in text
@@ -164,6 +168,10 @@ def test_to_flight_reports_collisions_outside_and_per_tag_columns():
     np.testing.assert_allclose(np.asarray(f.lever_arm), [[0.2, 0, 0], [0.2, 0, 0], [0, 0.2, 0]])
     np.testing.assert_allclose(np.asarray(f.anchors), np.eye(3))
     assert float(f.ranges[3, 0]) == 2.0  # later row wins
+    # at their own stamps both ranges to "a" are kept, at 0.30 and 0.31 s
+    fs = to_flight(ds)
+    t_a = np.asarray(fs.t)[np.asarray(fs.range_mask)[:, 0]]
+    np.testing.assert_allclose(t_a, [0.30, 0.31])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -417,8 +425,15 @@ def test_aer1513_real(shared_data, tmp_path, stem):
     assert np.median(np.abs(res)) < 0.5
     assert back.truth_quat is None and back.height_t is not None
     assert 0.0 <= np.median(back.height_m) < 1.6
-    f = to_flight(back)
-    assert f.ranges.shape == (back.imu_t.size, 8)
+    f, msgs = to_flight(back, return_report=True)
+    assert f.ranges.shape == (f.t.shape[0], 8) and int(np.asarray(f.imu_step).sum()) == back.imu_t.size
+    # four anchors per stamp: log times, each range moved into its log interval (a few ms, less
+    # than one log interval); every range inside the IMU span is used
+    (logged,) = [m for m in msgs if "log times" in m]
+    lag_ms = float(re.search(r"\(([0-9.]+) ms before its stamp", logged).group(1))
+    assert 0.0 < lag_ms < 1e3 / rate
+    outside = sum(int(m.split()[1]) for m in msgs if "outside the IMU span" in m)
+    assert int(np.asarray(f.range_mask).sum()) == back.range_t.size - outside
 
 
 def test_aer1513_bad_input(tmp_path, shared_data):

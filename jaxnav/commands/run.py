@@ -141,7 +141,10 @@ def run(args) -> int:
         t_grid = np.asarray(flight.t, float)
         if ds.imu_t.shape[0] and abs(t_grid[0] - ds.imu_t[0]) > 1e-6:
             t_grid = t_grid - t_grid[0] + ds.imu_t[0]
-        tum = write_trajectories(out, t_grid, results, truth)
+        # filters at the IMU steps, the times their errors are evaluated at; fixes where they are
+        imu = np.ones(t_grid.shape[0], bool) if flight.imu_step is None else np.asarray(flight.imu_step, bool)
+        at_eval = {k: r if r.estimates is None else r._replace(valid=r.valid & imu) for k, r in results.items()}
+        tum = write_trajectories(out, t_grid, at_eval, truth)
         obj["trajectories"] = {k: str(v) for k, v in tum.items()}
         write_report(out / "report.md", ds, flight, summary, info, obj, figs)
         (out / "results.json").write_text(json.dumps(obj, indent=1))

@@ -1215,7 +1215,7 @@ PLACEMENTS = ("stamp", "nearest")
 LOGGED_SHARED_FRACTION = 0.5
 
 
-def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: np.ndarray | None = None):
+def logged_range_times(t: np.ndarray, col: np.ndarray, group: np.ndarray | None = None):
     """Measurement times of ranges whose stamps are log times, and which rows are new readings.
 
     Two-way ranging measures one anchor at a time, so where most stamps carry ranges to several
@@ -1223,23 +1223,23 @@ def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: n
     times a logger sampled the latest range of each anchor, not the times of the ranges: each was
     measured after its column's previous log and before its own.  Its time is taken as the
     midpoint of that interval (the unbiased estimate for a time uniform in it; the column's median
-    interval where the previous log is farther than three of them), and a value equal to the
-    column's previous one is the same measurement logged again, not a new reading.
+    interval where the previous log is farther than three of them).  Every range is kept: a value
+    equal to its column's previous one may be the same measurement logged again, or a new one of a
+    quantised sensor at rest, which the log cannot tell apart.
 
     Parameters
     ----------
-    t, col, rng : (R,) sorted stamps [s], range column and value [m] per row.
+    t, col : (R,) sorted stamps [s] and range column per row.
     group : (R,) tag per row (stamps are compared within a tag), or None (one tag).
 
     Returns
     -------
-    ``(times (R,), new (R,) bool, message or None)``: unchanged times, all new and None when the
-    stamps are not log times.
+    ``(times (R,), message or None)``: unchanged times and None when the stamps are not log times.
     """
     t = np.asarray(t, float)
     R = t.shape[0]
     if R < 8:
-        return t, np.ones(R, bool), None
+        return t, None
     g = np.zeros(R, int) if group is None else np.unique(np.asarray(group).astype(str), return_inverse=True)[1]
     stamps, inv = np.unique(np.stack([t, g.astype(float)], 1), axis=0, return_inverse=True)
     inv = inv.reshape(-1)
@@ -1248,9 +1248,8 @@ def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: n
     np.add.at(n_anchor, pairs[:, 0], 1)
     shared = float(np.mean(n_anchor >= 2))
     if shared <= LOGGED_SHARED_FRACTION:
-        return t, np.ones(R, bool), None
+        return t, None
     times = t.copy()
-    new = np.ones(R, bool)
     for c in np.unique(col):
         i = np.flatnonzero(col == c)
         if i.size < 2:
@@ -1259,16 +1258,13 @@ def logged_range_times(t: np.ndarray, col: np.ndarray, rng: np.ndarray, group: n
         med = float(np.median(d)) if d.size else 0.0
         span = np.concatenate([[med], np.where(d > 3 * med, med, d)])
         times[i] = t[i] - 0.5 * span
-        new[i[1:]] = np.diff(rng[i]) != 0
     lag = float(np.median(t - times))
     msg = (
         f"to_flight: {100 * shared:.0f}% of the range stamps carry several anchors of one tag, so they are "
         f"log times (two-way ranging measures one anchor at a time): each range was placed at the midpoint "
-        f"of its anchor's log interval ({1e3 * lag:.3g} ms before its stamp, median), and "
-        f"{int((~new).sum())} value(s) equal to their anchor's previous one (logged again, not measured "
-        f"again) were left out"
+        f"of its anchor's log interval ({1e3 * lag:.3g} ms before its stamp, median)"
     )
-    return times, new, msg
+    return times, msg
 
 
 def _position_fixes(T: int, steps: np.ndarray, ds: Dataset, sd: float, msgs: list):
@@ -1359,9 +1355,11 @@ def to_flight(
         )
     fix_steps = None
     if placement == "stamp" and t_imu.shape[0] >= 2:
-        range_t, fresh, logged = logged_range_times(ds.range_t, col, ds.range_m, ds.range_tag)
+        range_t, logged = logged_range_times(ds.range_t, col, ds.range_tag)
         if logged:
             msgs.append(logged)
+            # a range logged inside the IMU span stays inside it
+            range_t = np.maximum(range_t, np.minimum(ds.range_t, t_imu[0]))
         streams = [(range_t, col)] + ([(ds.height_t, np.zeros(ds.height_t.shape[0], int))] if has_h else [])
         if fuse:
             streams.append((ds.uwb_pos_t, np.zeros(ds.uwb_pos_t.shape[0], int)))
@@ -1373,7 +1371,7 @@ def to_flight(
         held = None if held is None else held[grid.imu_index]
         ranges = np.zeros((t.shape[0], M))
         mask = np.zeros((t.shape[0], M), bool)
-        ok = (grid.steps[0] >= 0) & fresh
+        ok = grid.steps[0] >= 0
         ranges[grid.steps[0][ok], col[ok]] = ds.range_m[ok]
         mask[grid.steps[0][ok], col[ok]] = True
         if has_h:
@@ -1420,7 +1418,8 @@ def to_flight(
             )
     half0 = 0.5 * (t_imu[1] - t_imu[0])
     half1 = 0.5 * (t_imu[-1] - t_imu[-2])
-    outside = int(((ds.range_t < t_imu[0] - half0) | (ds.range_t > t_imu[-1] + half1)).sum())
+    rt_used = range_t if placement == "stamp" and t_imu.shape[0] >= 2 else ds.range_t
+    outside = int(((rt_used < t_imu[0] - half0) | (rt_used > t_imu[-1] + half1)).sum())
     if outside:
         msgs.append(
             f"to_flight: {outside} of {ds.range_t.shape[0]} range(s) lie outside the IMU span "
