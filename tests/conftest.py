@@ -46,6 +46,8 @@ HEAVY_FIRST = (
     "test_runtime.py",
     "test_consistency.py",
     "test_faults.py",
+    "test_placement.py",
+    "test_measurements.py",
     "test_rosbag.py",
     "test_jacobians.py",
     "test_notebook.py",
