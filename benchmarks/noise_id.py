@@ -13,8 +13,10 @@ Gauss–Markov bias σ_b, τ_b, eqs 18–20).  Parameters are drawn per axis and
 
 Both estimators see the same records: :func:`jaxnav.noise.fit_axis` (the paper's Allan fit) and
 :func:`jaxnav.noise_ml.identify_axes_ml` started from it.  Reported per parameter: median absolute
-relative error, and for ML the share of the 1-σ intervals θ̂ ± sd that contain the truth; for the
-Allan fit the median over records of the worst axis's τ_b error.
+relative error and the share of the 1-σ intervals θ̂ ± sd that contain the truth (ML: observed
+Fisher information; Allan fit: its GLS Gauss–Newton information), and per record the worst axis's
+τ_b error.  The Allan fit's diagonal-weight (WLS) solution, from which its GLS fit starts, is
+reported beside it.
 
 Usage::
 
@@ -86,6 +88,10 @@ def run(records: int, hours: float, seed: int) -> dict:
         for i in range(6):
             row = {"record": r, "axis": i, "true": {q: float(p[q][i]) for q in PARAMS}}
             row["allan"] = {q: allan[i][f"{q}_fit"] for q in PARAMS}
+            row["allan_sd"] = {q: allan[i][f"{q}_fit_sd"] for q in PARAMS}
+            row["allan_wls"] = {q: allan[i][f"{q}_wls"] for q in PARAMS}
+            row["allan_chi2"] = allan[i]["fit_chi2"]
+            row["allan_n_tau"] = allan[i]["fit_n_tau"]
             row["allan_negligible"] = allan[i]["bias_negligible"]
             row["ml"] = {q: ml[i][f"{q}_mle"] for q in PARAMS}
             lsd = ml[i]["log_sd"]  # delta method on the unconstrained maximiser
@@ -112,7 +118,7 @@ def summarize(res: dict) -> dict:
     """Median absolute relative errors, ML coverage and the Allan fit's per-record worst τ_b error."""
     rows = res["rows"]
     out: dict = {}
-    for est in ("allan", "ml"):
+    for est in ("allan", "allan_wls", "ml"):
         out[est] = {}
         for q in PARAMS:
             e = np.array([abs(r[est][q] / r["true"][q] - 1.0) for r in rows])
@@ -121,20 +127,19 @@ def summarize(res: dict) -> dict:
                 "p90_abs_rel_err": float(np.quantile(e, 0.9)),
                 "max_abs_rel_err": float(np.max(e)),
             }
-    for q in PARAMS:
-        cov = [abs(r["ml"][q] - r["true"][q]) <= r["ml_sd"][q] for r in rows if r["ml_sd"][q] is not None]
-        out["ml"][q]["coverage_1sd_log"] = float(
-            np.mean(
-                [
-                    abs(math.log(r["ml"][q] / r["true"][q])) <= r["ml_sd"][q] / r["ml"][q]
-                    for r in rows
-                    if r["ml_sd"][q] is not None
-                ]
-            )
-        )
-        out["ml"][q]["coverage_1sd"] = float(np.mean(cov))
-        out["ml"][q]["n_intervals"] = len(cov)
     for est in ("allan", "ml"):
+        for q in PARAMS:
+            have = [r for r in rows if r[f"{est}_sd"][q] is not None]
+            cov = [abs(r[est][q] - r["true"][q]) <= r[f"{est}_sd"][q] for r in have]
+            out[est][q]["coverage_1sd_log"] = float(
+                np.mean([abs(math.log(r[est][q] / r["true"][q])) <= r[f"{est}_sd"][q] / r[est][q] for r in have])
+            )
+            out[est][q]["coverage_1sd"] = float(np.mean(cov))
+            out[est][q]["n_intervals"] = len(cov)
+    chi2 = np.array([r["allan_chi2"] for r in rows])
+    dof = np.array([r["allan_n_tau"] - 3 for r in rows])
+    out["allan"]["gls_chi2_per_dof_mean"] = float(np.mean(chi2 / dof))
+    for est in ("allan", "allan_wls", "ml"):
         worst = []
         for r in range(res["records"]):
             worst.append(max(abs(x[est]["tau_b"] / x["true"]["tau_b"] - 1.0) for x in rows if x["record"] == r))
@@ -142,6 +147,7 @@ def summarize(res: dict) -> dict:
             "median": float(np.median(worst)),
             "max": float(np.max(worst)),
             "per_record": [float(w) for w in worst],
+            "records_within_50pct": int(np.sum(np.asarray(worst) <= 0.5)),
         }
     out["ml"]["converged"] = int(sum(r["ml_converged"] for r in rows))
     out["negligible"] = {
@@ -156,19 +162,22 @@ def to_markdown(res: dict, s: dict) -> str:
         f"{res['records']} records × 6 axes, {res['hours']:g} h at 100 Hz each (seed {res['seed']}); "
         "median |relative error| (90th percentile in brackets); coverage = share of θ̂ ± 1σ containing the truth",
         "",
-        "| parameter | Allan fit | ML | ML 1-σ coverage |",
-        "|---|---:|---:|---:|",
+        "| parameter | Allan fit (GLS) | Allan fit, diagonal weights (WLS) | ML | Allan 1-σ coverage | ML 1-σ coverage |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for q in PARAMS:
-        a, m = s["allan"][q], s["ml"][q]
+        a, w, m = s["allan"][q], s["allan_wls"][q], s["ml"][q]
         lines.append(
-            f"| {q} | {a['median_abs_rel_err']:.1%} ({a['p90_abs_rel_err']:.1%}) | "
-            f"{m['median_abs_rel_err']:.1%} ({m['p90_abs_rel_err']:.1%}) | {m['coverage_1sd']:.0%} |"
+            f"| {q} | {a['median_abs_rel_err']:.2%} ({a['p90_abs_rel_err']:.1%}) | "
+            f"{w['median_abs_rel_err']:.2%} ({w['p90_abs_rel_err']:.1%}) | "
+            f"{m['median_abs_rel_err']:.2%} ({m['p90_abs_rel_err']:.1%}) | {a['coverage_1sd']:.0%} | {m['coverage_1sd']:.0%} |"
         )
-    wa, wm = s["allan"]["worst_axis_tau_b"], s["ml"]["worst_axis_tau_b"]
+    wa, ww, wm = (s[e]["worst_axis_tau_b"] for e in ("allan", "allan_wls", "ml"))
+    cell = lambda x: f"{x['median']:.1%} ({x['max']:.0%}); {x['records_within_50pct']}/{res['records']}"  # noqa: E731
     lines += [
-        f"| worst axis τ_b per record: median (max) | {wa['median']:.1%} ({wa['max']:.1%}) | "
-        f"{wm['median']:.1%} ({wm['max']:.1%}) | |",
+        f"| worst axis τ_b per record: median (max); records ≤ 50 % | {cell(wa)} | {cell(ww)} | {cell(wm)} | | |",
+        "",
+        f"GLS χ²/dof of the Allan fit, mean over axes: {s['allan']['gls_chi2_per_dof_mean']:.2f}",
         "",
         f"time: Allan fit {res['seconds_allan_total']:.0f} s, ML {res['seconds_ml_total']:.0f} s in total "
         f"({res['seconds_ml_total'] / res['records']:.1f} s per 6-axis record, compilation included once); "

@@ -41,6 +41,7 @@ from typing import Any
 
 import allantools
 import numpy as np
+from scipy.linalg import solve_triangular
 from scipy.optimize import least_squares, nnls
 from scipy.special import digamma, polygamma
 
@@ -297,6 +298,228 @@ def adev_model(tau: np.ndarray, **params: float) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
+# Covariance of the overlapping AVAR estimates between τ values
+# ----------------------------------------------------------------------------------------------
+_D2 = np.array([1.0, -2.0, 1.0])  # second difference of the phase: x_{k+2m} − 2x_{k+m} + x_k
+#: Gauss–Legendre rule for the long pieces of the lag sum in :func:`avar_covariance`.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
+#: Multiples of τ_b at which the lag sum is split on both sides of every kink (the GM part of the
+#: covariance of second differences decays like e^{−|lag|/τ_b} away from a kink).
+_GM_SPLITS = np.array([0.5, 2.0, 8.0, 25.0])
+#: Pieces of the lag sum up to this many lags are summed exactly, longer ones by quadrature.
+_SHORT_PIECE = 16
+
+
+def phase_structure_function(
+    s: np.ndarray, sigma_w: float, sigma_b: float = 0.0, tau_b: float = math.inf, k_rrw: float = 0.0
+) -> np.ndarray:
+    """D(s) = Var(X(t+s) − X(t)) of the phase X(t) = ∫ y of white + GM (+ RRW) rate noise.
+
+    White noise (eq 20): σ_w²|s|.  GM bias (eqs 18–19, autocovariance q_c e^{−|s|/τ_b},
+    q_c = σ_b²τ_b/2): 2q_c τ_b²(x − 1 + e^{−x}) = σ_b²τ_b³(x − 1 + e^{−x}), x = |s|/τ_b.  Rate random
+    walk K: the generalised structure function −K²|s|³/6 (its phase has no stationary first
+    increments, but every second difference below sums coefficients to zero, which is all that is
+    needed).  With these, (4D(τ) − D(2τ))/(2τ²) is exactly :func:`avar_model`.
+
+    ``s`` (...) lag [s] → (...) [signal unit²·s²].  τ_b = inf (with σ_b > 0) is not allowed here;
+    callers clamp it (:func:`avar_covariance`).
+    """
+    a = np.abs(np.asarray(s, dtype=float))
+    d = sigma_w**2 * a
+    if sigma_b > 0.0:
+        x = a / tau_b
+        small = x < 1e-3
+        xs = np.where(small, 0.0, x)
+        core = np.where(small, x * x * (0.5 - x / 6.0 + x * x / 24.0), xs - 1.0 + np.exp(-xs))
+        d = d + sigma_b**2 * tau_b**3 * core
+    if k_rrw:
+        d = d - k_rrw**2 * a**3 / 6.0
+    return d
+
+
+def _expm_remainder3(x: np.ndarray) -> np.ndarray:
+    """e^{−x} − 1 + x − x²/2 = Σ_{k≥3} (−x)^k/k! for x ≥ 0, without cancellation for small x."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty_like(x)
+    small = x < 0.5
+    xs = x[small]
+    acc = np.zeros_like(xs)
+    term = -(xs**3) / 6.0
+    for k in range(4, 20):
+        acc += term
+        term = term * (-xs) / k
+    out[small] = acc
+    xl = x[~small]
+    out[~small] = np.expm1(-xl) + xl - 0.5 * xl * xl
+    return out
+
+
+def _d2_covariance(h, mi, mj, dt, sigma_w, sigma_b, tau_b, k_rrw):
+    """g(h) = Cov(d_k(m_i), d_{k+h}(m_j)) of phase second differences, vectorised over points.
+
+    Equal to −½ Σ_a Σ_b c_a c_b D((h + b m_j − a m_i)Δt) (c = (1, −2, 1), D =
+    :func:`phase_structure_function`), evaluated without the cancellation of that sum: a double
+    second difference annihilates every polynomial of degree ≤ 3 in the lag, so
+    * where all nine lags have one sign (outside the kinks) the white and RRW parts vanish and the
+      GM part factorises: −½σ_b²τ_b³ e^{−|h|Δt/τ_b} expm1(±u)² expm1(∓v)², u, v = m_iΔt/τ_b, m_jΔt/τ_b;
+    * inside, the GM part uses x − 1 + e^{−x} minus the annihilated x²/2 when every x ≤ 1 (for
+      τ_b ≫ τ it is −x³/6 + …, the rate-random-walk limit, instead of a difference of τ_b a² terms).
+
+    ``h``, ``mi``, ``mj`` : (P,) lags and averaging factors (samples).  Returns (P,) [unit²·s²].
+    """
+    h, mi, mj = (np.asarray(v, dtype=float) for v in (h, mi, mj))
+    ab = np.arange(3.0)
+    s = (h[:, None, None] + ab[None, None, :] * mj[:, None, None] - ab[None, :, None] * mi[:, None, None]) * dt
+    cc = _D2[:, None] * _D2[None, :]
+    smin, smax = s.min(axis=(1, 2)), s.max(axis=(1, 2))
+    inside = (smin < 0.0) & (smax > 0.0)
+    g = np.zeros(h.size)
+    a_in = np.abs(s[inside])
+    poly = sigma_w**2 * a_in
+    if k_rrw:
+        poly = poly - k_rrw**2 * a_in**3 / 6.0
+    g_in = -0.5 * np.sum(cc * poly, axis=(1, 2))
+    if sigma_b > 0.0:
+        x = a_in / tau_b
+        rem = x.max(axis=(1, 2)) <= 1.0
+        core = np.where(rem[:, None, None], _expm_remainder3(np.where(rem[:, None, None], x, 0.0)), x + np.expm1(-x))
+        g_in += -0.5 * sigma_b**2 * tau_b**3 * np.sum(cc * core, axis=(1, 2))
+        out = ~inside
+        u, v = mi[out] * dt / tau_b, mj[out] * dt / tau_b
+        up = smin[out] >= 0.0  # all lags ≥ 0: e^{−s/τ_b}; else all ≤ 0: e^{s/τ_b}
+        fac = np.where(up, np.expm1(u) ** 2 * np.expm1(-v) ** 2, np.expm1(-u) ** 2 * np.expm1(v) ** 2)
+        g[out] = -0.5 * sigma_b**2 * tau_b**3 * np.exp(-np.abs(h[out]) * dt / tau_b) * fac
+    g[inside] = g_in
+    return g
+
+
+def avar_covariance(
+    m: np.ndarray,
+    n: int,
+    dt: float,
+    sigma_w: float,
+    sigma_b: float = 0.0,
+    tau_b: float = math.inf,
+    k_rrw: float = 0.0,
+) -> np.ndarray:
+    """Covariance matrix of the overlapping AVAR estimates of one record at τ_i = m_i·Δt.
+
+    The estimator is ``allantools.oadev``'s: from the phase x_k = Δt·Σ_{j<k} y_j (k = 0…N, so N+1
+    points) with second differences d_k(m) = x_{k+2m} − 2x_{k+m} + x_k,
+    Â(m) = Σ_{k<L} d_k(m)² / (2 (mΔt)² L), L = N + 1 − 2m.  For Gaussian noise (Isserlis)
+
+        Cov(Â_i, Â_j) = 2 Σ_k Σ_l g_ij(l − k)² / ((2τ_i²L_i)(2τ_j²L_j)),
+        g_ij(h) = Cov(d_k(m_i), d_{k+h}(m_j)) = −½ Σ_a Σ_b c_a c_b D((h + b m_j − a m_i)Δt),
+
+    c = (1, −2, 1), D = :func:`phase_structure_function`.  The double sum is a sum over the lag h
+    weighted by the number of index pairs at that lag.  g_ij is piecewise smooth with kinks at
+    h = a m_i − b m_j; between kinks the sum is taken exactly over integers on short pieces and by
+    Gauss–Legendre quadrature with the trapezoid end correction on long ones (the white part of g²
+    is piecewise quadratic, the GM part is split at τ_b multiples around every kink).  Lags beyond
+    25 τ_b outside the kinks contribute < e⁻⁵⁰ and are left out.  The result matches the sample
+    covariance of simulated records (tests/test_noise.py); the quadrature is accurate to ~0.3 %.
+
+    Neighbouring τ on the default grid (10 per decade) are correlated by 0.9–0.96: they share
+    almost all of their data.  This is what a fit that weights the points as independent ignores.
+
+    Parameters
+    ----------
+    m : (M,) integer averaging factors (τ = mΔt), each ≤ (N−1)/2.
+    n : number of rate samples N.  dt : sample interval [s].
+    sigma_w, sigma_b, tau_b, k_rrw : the noise model (units as :func:`avar_model`); τ_b = inf is
+        treated as 10⁶ record lengths (a random walk over the record).
+
+    Returns
+    -------
+    (M, M) symmetric positive semi-definite covariance [signal unit⁴].
+    """
+    m = np.asarray(m, dtype=np.int64).ravel()
+    if m.size == 0 or np.any(m < 1) or np.any(2 * m > n):
+        raise InputError(f"averaging factors must satisfy 1 ≤ m ≤ N/2 (N = {n})", field="taus")
+    if sigma_b > 0.0 and not math.isfinite(tau_b):
+        tau_b = 1e6 * n * dt
+    params = (sigma_w, sigma_b, tau_b, k_rrw)
+    big_l = n + 1 - 2 * m
+    tail = 25.0 * tau_b / dt if sigma_b > 0.0 else 0.0
+    ab = np.arange(3)
+    splits = _GM_SPLITS * (tau_b / dt) if sigma_b > 0.0 else np.zeros(0)
+    # Collect, for every pair i ≤ j, the lags h and weights w with Σ_h f(h) ≈ Σ w·f(h), then
+    # evaluate f = count·g² for all pairs at once.
+    hs, ws, pair = [], [], []
+    pairs = [(i, j) for i in range(m.size) for j in range(i, m.size)]
+    for k, (i, j) in enumerate(pairs):
+        mi, mj, li, lj = int(m[i]), int(m[j]), int(big_l[i]), int(big_l[j])
+        kinks = (mi * ab[:, None] - mj * ab[None, :]).ravel().astype(float)
+        lo = max(-(li - 1), int(math.floor(kinks.min() - tail)))
+        hi = min(lj - 1, int(math.ceil(kinks.max() + tail)))
+        br = np.concatenate(
+            [
+                [lo, hi + 1, 0, lj - li],
+                kinks,
+                kinks + 1,
+                np.rint((kinks[:, None] + splits[None, :]).ravel()),
+                np.rint((kinks[:, None] - splits[None, :]).ravel()),
+            ]
+        )
+        br = np.unique(np.clip(br, lo, hi + 1))
+        a, b = br[:-1], br[1:]
+        short = (b - a) <= _SHORT_PIECE
+        al, bl = a[~short], b[~short]
+        mid, half = 0.5 * (al + bl), 0.5 * (bl - al)
+        # short pieces: every integer lag; long pieces: Σ_{h=a}^{b−1} f(h) ≈ ∫_a^b f dh + (f(a) − f(b))/2
+        h_k = [np.arange(p, q) for p, q in zip(a[short], b[short])]
+        h_k += [(mid[:, None] + half[:, None] * _GL_X[None, :]).ravel(), al, bl]
+        w_k = [np.ones(int(np.sum(b[short] - a[short])))]
+        w_k += [(half[:, None] * _GL_W[None, :]).ravel(), np.full(al.size, 0.5), np.full(bl.size, -0.5)]
+        hs.append(np.concatenate(h_k))
+        ws.append(np.concatenate(w_k))
+        pair.append(np.full(hs[-1].size, k))
+    h = np.concatenate(hs)
+    w = np.concatenate(ws)
+    lab = np.concatenate(pair)
+    pi = np.array([p[0] for p in pairs])[lab]
+    pj = np.array([p[1] for p in pairs])[lab]
+    mi, mj = m[pi].astype(float), m[pj].astype(float)
+    li, lj = big_l[pi].astype(float), big_l[pj].astype(float)
+    cnt = np.maximum(0.0, np.minimum(li, lj - h) - np.maximum(0.0, -h))
+    g = _d2_covariance(h, mi, mj, dt, *params)
+    total = np.bincount(lab, weights=w * cnt * g * g, minlength=len(pairs))
+    cov = np.empty((m.size, m.size))
+    for k, (i, j) in enumerate(pairs):
+        cov[i, j] = cov[j, i] = 2.0 * total[k] / ((2.0 * (m[i] * dt) ** 2 * big_l[i]) * (2.0 * (m[j] * dt) ** 2 * big_l[j]))
+    return cov
+
+
+def log_avar_covariance(
+    tau: np.ndarray, n: int, rate_hz: float, sigma_w: float, sigma_b: float = 0.0, tau_b: float = math.inf, k_rrw: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean offset, covariance and EDF of ln Â(τ_i) under the model (the GLS weighting of the fit).
+
+    Each Â_i is taken as AVAR_i·χ²_ν/ν with ν_i = 2 AVAR_i² / Var(Â_i) from :func:`avar_covariance`
+    (the model's exact EDF, which replaces Greenhall's noise-type approximation in the fit).  Then
+    E[ln Â_i] = ln AVAR_i + ψ(ν_i/2) − ln(ν_i/2) and sd(ln Â_i) = √ψ′(ν_i/2) exactly, and the
+    correlation of ln Â_i, ln Â_j is taken equal to that of Â_i, Â_j (first order).
+
+    Parameters
+    ----------
+    tau : (M,) averaging times [s], integer multiples of 1/rate_hz.  n : number of samples.
+    rate_hz : sample rate [Hz].  sigma_w … k_rrw : the noise model (units as :func:`avar_model`).
+
+    Returns
+    -------
+    ``(offset (M,), cov (M, M), edf (M,))`` — offset and covariance of ln Â, dimensionless.
+    """
+    tau = np.asarray(tau, dtype=float)
+    dt = 1.0 / float(rate_hz)
+    c = avar_covariance(np.rint(tau * rate_hz).astype(np.int64), n, dt, sigma_w, sigma_b, tau_b, k_rrw)
+    var = np.diag(c)
+    edf = 2.0 * avar_model(tau, sigma_w, sigma_b, tau_b, k_rrw) ** 2 / var
+    off, sd = _chi2_log_stats(edf)
+    corr = c / np.sqrt(np.outer(var, var))
+    return off, corr * np.outer(sd, sd), edf
+
+
+# ----------------------------------------------------------------------------------------------
 # Per-axis identification
 # ----------------------------------------------------------------------------------------------
 def _chi2_log_stats(edf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -417,6 +640,73 @@ def _fit_model(tau, avar_meas, edf, p0, include_rrw, tb_bounds, lower_log):
     return r, unpack(r.x)
 
 
+#: Outer iterations of the GLS fit: the weighting matrix is recomputed from the current estimate.
+GLS_ITERATIONS = 2
+
+
+def _whitener(cov: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor of a covariance, with a relative diagonal jitter if it is singular."""
+    for eps in (0.0, 1e-10, 1e-8, 1e-6):
+        try:
+            return np.linalg.cholesky(cov + eps * np.diag(np.diag(cov)))
+        except np.linalg.LinAlgError:
+            continue
+    return np.diag(np.sqrt(np.diag(cov)))  # pragma: no cover - a diagonal weighting is the last resort
+
+
+def _fit_model_gls(tau, avar_meas, n, rate_hz, start, include_rrw, tb_bounds, lower_log):
+    """Generalised least squares in log AVAR with the model's covariance between τ values.
+
+    Minimises r(θ)ᵀ Σ(θ̃)⁻¹ r(θ), r = ln Â − ln AVAR(θ) − offset(θ̃), where offset and Σ are
+    :func:`log_avar_covariance` at the previous estimate θ̃ (iteratively reweighted,
+    :data:`GLS_ITERATIONS` times, from the WLS solution ``start``; the first pass also tries τ_b
+    halved and doubled).  Returns ``(result, (σ_w, σ_b, τ_b, K), log_sd)`` where ``log_sd`` are the
+    standard deviations of the fitted log-parameters from the Gauss–Newton information JᵀJ of the
+    whitened residuals.
+    """
+    la = np.log(avar_meas)
+    npar = 4 if include_rrw else 3
+
+    def unpack(p):
+        return float(np.exp(p[0])), float(np.exp(p[1])), float(np.exp(p[2])), float(np.exp(p[3])) if include_rrw else 0.0
+
+    lo = np.array([lower_log[0], lower_log[1], math.log(tb_bounds[0])] + ([lower_log[2]] if include_rrw else []))
+    hi = np.array(
+        [lower_log[0] + 60, lower_log[1] + 60, math.log(tb_bounds[1])] + ([lower_log[2] + 60] if include_rrw else [])
+    )
+    sw, sb, tb, kr = start
+    p = np.log(np.maximum([sw, sb, tb] + ([kr] if include_rrw else []), 1e-300))
+    p = np.clip(p, lo + 1e-9, hi - 1e-9)
+    r = None
+    for it in range(GLS_ITERATIONS):
+        off, cov, _ = log_avar_covariance(tau, n, rate_hz, *unpack(p))
+        chol = _whitener(cov)
+
+        def resid(q, off=off, chol=chol):
+            return solve_triangular(chol, la - np.log(avar_model(tau, *unpack(q))) - off, lower=True)
+
+        starts = [p]
+        if it == 0:
+            starts += [np.clip(p + np.r_[0.0, 0.0, math.log(f), [0.0] * (npar - 3)], lo + 1e-9, hi - 1e-9) for f in (0.5, 2.0)]
+        best = None
+        for s0 in starts:
+            rr = least_squares(resid, s0, bounds=(lo, hi), method="trf", x_scale=1.0, max_nfev=500)
+            if best is None or rr.cost < best.cost:
+                best = rr
+        r, p = best, best.x
+    info = r.jac.T @ r.jac
+    try:
+        log_sd = np.sqrt(np.maximum(np.diag(np.linalg.inv(info)), 0.0))
+    except np.linalg.LinAlgError:
+        log_sd = np.full(npar, np.inf)
+    return r, unpack(p), log_sd
+
+
+def _sd_or_none(value: float, log_sd: float) -> float | None:
+    """Delta-method sd θ·sd(ln θ); None where the parameter is not determined (infinite sd)."""
+    return float(value * log_sd) if np.isfinite(log_sd) and log_sd < 1e3 else None
+
+
 def _white_only_cost(tau, avar_meas, edf) -> float:
     """Cost ½Σr² of the best white-noise-only model (closed form in log space)."""
     off, sd = _chi2_log_stats(edf)
@@ -535,12 +825,15 @@ def fit_axis(
     hi = np.empty_like(adev)
     for i in range(adev.size):
         lo[i], hi[i] = allantools.confidence_interval(adev[i], edf[i], ci=0.6826894921370859)
-    r, (sw, sb, tb, kr) = fit_once(edf)
+    r_wls, wls = fit_once(edf)
+    # the significance test stays on the WLS cost, whose threshold is calibrated (DELTA_CHI2_MIN)
+    dchi2 = 2.0 * (_white_only_cost(tau, avar, edf) - float(r_wls.cost))
+    negligible = dchi2 < DELTA_CHI2_MIN
+    # GLS refinement: the full covariance of the curve's points, started from the WLS solution
+    r, (sw, sb, tb, kr), log_sd = _fit_model_gls(tau, avar, n, rate_hz, wls, include_rrw, tb_bounds, lower_log)
 
     m_tot = avar_model(tau, sw, sb, tb, kr)
     gm_ratio = float(np.max(avar_gauss_markov(tau, sb, tb) / avar_white(tau, sw)))
-    dchi2 = 2.0 * (_white_only_cost(tau, avar, edf) - float(r.cost))
-    negligible = dchi2 < DELTA_CHI2_MIN
 
     tau_b_fit = None if negligible else float(tb)
     block = (tau_b_fit / 10.0) if tau_b_fit is not None else None
@@ -554,11 +847,17 @@ def fit_axis(
         "tau_b": tau_b_fit,
         "bias_instability": b_inst,
         "bias_instability_tau": float(tau[i_min]),
-        "method": "wls-fit",
+        "method": "gls-fit",
         "bias_negligible": bool(negligible),
         "sigma_w_fit": float(sw),
         "sigma_b_fit": float(sb),
         "tau_b_fit": float(tb),
+        "sigma_w_fit_sd": _sd_or_none(sw, log_sd[0]),
+        "sigma_b_fit_sd": _sd_or_none(sb, log_sd[1]),
+        "tau_b_fit_sd": _sd_or_none(tb, log_sd[2]),
+        "sigma_w_wls": float(wls[0]),
+        "sigma_b_wls": float(wls[1]),
+        "tau_b_wls": float(wls[2]),
         "sigma_w_readoff": sigma_w_ro,
         "sigma_b_readoff": sigma_b_ro,
         "sigma_b_readoff_slope": None if not np.isfinite(slope_b) else slope_b,
@@ -567,11 +866,13 @@ def fit_axis(
         "delta_chi2": float(dchi2),
         "gm_max_ratio": gm_ratio,
         "fit_chi2": float(2.0 * r.cost),
+        "wls_chi2": float(2.0 * r_wls.cost),
         "fit_n_tau": int(tau.size),
         "fit_success": bool(r.success),
     }
     if include_rrw:
         out["rrw_fit"] = float(kr)
+        out["rrw_wls"] = float(wls[3])
     if return_curve:
         out["curve"] = {
             "tau": tau.tolist(),
