@@ -17,10 +17,14 @@ recipe and a better-conditioned alternative:
 * :func:`avar_white`, :func:`avar_gauss_markov`, :func:`avar_rrw`, :func:`avar_flicker`,
   :func:`avar_model` — closed-form Allan variances of the model's components.
 * :func:`fit_axis` — per-axis identification: the paper's read-off values, τ_b from the
-  autocorrelation of the block-averaged signal (method a) and a weighted least-squares fit of the
-  closed-form AVAR of white + GM (+ RRW) to the whole curve in log space (method b).  The
-  **recommended** values (keys ``sigma_w``, ``sigma_b``, ``tau_b``) are those of the fit (method b);
-  the alternatives are under explicit keys (``*_readoff``, ``tau_b_acf``).
+  autocorrelation of the block-averaged signal (method a) and a generalised least-squares fit of
+  the closed-form AVAR of white + GM (+ RRW) to the whole curve in log space, weighted by the
+  covariance of the curve's points (method b).  The **recommended** values (keys ``sigma_w``,
+  ``sigma_b``, ``tau_b``) are those of the fit (method b), with 1-σ uncertainties; the alternatives
+  are under explicit keys (``*_readoff``, ``tau_b_acf``, ``*_wls``).
+* :func:`phase_structure_function`, :func:`avar_covariance`, :func:`log_avar_covariance` — the
+  covariance matrix of the overlapping AVAR estimates between τ values under the model (the GLS
+  weighting).
 * :func:`identify_imu`, :func:`to_imu_noise`, :func:`save_noise_json`, :func:`load_noise_json` —
   the six-axis result as a JSON-able dict, its conversion to :class:`jaxnav.noise_model.ImuNoise`
   and the noise-file format accepted by the CLI's ``--noise FILE``.
@@ -361,7 +365,8 @@ def _d2_covariance(h, mi, mj, dt, sigma_w, sigma_b, tau_b, k_rrw):
     :func:`phase_structure_function`), evaluated without the cancellation of that sum: a double
     second difference annihilates every polynomial of degree ≤ 3 in the lag, so
     * where all nine lags have one sign (outside the kinks) the white and RRW parts vanish and the
-      GM part factorises: −½σ_b²τ_b³ e^{−|h|Δt/τ_b} expm1(±u)² expm1(∓v)², u, v = m_iΔt/τ_b, m_jΔt/τ_b;
+      GM part factorises: −½σ_b²τ_b³ e^{−d/τ_b} expm1(−u)² expm1(−v)², u, v = m_iΔt/τ_b, m_jΔt/τ_b,
+      d the smallest |lag|;
     * inside, the GM part uses x − 1 + e^{−x} minus the annihilated x²/2 when every x ≤ 1 (for
       τ_b ≫ τ it is −x³/6 + …, the rate-random-walk limit, instead of a difference of τ_b a² terms).
 
@@ -386,9 +391,10 @@ def _d2_covariance(h, mi, mj, dt, sigma_w, sigma_b, tau_b, k_rrw):
         g_in += -0.5 * sigma_b**2 * tau_b**3 * np.sum(cc * core, axis=(1, 2))
         out = ~inside
         u, v = mi[out] * dt / tau_b, mj[out] * dt / tau_b
-        up = smin[out] >= 0.0  # all lags ≥ 0: e^{−s/τ_b}; else all ≤ 0: e^{s/τ_b}
-        fac = np.where(up, np.expm1(u) ** 2 * np.expm1(-v) ** 2, np.expm1(-u) ** 2 * np.expm1(v) ** 2)
-        g[out] = -0.5 * sigma_b**2 * tau_b**3 * np.exp(-np.abs(h[out]) * dt / tau_b) * fac
+        # all lags ≥ 0: e^{−hΔt/τ_b} expm1(u)² expm1(−v)² = e^{−s_min/τ_b} expm1(−u)² expm1(−v)²
+        # (s_min = hΔt − 2m_iΔt); all ≤ 0: the mirror image with |s_max|; no overflow for any τ_b
+        near = np.where(smin[out] >= 0.0, smin[out], -smax[out])
+        g[out] = -0.5 * sigma_b**2 * tau_b**3 * np.exp(-near / tau_b) * np.expm1(-u) ** 2 * np.expm1(-v) ** 2
     g[inside] = g_in
     return g
 
@@ -728,7 +734,7 @@ def fit_axis(
 
     Values returned (units: see module docstring; ``signal`` below is m/s² or rad/s):
 
-    * **recommended** — ``sigma_w``, ``sigma_b``, ``tau_b``: the weighted least-squares fit
+    * **recommended** — ``sigma_w``, ``sigma_b``, ``tau_b``: the generalised least-squares fit
       (method b, equal to ``*_fit``).  ``method`` names it.  When the GM bias is not significant
       (``bias_negligible``), ``sigma_b`` is 0.0 and ``tau_b`` is None (no correlation time exists).
     * read-off (the paper's Figure 6 procedure) — ``sigma_w_readoff``: the slope −1/2 line at τ = 1 s;
@@ -738,12 +744,21 @@ def fit_axis(
       min ADEV / 0.664 at ``bias_instability_tau`` [s].
     * ``tau_b_acf`` — method (a), :func:`tau_b_autocorrelation` (block length ``acf_block_s``, chosen
       as a tenth of the fitted τ_b when available, else record/2000).
-    * ``sigma_w_fit``, ``sigma_b_fit``, ``tau_b_fit`` (, ``rrw_fit``) — method (b): the closed-form
-      AVAR of white + GM (+ RRW) fitted to the whole curve by ``scipy.optimize.least_squares`` on
-      log AVAR; residuals are standardised with the exact mean and std of log(χ²_ν/ν) for the
-      Greenhall ν of each point (so the noisy long-τ points weigh little and are not biased).
-      Starting values come from a τ_b grid with non-negative linear least squares for σ_w², σ_b².
-    * ``delta_chi2`` — improvement of Σr² of the fit over the best white-noise-only model; below
+    * ``sigma_w_wls``, ``sigma_b_wls``, ``tau_b_wls`` (, ``rrw_wls``) — the first stage of method
+      (b): the closed-form AVAR of white + GM (+ RRW) fitted to the whole curve by
+      ``scipy.optimize.least_squares`` on log AVAR with diagonal weights, each residual standardised
+      with the exact mean and std of log(χ²_ν/ν) for the Greenhall ν of its point.  Starting
+      values come from a τ_b grid with non-negative linear least squares for σ_w², σ_b².
+    * ``sigma_w_fit``, ``sigma_b_fit``, ``tau_b_fit`` (, ``rrw_fit``) — method (b): the GLS fit
+      started from the WLS values, with the full covariance of ln Â between τ values under the
+      current model (:func:`log_avar_covariance`, recomputed :data:`GLS_ITERATIONS` times).  The
+      WLS treats the points as independent, but neighbouring points share most of their data
+      (correlation 0.9–0.96 on the default grid), so it counts one fluctuation of the curve's
+      long-τ end many times.  ``*_fit_sd`` are the 1-σ uncertainties θ·sd(ln θ) from the
+      Gauss–Newton information of the whitened residuals (None if undetermined);
+      ``fit_chi2`` is the GLS χ² (≈ χ² with ``fit_n_tau`` − 3 degrees of freedom when the model
+      holds), ``wls_chi2`` the diagonal one.
+    * ``delta_chi2`` — improvement of the WLS Σr² over the best white-noise-only model; below
       :data:`DELTA_CHI2_MIN` the bias is reported negligible (``bias_negligible``).
       ``gm_max_ratio`` — max over τ of AVAR_GM/AVAR_white of the fit (how far the bias lifts the
       curve above the white-noise line).
@@ -751,7 +766,8 @@ def fit_axis(
     Why the fit is recommended: the read-off lines assume each noise dominates somewhere; with the
     GM bias the +1/2 region is often short or absent (the GM curve turns over near τ ≈ 1.9 τ_b),
     so the +1/2 line under-reads σ_b, and the 1/e-crossing of a short record's autocorrelation is
-    noisy and biased by the mean removal.  The fit uses every τ with its own uncertainty.
+    noisy and biased by the mean removal.  The fit uses every τ with its own uncertainty and the
+    correlation between them.
 
     Parameters
     ----------
@@ -925,7 +941,8 @@ def identify_imu(
         "rate_hz": float(rate_hz),
         "n_samples": int(accel.shape[0]),
         "duration_s": float(accel.shape[0] / rate_hz),
-        "recommended": "wls-fit: weighted least-squares fit of white + Gauss-Markov AVAR (tau_b null: bias negligible)",
+        "recommended": "gls-fit: generalised least-squares fit of white + Gauss-Markov AVAR with the covariance "
+        "between tau values (tau_b null: bias negligible)",
         "ci": "Greenhall EDF (allantools.edf_greenhall, overlapping ADEV) + chi-square interval, 68.3 %",
     }
     return res

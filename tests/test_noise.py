@@ -22,11 +22,13 @@ import json
 import math
 import warnings
 
+import allantools
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.integrate import quad
+from scipy.stats import chi2 as chi2_dist
 
 import jaxnav.cli as cli
 from jaxnav.errors import InputError
@@ -97,13 +99,22 @@ def test_recovers_identifiable_parameters(case):
         assert rel(r["sigma_w"], case["sw"][i]) < 0.10, (i, r)
         assert rel(r["sigma_b"], case["sb"][i]) < 0.30, (i, r)
         assert rel(r["tau_b"], case["tb"][i]) < 0.30, (i, r)
-        # the recommended keys are the WLS fit; the alternatives are present under their own keys
-        assert r["method"] == "wls-fit"
+        # the recommended keys are the GLS fit; the alternatives are present under their own keys
+        assert r["method"] == "gls-fit"
         assert (r["sigma_w"], r["sigma_b"], r["tau_b"]) == (r["sigma_w_fit"], r["sigma_b_fit"], r["tau_b_fit"])
-        for k in ("sigma_w_readoff", "sigma_b_readoff", "tau_b_acf", "bias_instability"):
+        for k in ("sigma_w_readoff", "sigma_b_readoff", "tau_b_acf", "bias_instability", "tau_b_wls"):
             assert k in r
         assert rel(r["sigma_w_readoff"], case["sw"][i]) < 0.10
         assert r["tau_b_acf"] is not None and rel(r["tau_b_acf"], case["tb"][i]) < 0.5
+        # GLS: the model's covariance explains the curve (χ² inside its 99.8 % band) and the
+        # reported 1-σ uncertainties are consistent with the truth (|error| < 3.5 sd)
+        dof = r["fit_n_tau"] - 3
+        assert chi2_dist.ppf(0.001, dof) < r["fit_chi2"] < chi2_dist.ppf(0.999, dof), (i, r["fit_chi2"], dof)
+        for q, true in (("sigma_w", case["sw"][i]), ("sigma_b", case["sb"][i]), ("tau_b", case["tb"][i])):
+            sd_log = r[f"{q}_fit_sd"] / r[f"{q}_fit"]
+            assert abs(math.log(r[f"{q}_fit"] / true)) < 3.5 * sd_log, (i, q, r[f"{q}_fit"], true, sd_log)
+        # an identifiable τ_b (see the module docstring) is determined to well under 30 %
+        assert r["tau_b_fit_sd"] / r["tau_b_fit"] < 0.15, (i, r["tau_b_fit_sd"])
 
 
 def test_table1_accelerometer_12h():
@@ -191,6 +202,106 @@ def test_closed_form_matches_empirical_allan_variance():
         well = ad["edf"] > 3000  # τ ≲ 30 s: the empirical curve is within a few % of the formula
         assert well.sum() > 20
         assert np.max(np.abs(ad["adev"][well] / np.sqrt(true[well]) - 1)) < 0.05
+
+
+# ------------------------------------------------------------------------------------------------
+# covariance of the curve's points and the GLS fit
+# ------------------------------------------------------------------------------------------------
+def _oavar_batch(y: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """(R, M) overlapping AVAR of R records (R, N) at factors m, allantools' estimator in NumPy."""
+    x = np.concatenate([np.zeros((y.shape[0], 1)), np.cumsum(y - y.mean(1, keepdims=True), axis=1) * DT], axis=1)
+    n1 = x.shape[1]
+    return np.stack(
+        [np.mean((x[:, 2 * k :] - 2 * x[:, k : n1 - k] + x[:, : n1 - 2 * k]) ** 2, axis=1) / (2 * (k * DT) ** 2) for k in m],
+        axis=1,
+    )
+
+
+@pytest.mark.parametrize("sigma_b", [0.0, 1e-3], ids=["white", "white+gm"])
+def test_avar_covariance_matches_monte_carlo(sigma_b):
+    """avar_covariance (Isserlis + lag quadrature) vs the sample covariance of 2000 simulated records.
+
+    Short records (N = 3000 at 100 Hz, τ_b = 1 s, τ up to N/4) so that every τ has few independent
+    averages and neighbouring points share most of their data.  Each entry must agree within 5
+    standard errors of the sample covariance (the SE estimated from the same samples).
+    """
+    from scipy.signal import lfilter
+
+    from jaxnav.noise import avar_covariance, default_taus
+
+    n, reps, sw, tb = 3000, 2000, 2e-3, 1.0
+    m = np.rint(default_taus(n, RATE, per_decade=5) * RATE).astype(int)
+    rng = np.random.default_rng(7)
+    y = rng.standard_normal((reps, n)) * sw / math.sqrt(DT)
+    if sigma_b:
+        phi, burn = 1.0 - DT / tb, 2000
+        w = rng.standard_normal((reps, n + burn)) * math.sqrt(DT) * sigma_b
+        y += lfilter([1.0], [1.0, -phi], w, axis=1)[:, burn:]
+    a = _oavar_batch(y, m)
+    t, ad, _, _ = allantools.oadev(y[0], rate=RATE, data_type="freq", taus=m * DT)
+    np.testing.assert_allclose(ad**2, a[0], rtol=1e-10)  # the batch estimator is allantools'
+    c = avar_covariance(m, n, DT, sw, sigma_b, tb)
+    dev = a - a.mean(0)
+    prod = dev[:, :, None] * dev[:, None, :]
+    emp, se = prod.mean(0), prod.std(0) / math.sqrt(reps)
+    assert np.all(np.abs(emp - c) < 5 * se), np.max(np.abs(emp - c) / se)
+    # the point the fit must know: neighbouring τ are strongly, positively correlated
+    d = np.sqrt(np.diag(c))
+    rho = np.diag(c / np.outer(d, d), 1)
+    assert np.all(rho[1:] > 0.5) and np.all(np.linalg.eigvalsh(c) > 0)
+
+
+def test_gls_weighting_is_positive_definite_with_exact_marginals():
+    """ln-AVAR covariance of the default 3 h grid: symmetric positive definite, its diagonal ψ′(ν/2)
+    of the EDF ν = 2 AVAR²/Var(Â), and that EDF equals independent references: for white noise at
+    m = 1 the exact ν = 2L²/(3L − 1) of the L = N − 1 first differences (an MA(1) sequence with
+    ρ = −½: Var Σd² = σ⁴(12L − 4) for E Σd² = 2Lσ²), and
+    Greenhall's EDF (allantools) for white (α = 0) and random-walk (α = −2) rate noise where his
+    algorithm is exact (m ≥ 40; below it, allantools' version approximates by up to 15 %)."""
+    from scipy.special import polygamma
+
+    from jaxnav.noise import default_taus, log_avar_covariance
+
+    n = N_3H
+    tau = default_taus(n, RATE)
+    m = np.rint(tau * RATE).astype(int)
+    off, cov, edf = log_avar_covariance(tau, n, RATE, 1e-4, 3e-5, 30.0)
+    np.testing.assert_array_equal(cov, cov.T)
+    assert np.linalg.eigvalsh(cov).min() > 0
+    np.testing.assert_allclose(np.diag(cov), polygamma(1, edf / 2), rtol=1e-12)
+    assert np.all(edf[1:] < edf[:-1])  # longer τ: fewer independent averages
+    _, _, edf_w = log_avar_covariance(tau, n, RATE, 1e-4)
+    big_l = n - 1
+    assert edf_w[0] == pytest.approx(2 * big_l**2 / (3 * big_l - 1), rel=1e-12)
+    _, _, edf_rw = log_avar_covariance(tau, n, RATE, 1e-12, 1e-3, 1e12)  # GM with τ_b ≫ T: rate RW
+    big = m >= 40
+    for alpha, e in ((0, edf_w), (-2, edf_rw)):
+        ref = np.array([allantools.edf_greenhall(alpha=alpha, d=2, m=int(k), N=n + 1, overlapping=True) for k in m[big]])
+        np.testing.assert_allclose(e[big], ref, rtol=0.01)
+
+
+def test_gls_reduces_to_wls_for_uncorrelated_points(monkeypatch):
+    """With a diagonal weighting matrix (independent points) the GLS fit is the WLS fit."""
+    import jaxnav.noise as nm
+
+    c = GYRO_LIKE
+    x = simulate(c["seed"], N_3H, c["sw"], c["sb"], c["tb"])[:, 0]
+    ad = allan_deviation(x, RATE)
+    tau, avar, edf = ad["tau"], ad["adev"] ** 2, ad["edf"]
+
+    def diagonal(tau_, n_, rate_, *params):
+        off, sd = _chi2_log_stats(edf)
+        return off, np.diag(sd**2), edf
+
+    monkeypatch.setattr(nm, "log_avar_covariance", diagonal)
+    lower = (math.log(c["sw"][0]) - 30.0,) * 3
+    bounds = (2 * DT, 100 * N_3H * DT)
+    start = (c["sw"][0] * 1.1, c["sb"][0] * 0.8, c["tb"][0] * 1.5, 0.0)
+    p0 = np.log(start[:3])
+    r_w, (sw, sb, tb, _) = nm._fit_model(tau, avar, edf, p0, False, bounds, lower)
+    r_g, (sw_g, sb_g, tb_g, _), _ = nm._fit_model_gls(tau, avar, N_3H, RATE, start, False, bounds, lower)
+    np.testing.assert_allclose([sw_g, sb_g, tb_g], [sw, sb, tb], rtol=1e-5)
+    assert r_g.cost == pytest.approx(r_w.cost, rel=1e-8)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -77,7 +77,8 @@ def _table(res: dict[str, Any]) -> str:
     meta = res["meta"]
     lines = [
         f"Allan identification: {meta['n_samples']} samples, {meta['duration_s']:.1f} s at {meta['rate_hz']:.6g} Hz",
-        "recommended = weighted least-squares fit of white + Gauss-Markov AVAR; read-off = paper's Figure 6 lines;"
+        "recommended = generalised least-squares fit of white + Gauss-Markov AVAR (covariance between tau values);"
+        " read-off = paper's Figure 6 lines;"
         " tau_b_acf = 1/e autocorrelation time",
     ]
     cols = ("sigma_w", "sigma_b", "tau_b", "bias_instability", "sigma_w_readoff", "sigma_b_readoff", "tau_b_acf")
