@@ -342,17 +342,16 @@ def phase_structure_function(
 
 
 def _expm_remainder3(x: np.ndarray) -> np.ndarray:
-    """e^{−x} − 1 + x − x²/2 = Σ_{k≥3} (−x)^k/k! for x ≥ 0, without cancellation for small x."""
+    """e^{−x} − 1 + x − x²/2 = Σ_{k≥3} (−x)^k/k! for x ≥ 0, without cancellation for small x.
+
+    Series (6 terms, relative error < 1e-12) below x = 0.05, the expm1 form above (≤ 3.5 digits
+    lost there).  (...) → (...).
+    """
     x = np.asarray(x, dtype=float)
     out = np.empty_like(x)
-    small = x < 0.5
+    small = x < 0.05
     xs = x[small]
-    acc = np.zeros_like(xs)
-    term = -(xs**3) / 6.0
-    for k in range(4, 20):
-        acc += term
-        term = term * (-xs) / k
-    out[small] = acc
+    out[small] = -(xs**3) / 6.0 * (1.0 - xs / 4.0 * (1.0 - xs / 5.0 * (1.0 - xs / 6.0 * (1.0 - xs / 7.0 * (1.0 - xs / 8.0)))))
     xl = x[~small]
     out[~small] = np.expm1(-xl) + xl - 0.5 * xl * xl
     return out
@@ -387,7 +386,9 @@ def _d2_covariance(h, mi, mj, dt, sigma_w, sigma_b, tau_b, k_rrw):
     if sigma_b > 0.0:
         x = a_in / tau_b
         rem = x.max(axis=(1, 2)) <= 1.0
-        core = np.where(rem[:, None, None], _expm_remainder3(np.where(rem[:, None, None], x, 0.0)), x + np.expm1(-x))
+        core = np.empty_like(x)
+        core[rem] = _expm_remainder3(x[rem])
+        core[~rem] = x[~rem] + np.expm1(-x[~rem])
         g_in += -0.5 * sigma_b**2 * tau_b**3 * np.sum(cc * core, axis=(1, 2))
         out = ~inside
         u, v = mi[out] * dt / tau_b, mj[out] * dt / tau_b
