@@ -351,7 +351,9 @@ def _expm_remainder3(x: np.ndarray) -> np.ndarray:
     out = np.empty_like(x)
     small = x < 0.05
     xs = x[small]
-    out[small] = -(xs**3) / 6.0 * (1.0 - xs / 4.0 * (1.0 - xs / 5.0 * (1.0 - xs / 6.0 * (1.0 - xs / 7.0 * (1.0 - xs / 8.0)))))
+    out[small] = (
+        -(xs**3) / 6.0 * (1.0 - xs / 4.0 * (1.0 - xs / 5.0 * (1.0 - xs / 6.0 * (1.0 - xs / 7.0 * (1.0 - xs / 8.0)))))
+    )
     xl = x[~small]
     out[~small] = np.expm1(-xl) + xl - 0.5 * xl * xl
     return out
@@ -493,12 +495,20 @@ def avar_covariance(
     total = np.bincount(lab, weights=w * cnt * g * g, minlength=len(pairs))
     cov = np.empty((m.size, m.size))
     for k, (i, j) in enumerate(pairs):
-        cov[i, j] = cov[j, i] = 2.0 * total[k] / ((2.0 * (m[i] * dt) ** 2 * big_l[i]) * (2.0 * (m[j] * dt) ** 2 * big_l[j]))
+        cov[i, j] = cov[j, i] = (
+            2.0 * total[k] / ((2.0 * (m[i] * dt) ** 2 * big_l[i]) * (2.0 * (m[j] * dt) ** 2 * big_l[j]))
+        )
     return cov
 
 
 def log_avar_covariance(
-    tau: np.ndarray, n: int, rate_hz: float, sigma_w: float, sigma_b: float = 0.0, tau_b: float = math.inf, k_rrw: float = 0.0
+    tau: np.ndarray,
+    n: int,
+    rate_hz: float,
+    sigma_w: float,
+    sigma_b: float = 0.0,
+    tau_b: float = math.inf,
+    k_rrw: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean offset, covariance and EDF of ln Â(τ_i) under the model (the GLS weighting of the fit).
 
@@ -675,7 +685,12 @@ def _fit_model_gls(tau, avar_meas, n, rate_hz, start, include_rrw, tb_bounds, lo
     npar = 4 if include_rrw else 3
 
     def unpack(p):
-        return float(np.exp(p[0])), float(np.exp(p[1])), float(np.exp(p[2])), float(np.exp(p[3])) if include_rrw else 0.0
+        return (
+            float(np.exp(p[0])),
+            float(np.exp(p[1])),
+            float(np.exp(p[2])),
+            float(np.exp(p[3])) if include_rrw else 0.0,
+        )
 
     lo = np.array([lower_log[0], lower_log[1], math.log(tb_bounds[0])] + ([lower_log[2]] if include_rrw else []))
     hi = np.array(
@@ -694,7 +709,9 @@ def _fit_model_gls(tau, avar_meas, n, rate_hz, start, include_rrw, tb_bounds, lo
 
         starts = [p]
         if it == 0:
-            starts += [np.clip(p + np.r_[0.0, 0.0, math.log(f), [0.0] * (npar - 3)], lo + 1e-9, hi - 1e-9) for f in (0.5, 2.0)]
+            starts += [
+                np.clip(p + np.r_[0.0, 0.0, math.log(f), [0.0] * (npar - 3)], lo + 1e-9, hi - 1e-9) for f in (0.5, 2.0)
+            ]
         best = None
         for s0 in starts:
             rr = least_squares(resid, s0, bounds=(lo, hi), method="trf", x_scale=1.0, max_nfev=500)

@@ -212,7 +212,10 @@ def _oavar_batch(y: np.ndarray, m: np.ndarray) -> np.ndarray:
     x = np.concatenate([np.zeros((y.shape[0], 1)), np.cumsum(y - y.mean(1, keepdims=True), axis=1) * DT], axis=1)
     n1 = x.shape[1]
     return np.stack(
-        [np.mean((x[:, 2 * k :] - 2 * x[:, k : n1 - k] + x[:, : n1 - 2 * k]) ** 2, axis=1) / (2 * (k * DT) ** 2) for k in m],
+        [
+            np.mean((x[:, 2 * k :] - 2 * x[:, k : n1 - k] + x[:, : n1 - 2 * k]) ** 2, axis=1) / (2 * (k * DT) ** 2)
+            for k in m
+        ],
         axis=1,
     )
 
@@ -276,7 +279,9 @@ def test_gls_weighting_is_positive_definite_with_exact_marginals():
     _, _, edf_rw = log_avar_covariance(tau, n, RATE, 1e-12, 1e-3, 1e12)  # GM with τ_b ≫ T: rate RW
     big = m >= 40
     for alpha, e in ((0, edf_w), (-2, edf_rw)):
-        ref = np.array([allantools.edf_greenhall(alpha=alpha, d=2, m=int(k), N=n + 1, overlapping=True) for k in m[big]])
+        ref = np.array(
+            [allantools.edf_greenhall(alpha=alpha, d=2, m=int(k), N=n + 1, overlapping=True) for k in m[big]]
+        )
         np.testing.assert_allclose(e[big], ref, rtol=0.01)
 
 
