@@ -319,9 +319,9 @@ def phase_structure_function(
 ) -> np.ndarray:
     """D(s) = Var(X(t+s) − X(t)) of the phase X(t) = ∫ y of white + GM (+ RRW) rate noise.
 
-    White noise (eq 20): σ_w²|s|.  GM bias (eqs 18–19, autocovariance q_c e^{−|s|/τ_b},
-    q_c = σ_b²τ_b/2): 2q_c τ_b²(x − 1 + e^{−x}) = σ_b²τ_b³(x − 1 + e^{−x}), x = |s|/τ_b.  Rate random
-    walk K: the generalised structure function −K²|s|³/6 (its phase has no stationary first
+    With a = abs(s): white noise (eq 20): σ_w²·a.  GM bias (eqs 18–19, autocovariance
+    q_c e^{−a/τ_b}, q_c = σ_b²τ_b/2): 2q_c τ_b²(x − 1 + e^{−x}) = σ_b²τ_b³(x − 1 + e^{−x}),
+    x = a/τ_b.  Rate random walk K: the generalised structure function −K²a³/6 (its phase has no stationary first
     increments, but every second difference below sums coefficients to zero, which is all that is
     needed).  With these, (4D(τ) − D(2τ))/(2τ²) is exactly :func:`avar_model`.
 
@@ -367,7 +367,7 @@ def _d2_covariance(h, mi, mj, dt, sigma_w, sigma_b, tau_b, k_rrw):
     second difference annihilates every polynomial of degree ≤ 3 in the lag, so
     * where all nine lags have one sign (outside the kinks) the white and RRW parts vanish and the
       GM part factorises: −½σ_b²τ_b³ e^{−d/τ_b} expm1(−u)² expm1(−v)², u, v = m_iΔt/τ_b, m_jΔt/τ_b,
-      d the smallest |lag|;
+      d the smallest absolute lag;
     * inside, the GM part uses x − 1 + e^{−x} minus the annihilated x²/2 when every x ≤ 1 (for
       τ_b ≫ τ it is −x³/6 + …, the rate-random-walk limit, instead of a difference of τ_b a² terms).
 
@@ -450,54 +450,42 @@ def avar_covariance(
     params = (sigma_w, sigma_b, tau_b, k_rrw)
     big_l = n + 1 - 2 * m
     tail = 25.0 * tau_b / dt if sigma_b > 0.0 else 0.0
-    ab = np.arange(3)
+    ab = np.arange(3.0)
     splits = _GM_SPLITS * (tau_b / dt) if sigma_b > 0.0 else np.zeros(0)
-    # Collect, for every pair i ≤ j, the lags h and weights w with Σ_h f(h) ≈ Σ w·f(h), then
-    # evaluate f = count·g² for all pairs at once.
-    hs, ws, pair = [], [], []
-    pairs = [(i, j) for i in range(m.size) for j in range(i, m.size)]
-    for k, (i, j) in enumerate(pairs):
-        mi, mj, li, lj = int(m[i]), int(m[j]), int(big_l[i]), int(big_l[j])
-        kinks = (mi * ab[:, None] - mj * ab[None, :]).ravel().astype(float)
-        lo = max(-(li - 1), int(math.floor(kinks.min() - tail)))
-        hi = min(lj - 1, int(math.ceil(kinks.max() + tail)))
-        br = np.concatenate(
-            [
-                [lo, hi + 1, 0, lj - li],
-                kinks,
-                kinks + 1,
-                np.rint((kinks[:, None] + splits[None, :]).ravel()),
-                np.rint((kinks[:, None] - splits[None, :]).ravel()),
-            ]
-        )
-        br = np.unique(np.clip(br, lo, hi + 1))
-        a, b = br[:-1], br[1:]
-        short = (b - a) <= _SHORT_PIECE
-        al, bl = a[~short], b[~short]
-        mid, half = 0.5 * (al + bl), 0.5 * (bl - al)
-        # short pieces: every integer lag; long pieces: Σ_{h=a}^{b−1} f(h) ≈ ∫_a^b f dh + (f(a) − f(b))/2
-        h_k = [np.arange(p, q) for p, q in zip(a[short], b[short])]
-        h_k += [(mid[:, None] + half[:, None] * _GL_X[None, :]).ravel(), al, bl]
-        w_k = [np.ones(int(np.sum(b[short] - a[short])))]
-        w_k += [(half[:, None] * _GL_W[None, :]).ravel(), np.full(al.size, 0.5), np.full(bl.size, -0.5)]
-        hs.append(np.concatenate(h_k))
-        ws.append(np.concatenate(w_k))
-        pair.append(np.full(hs[-1].size, k))
-    h = np.concatenate(hs)
-    w = np.concatenate(ws)
-    lab = np.concatenate(pair)
-    pi = np.array([p[0] for p in pairs])[lab]
-    pj = np.array([p[1] for p in pairs])[lab]
+    # For every pair i ≤ j (rows), the lags h and weights w with Σ_h f(h) ≈ Σ w·f(h); f = count·g²
+    # is then evaluated for all pairs at once.
+    pi, pj = np.triu_indices(m.size)
     mi, mj = m[pi].astype(float), m[pj].astype(float)
     li, lj = big_l[pi].astype(float), big_l[pj].astype(float)
-    cnt = np.maximum(0.0, np.minimum(li, lj - h) - np.maximum(0.0, -h))
-    g = _d2_covariance(h, mi, mj, dt, *params)
-    total = np.bincount(lab, weights=w * cnt * g * g, minlength=len(pairs))
+    kinks = (mi[:, None, None] * ab[None, :, None] - mj[:, None, None] * ab[None, None, :]).reshape(pi.size, 9)
+    lo = np.maximum(-(li - 1.0), np.floor(kinks.min(axis=1) - tail))
+    hi = np.minimum(lj - 1.0, np.ceil(kinks.max(axis=1) + tail))
+    near = (kinks[:, :, None] + np.concatenate([splits, -splits])[None, None, :]).reshape(pi.size, -1)
+    br = np.concatenate([np.stack([lo, hi + 1.0, np.zeros_like(lo), lj - li], 1), kinks, kinks + 1.0, np.rint(near)], 1)
+    br = np.sort(np.clip(br, lo[:, None], hi[:, None] + 1.0), axis=1)
+    a, b = br[:, :-1], br[:, 1:]  # pieces [a, b), some empty (repeated break points)
+    length = b - a
+    # short pieces: every integer lag
+    offs = np.arange(_SHORT_PIECE, dtype=float)
+    take = ((length > 0) & (length <= _SHORT_PIECE))[:, :, None] & (offs[None, None, :] < length[:, :, None])
+    h_s = (a[:, :, None] + offs[None, None, :])[take]
+    lab_s = np.broadcast_to(np.arange(pi.size)[:, None, None], take.shape)[take]
+    # long pieces: Σ_{h=a}^{b−1} f(h) ≈ ∫_a^b f dh + (f(a) − f(b))/2 (Gauss–Legendre + end correction)
+    long_ = length > _SHORT_PIECE
+    al, bl = a[long_], b[long_]
+    lab_l = np.broadcast_to(np.arange(pi.size)[:, None], long_.shape)[long_]
+    mid, half = 0.5 * (al + bl), 0.5 * (bl - al)
+    h = np.concatenate([h_s, (mid[:, None] + half[:, None] * _GL_X[None, :]).ravel(), al, bl])
+    w = np.concatenate(
+        [np.ones(h_s.size), (half[:, None] * _GL_W[None, :]).ravel(), np.full(al.size, 0.5), np.full(bl.size, -0.5)]
+    )
+    lab = np.concatenate([lab_s, np.repeat(lab_l, _GL_X.size), lab_l, lab_l])
+    hmi, hmj, hli, hlj = mi[lab], mj[lab], li[lab], lj[lab]
+    cnt = np.maximum(0.0, np.minimum(hli, hlj - h) - np.maximum(0.0, -h))
+    g = _d2_covariance(h, hmi, hmj, dt, *params)
+    total = np.bincount(lab, weights=w * cnt * g * g, minlength=pi.size)
     cov = np.empty((m.size, m.size))
-    for k, (i, j) in enumerate(pairs):
-        cov[i, j] = cov[j, i] = (
-            2.0 * total[k] / ((2.0 * (m[i] * dt) ** 2 * big_l[i]) * (2.0 * (m[j] * dt) ** 2 * big_l[j]))
-        )
+    cov[pi, pj] = cov[pj, pi] = 2.0 * total / ((2.0 * (mi * dt) ** 2 * li) * (2.0 * (mj * dt) ** 2 * lj))
     return cov
 
 
