@@ -321,9 +321,9 @@ def phase_structure_function(
 
     With a = abs(s): white noise (eq 20): σ_w²·a.  GM bias (eqs 18–19, autocovariance
     q_c e^{−a/τ_b}, q_c = σ_b²τ_b/2): 2q_c τ_b²(x − 1 + e^{−x}) = σ_b²τ_b³(x − 1 + e^{−x}),
-    x = a/τ_b.  Rate random walk K: the generalised structure function −K²a³/6 (its phase has no stationary first
-    increments, but every second difference below sums coefficients to zero, which is all that is
-    needed).  With these, (4D(τ) − D(2τ))/(2τ²) is exactly :func:`avar_model`.
+    x = a/τ_b.  Rate random walk K: the generalised structure function −K²a³/6 (its phase has no
+    stationary first increments, but every second difference below sums coefficients to zero,
+    which is all that is needed).  With these, (4D(τ) − D(2τ))/(2τ²) is exactly :func:`avar_model`.
 
     ``s`` (...) lag [s] → (...) [signal unit²·s²].  τ_b = inf (with σ_b > 0) is not allowed here;
     callers clamp it (:func:`avar_covariance`).
