@@ -41,12 +41,20 @@ class Readings(NamedTuple):
 class Measurement(NamedTuple):
     """A sensor kind (static: every field hashable, so that it can key a jitted program).
 
-    name : the key of its readings in ``Flight.readings`` and of :data:`MEASUREMENTS`.
-    dim : d, components per reading.
-    predict(model, x, aux) -> (d,) : the predicted reading at state x (``aux``: the step's row of
-        :attr:`Readings.aux`, or None).
-    jacobian(model, x, aux) -> (d, n_err) : ``∂ predict(model, x ⊞ δ, aux)/∂δ`` at δ = 0, analytic.
-    gate : χ² gate on each whitened component's normalised innovation squared (inf: none).
+    Attributes
+    ----------
+    name : str
+        The key of its readings in ``Flight.readings`` and of :data:`MEASUREMENTS`.
+    dim : int
+        d, components per reading.
+    predict : callable
+        ``predict(model, x, aux) -> (d,)``, the predicted reading at state x; ``aux`` is the step's
+        row of :attr:`Readings.aux`, or None.
+    jacobian : callable
+        ``jacobian(model, x, aux) -> (d, n_err)``, ``∂ predict(model, x ⊞ δ, aux)/∂δ`` at δ = 0,
+        analytic.
+    gate : float
+        χ² gate on each whitened component's normalised innovation squared (inf: none).
     """
 
     name: str

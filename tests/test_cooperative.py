@@ -225,7 +225,7 @@ def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_pat
         solo, peer = row["solo"]["eskf_m"], row["peers"]["eskf_m"]
         assert peer < 0.9 * solo, (r, solo, peer)
         assert row["healthy"] and np.isfinite(obj["nll_per_range"]["2.0"][r])
-        f = to_flight(dss[r])
+        f = to_flight(dss[r], placement="nearest")
         t, p, q = read_tum(obj["trajectories"][r]["eskf_peers"])
         np.testing.assert_array_equal(t, np.round(np.asarray(dss[r].imu_t), 6))
         e = position_errors(p, np.asarray(f.truth_pos), np.asarray(f.truth_valid))["mean_error_m"]
@@ -257,7 +257,7 @@ def test_the_anchor_likelihood_keeps_the_peer_pass_only_where_it_helps(miluv):
     from jaxnav.metrics import position_errors
 
     _, dss, peers = miluv
-    flights = {r: to_flight(ds) for r, ds in dss.items()}
+    flights = {r: to_flight(ds, placement="nearest") for r, ds in dss.items()}  # as jaxnav team
     res = co.run_team(
         flights,
         peers,

@@ -73,7 +73,9 @@ def run(args) -> int:
     cfg = preset(kind)
     if args.nlos:
         cfg = cfg._replace(**parse_nlos(args.nlos))
-    flights = {r: to_flight(ds) for r, ds in dss.items()}
+    # the team's robots on their IMU grids: the peer tracks and the exported trajectories are
+    # indexed by IMU step (cooperative.py places the robot-to-robot ranges on them)
+    flights = {r: to_flight(ds, placement="nearest") for r, ds in dss.items()}
     progress = None if args.json else (lambda s: print(f"  {s} ...", file=sys.stderr, flush=True))
     res = run_team(flights, peers, {r: ds.meta["tags"] for r, ds in dss.items()}, cfg, kappa, progress=progress)
     obj = {"kind": kind, "kappa": res.inflate, "nll_per_range": {str(k): v for k, v in res.nll.items()}, "robots": {}}
