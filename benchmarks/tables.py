@@ -24,7 +24,6 @@ SINGLE = (
     ("dynamax", "dynamax `extended_kalman_filter` (jitted)"),
     ("dense_jax_f64", "dense `jacfwd` JAX EKF"),
     ("jaxnav_f64", "**jaxnav `kf.run`, float64**"),
-    ("jaxnav_f64_blocked", "jaxnav, `block=auto_block(flight)`"),
     ("jaxnav_f64_dots", 'jaxnav, `products="dots"`'),
     ("jaxnav_f32", "jaxnav, float32"),
 )

@@ -26,16 +26,15 @@ Implementations (every one runs the same model and the same numbers):
   Jacobians of the model's transition, noise input, range function and injection, a batch
   (4×4 ``S``, ``solve``) masked update in Joseph form;
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
-  step, its covariance products fused (``products="auto"`` outside a ``vmap``), so that XLA compiles
-  the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_blocked`` with
-  ``block=auto_block(flight)`` (blocks of one UWB epoch, the prediction factors of its 10 steps
-  at once), ``jaxnav_f64_dots`` step by step with ``products="dots"`` (the form the batches run);
+  step, its covariance products fused (``products="fused"``, the default), so that XLA compiles
+  the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_dots`` step by step
+  with ``products="dots"`` (the form the batches run);
   and batched through :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around
   0.1 m; B > 128 as a ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
-  blocks), against the forward run ``jaxnav_f64`` (``grad_over_forward``, the same engine path) and the
-  blocked one (``grad_over_blocked_forward``); ``grad_temp_mb`` is XLA's temporary buffer size of that
+  blocks), against the forward run ``jaxnav_f64`` (``grad_over_forward``, the same engine path);
+  ``grad_temp_mb`` is XLA's temporary buffer size of that
   compiled function (and, for comparison, of the plain un-checkpointed gradient);
   ``grad_temp_mb_1h`` the same two for a 1 h, 100 Hz flight (compiled, not run).
 
@@ -625,12 +624,6 @@ def main(argv=None):
     warm("jaxnav_f64", run64)
     t, pos["jaxnav_f64"] = best_time(run64, repeat, key="single/jaxnav_f64")
     single["jaxnav_f64"] = T / t
-    block = kf.auto_block(flight)  # (10, 0): one UWB epoch per block
-    res["problem"]["block"] = block
-    blk64 = lambda: kf.run(model, params, flight, x0, P0, block=block).position  # noqa: E731
-    warm("jaxnav_f64_blocked", blk64)
-    t, pos["jaxnav_f64_blocked"] = best_time(blk64, repeat, key="single/jaxnav_f64_blocked")
-    single["jaxnav_f64_blocked"] = T / t
     dots64 = lambda: kf.run(model, params, flight, x0, P0, products="dots").position  # noqa: E731
     warm("jaxnav_f64_dots", dots64)
     t, pos["jaxnav_f64_dots"] = best_time(dots64, repeat, key="single/jaxnav_f64_dots")
@@ -747,10 +740,8 @@ def main(argv=None):
     COMPILE_S["value_and_grad"] = time.perf_counter() - t0
     mem = vg_c.memory_analysis()
     t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat, key="value_and_grad")
-    # the gradient runs the step-by-step engine (tune's checkpointed pieces are traced: no block),
-    # so its forward is the default run; against the blocked forward it is the second ratio
+    # the gradient runs the step-by-step engine, so its forward is the default run
     res["grad_over_forward"] = t_g * single["jaxnav_f64"] / T
-    res["grad_over_blocked_forward"] = t_g * single["jaxnav_f64_blocked"] / T
     res["grad_seconds"] = t_g
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
@@ -802,8 +793,7 @@ def main(argv=None):
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
     print(
-        f"value_and_grad / forward: {res['grad_over_forward']:.2f}, "
-        f"{res['grad_over_blocked_forward']:.2f} (blocked)   grad temp: {res['grad_temp_mb']:.1f} MB"
+        f"value_and_grad / forward: {res['grad_over_forward']:.2f}   grad temp: {res['grad_temp_mb']:.1f} MB"
         + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else "")
     )
     if "grad_temp_mb_1h" in res:

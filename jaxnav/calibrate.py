@@ -261,7 +261,7 @@ def estimate_latency(model, params, flight: Flight, x0, P0, grid_s) -> tuple[flo
     stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *flights)
 
     def one(fl):
-        est = kf.run(model, params, fl, x0, P0)
+        est = kf.run(model, params, fl, x0, P0, products="dots")  # vmapped: batched dots
         return innovation_nll(est, fl.range_mask, 16.0) / jnp.maximum(jnp.sum(fl.range_mask), 1)
 
     nll = np.asarray(jax.jit(jax.vmap(one))(stacked))

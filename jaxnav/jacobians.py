@@ -76,19 +76,6 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
     G_ad = noise_jacobian_autodiff(model, x, u, dt, params)
     H = model.measure_jac(x, anchor, lever)[None, :]
     H_ad = jax.grad(lambda d: model.measure(model.plus(x, d), anchor, lever))(d0)[None, :]
-    h, h_jac = model.measure_height, model.measure_height_jac
-    if h is None or h_jac is None:
-        Hh = Hh_ad = jnp.zeros((1, model.n_err), x.dtype)
-    else:
-        xh = x.at[2].set(jnp.abs(x[2]) + 0.5)  # above the floor
-        Hh = h_jac(xh)[None, :]
-        Hh_ad = jax.grad(lambda d: h(model.plus(xh, d)))(d0)[None, :]
-    v, v_jac = model.measure_velocity, model.measure_velocity_jac
-    if v is None or v_jac is None:
-        Hv = Hv_ad = jnp.zeros((3, model.n_err), x.dtype)
-    else:
-        Hv = v_jac(x)
-        Hv_ad = jax.jacfwd(lambda d: v(model.plus(x, d)))(d0)
     T = model.inject_jac(x)
     Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
     ix = model.inject(x, Z)[0]
@@ -100,7 +87,7 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
         x1 = model.plus(x, dx)
         Rj = model.reset_jac(x, dx)
         Rj_ad = jax.jacfwd(lambda d: model.minus(model.plus(x, dx + d), x1))(d0)
-    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad
+    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad
 
 
 @partial(jax.jit, static_argnames=("model", "spec"))
@@ -151,19 +138,18 @@ def check_model(
     rows = model.blocks
     batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad, Hh, Hh_ad, Hv, Hv_ad = batched(
-            model, params, xs, us, dt, anchor, lever
-        )
+        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad = batched(model, params, xs, us, dt, anchor, lever)
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
         _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))
-        _merge(res["H"], _blockwise((("height", 0, 1),), rows, Hh, Hh_ad))
-        _merge(res["H"], _blockwise((("velocity", 0, 3),), rows, Hv, Hv_ad))
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
         if model.reset_jac is not None:
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))
-    for spec in MEASUREMENTS.values():  # every registered plug-in measurement (jaxnav.measurements)
-        H, H_ad = jax.vmap(lambda x, spec=spec: _plugin_matrices(model, spec, x))(xs)
+    xh = xs.at[:, 2].set(jnp.abs(xs[:, 2]) + 0.5)  # above the floor, for the height sensor
+    for spec in MEASUREMENTS.values():  # every registered measurement kind (jaxnav.measurements)
+        if spec.supports is not None and not spec.supports(model):
+            continue
+        H, H_ad = jax.vmap(lambda x, spec=spec: _plugin_matrices(model, spec, x))(xh)
         _merge(res["H"], _blockwise(((spec.name, 0, spec.dim),), rows, H, H_ad))
     res["n_states"] = n_states
     return res

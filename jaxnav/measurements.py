@@ -5,13 +5,15 @@ A sensor kind is a :class:`Measurement`: its name, the dimension of one reading,
 state, and its gating.  Its readings travel in ``Flight.readings[name]`` as :class:`Readings`
 (value, covariance, mask on the flight's grid, and any per-reading ``aux``); the filter engine
 (:func:`jaxnav.filter.run`) looks each name up in :data:`MEASUREMENTS` and applies the readings
-present at a step after the ranges, height and zero-velocity updates, as sequential scalar EKF
-updates of the whitened reading (``L⁻¹ z`` with ``R = L Lᵀ``: independent unit-variance
+present at a step after the ranges, as sequential scalar EKF updates of the whitened reading (``L⁻¹ z`` with ``R = L Lᵀ``: independent unit-variance
 components, each re-linearised at the state the previous one left, the same Joseph-form
 :func:`jaxnav.filter.scalar_update` as the ranges).  ``jaxnav check-jacobians`` compares every
 registered measurement's ``H`` with ``jax.jacfwd`` of its ``h`` through the model's ``⊞``.
 
-:data:`POSITION_FIX` is the one written here: a 3-D position of the body origin in the navigation
+:data:`HEIGHT` (a downward range finder) and :data:`ZUPT` (the zero-velocity update at rest) are
+two instances whose readings come from ``Flight`` fields and whose noise comes from the run's
+parameters (``variance``), so that ``sweep`` and ``tune`` reach it.  :data:`POSITION_FIX` is the
+third: a 3-D position of the body origin in the navigation
 frame with its covariance (a UWB system's own tag solution, motion capture, a GNSS-like fix).
 docs/extending.md walks through it as the template for a new sensor.
 """
@@ -53,15 +55,28 @@ class Measurement(NamedTuple):
     jacobian : callable
         ``jacobian(model, x, aux) -> (d, n_err)``, ``∂ predict(model, x ⊞ δ, aux)/∂δ`` at δ = 0,
         analytic.
-    gate : float
-        χ² gate on each whitened component's normalised innovation squared (inf: none).
+    gate : float or None
+        χ² gate on each (whitened) component's normalised innovation squared; inf: none; None: the
+        run's own gate ``FilterParams.gate``.
+    variance : callable or None
+        ``variance(params, aux) -> (d,)``: independent components whose noise variances come from
+        the run's :class:`~jaxnav.models.base.FilterParams` (so that ``sweep``/``tune`` reach them);
+        :attr:`Readings.cov` is then unused.  None: the readings carry their covariance.
+    robust : bool
+        Whether the run's Huber reweighting (``FilterParams.huber_k``) applies to its components.
+    supports : callable or None
+        ``supports(model) -> bool``: whether a state model can predict this reading (None: every
+        model); a flight's readings of a kind its model does not support are not fused.
     """
 
     name: str
     dim: int
     predict: Callable
     jacobian: Callable
-    gate: float = float("inf")
+    gate: Optional[float] = float("inf")
+    variance: Optional[Callable] = None
+    robust: bool = False
+    supports: Optional[Callable] = None
 
 
 def _position(model, x, aux=None):
@@ -80,8 +95,84 @@ def _position_jac(model, x, aux=None):
 #: a 3-D position fix of the body origin (navigation frame) with its covariance
 POSITION_FIX = Measurement("position", 3, _position, _position_jac)
 
+
+def _height(model, x, aux=None):
+    return model.measure_height(x)[None]
+
+
+def _height_jac(model, x, aux=None):
+    return model.measure_height_jac(x)[None]
+
+
+def _height_var(params, aux=None):
+    return jnp.reshape(jnp.asarray(params.sigma_h) ** 2, (1,))
+
+
+#: the height sensor (a downward range finder, :func:`jaxnav.models.base.height_and_jac`), readings
+#: ``Flight.height`` / ``height_mask``: σ ``FilterParams.sigma_h``, the run's χ² gate and Huber weight
+HEIGHT = Measurement(
+    "height",
+    1,
+    _height,
+    _height_jac,
+    gate=None,
+    variance=_height_var,
+    robust=True,
+    supports=lambda model: model.measure_height is not None,
+)
+
+
+def _velocity(model, x, aux=None):
+    return model.measure_velocity(x)
+
+
+def _velocity_jac(model, x, aux=None):
+    return model.measure_velocity_jac(x)
+
+
+def _zupt_var(params, aux=None):
+    s = jnp.asarray(params.sigma_zupt)
+    return jnp.broadcast_to(s * s, (3,))
+
+
+#: the zero-velocity update at the steps ``Flight.stationary`` marks (reading v = 0, σ
+#: ``FilterParams.sigma_zupt`` per axis): a known state, not a sensor, so never gated or reweighted
+ZUPT = Measurement(
+    "zupt",
+    3,
+    _velocity,
+    _velocity_jac,
+    gate=float("inf"),
+    variance=_zupt_var,
+    supports=lambda model: model.measure_velocity is not None,
+)
+
+#: the kinds whose readings the engine builds from ``Flight`` fields, in the order they are fused
+BUILTIN = (HEIGHT, ZUPT)
+
 #: the registry the engine reads: name → :class:`Measurement`
-MEASUREMENTS: dict[str, Measurement] = {POSITION_FIX.name: POSITION_FIX}
+MEASUREMENTS: dict[str, Measurement] = {m.name: m for m in (*BUILTIN, POSITION_FIX)}
+
+
+def flight_readings(model, flight) -> tuple[tuple[Measurement, Readings], ...]:
+    """The readings a run of ``model`` fuses at each step after the ranges, in order: the built-in
+    kinds from the flight's fields (:data:`HEIGHT` from ``height``/``height_mask``, :data:`ZUPT`
+    from ``stationary``), then ``flight.readings`` by name; a kind the model does not support is
+    left out.  Returns ``((Measurement, Readings), ...)``."""
+    out = []
+    if flight.height is not None:
+        out.append((HEIGHT, Readings(flight.height[:, None], None, flight.height_mask)))
+    if flight.stationary is not None:
+        T = flight.stationary.shape[0]
+        out.append((ZUPT, Readings(jnp.zeros((T, 3), flight.accel.dtype), None, flight.stationary)))
+    for name in sorted(flight.readings or {}):
+        if name in {m.name for m in BUILTIN}:
+            raise ValueError(
+                f"Flight.readings[{name!r}]: {name!r} is built from the flight's own fields; "
+                f"give those fields instead, or register the sensor under another name"
+            )
+        out.append((lookup(name), flight.readings[name]))
+    return tuple((m, r) for m, r in out if m.supports is None or m.supports(model))
 
 
 def register(m: Measurement) -> Measurement:

@@ -573,7 +573,7 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
     for i, name in enumerate(names):
         params = set_param(params, name, values[i])
     x0, P0 = initial(model, base_dim, bias, params, start)
-    est = kf.run(model, params, flight, x0, P0)
+    est = kf.run(model, params, flight, x0, P0, products="dots")  # vmapped: batched dots
     return reduce_stats(step_stats(est, flight, cap, params))
 
 

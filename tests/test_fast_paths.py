@@ -1,6 +1,6 @@
 """The engine's fast paths against the dense formulas they replace.
 
-* the O(n²) Joseph update (:func:`jaxnav.filter.joseph`) against ``(I−KH)P(I−KH)ᵀ + KRKᵀ``, and the
+* the O(n²) Joseph update (:func:`jaxnav.kalman.joseph`) against ``(I−KH)P(I−KH)ᵀ + KRKᵀ``, and the
   whole scalar update (gate, Huber, reset) against the previous dense implementation;
 * the models' structured ``predict_cov`` / ``reset_block`` / two-level injection against the dense
   ``F P Fᵀ + G Q Gᵀ``, ``J P Jᵀ``, ``T P Tᵀ`` of their reference Jacobians, for every model and for
@@ -8,9 +8,7 @@
 * a whole run on the fast path against the same run forced onto the dense path;
 * runs chained through ``return_carry`` / ``since0`` / ``t_next`` (what :mod:`jaxnav.tune`'s
   checkpointed blocks do) against one run;
-* the prediction factors against ``predict_cov``, and the blocked run (``block=(L, first)``:
-  factors of a whole UWB epoch at once) against the step-by-step run, with fast and slow
-  blocks, height, rest steps, recovery, every output and the gradient.
+* the prediction factors against ``predict_cov``, and the fused-products run against the dots run.
 """
 
 import jax
@@ -19,6 +17,7 @@ import numpy as np
 import pytest
 
 from jaxnav import filter as kf
+from jaxnav import kalman
 from jaxnav import sweep as sw
 from jaxnav import tune as tn
 from jaxnav.models import MODELS
@@ -48,16 +47,16 @@ def _dense_scalar_update(model, params, x, P, z, present, h, H, R):
     ok = present & (nis <= params.gate)
     K = PHt / S
     huber = jnp.isfinite(params.huber_k)
-    Rh = R * kf._huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
+    Rh = R * kalman.huber_inflation(params.huber_k, jnp.abs(y) / jnp.sqrt(S))
     K = jnp.where(huber, PHt / (H @ PHt + Rh), K)
     R = jnp.where(huber, Rh, R)
     K = jnp.where(ok, K, 0.0)
     dx = K * y
     A = jnp.eye(n, dtype=x.dtype) - jnp.outer(K, H)
-    P = kf._sym(A @ P @ A.T + jnp.outer(K, K) * R)
+    P = kalman.symmetrize(A @ P @ A.T + jnp.outer(K, K) * R)
     if model.reset_jac is not None:
         J = model.reset_jac(x, dx)
-        P = kf._sym(J @ P @ J.T)
+        P = kalman.symmetrize(J @ P @ J.T)
     return model.plus(x, dx), P, ok
 
 
@@ -94,8 +93,8 @@ def test_joseph_rank2_equals_dense_for_any_gain():
         b = P @ H
         S = H @ b + R
         for K in (b / S, jnp.asarray(rng.normal(size=n)), jnp.zeros(n)):
-            assert _rel(kf.joseph(P, K, b, S), kf.joseph_dense(P, K, H, R)) < 1e-13
-        np.testing.assert_array_equal(kf.joseph(P, jnp.zeros(n), b, S), P)  # zero gain: P bit for bit
+            assert _rel(kalman.joseph(P, K, b, S), kalman.joseph_dense(P, K, H, R)) < 1e-13
+        np.testing.assert_array_equal(kalman.joseph(P, jnp.zeros(n), b, S), P)  # zero gain: P bit for bit
 
 
 @pytest.mark.parametrize("name", ["two_level", "eskf", "eskf+shared_bias", "basic"])
@@ -136,20 +135,23 @@ def test_structured_predict_cov_equals_dense(name):
     _, P1, F1 = kf.predict(model, params, x, P, u, dt)
     assert _rel(P1, ref) < 1e-12, name
     np.testing.assert_array_equal(F1, F)  # F for the smoother still comes from model.jacobians
-    if model.predict_cov is not None:
-        assert model.structured()
+    st = model.structured()
+    if st is not None:
         C = jnp.asarray(rng.normal(size=(model.n_err, 3)))
-        _, FC = model.predict_cov(x, u, dt, params, P, C)
+        _, FC = st.predict_cov(x, u, dt, params, P, C)
         assert _rel(FC, F @ C) < 1e-12
 
 
 def test_hooks_of_a_base_are_not_used_on_a_model_with_extra_states():
     base = MODELS["two_level"]
-    assert base.structured() and base.predict_cov is not None
-    copied = base._replace(dim=base.dim + 1)  # a combinator that forgot the hooks
-    assert not copied.structured()
-    assert with_range_bias(base, 4).structured()  # composed there
-    assert not with_range_bias(base._replace(structured_for=None), 4).structured()
+    assert base.structured() is not None
+    copied = base._replace(dim=base.dim + 1)  # a combinator that forgot the hook: its dims differ
+    assert copied.structured() is None
+    assert with_range_bias(base, 4).structured() is not None  # composed there
+    assert with_range_bias(base._replace(structure=None), 4).structured() is None
+    # the base's factors and reduced block do not describe the new states
+    st = with_range_bias(base, 4).structured()
+    assert st.factors is None and st.reduced is None
 
 
 @pytest.mark.parametrize("name", ["eskf", "eskf+shared_bias"])
@@ -160,7 +162,7 @@ def test_structured_reset_equals_dense(name):
     P = _rand_cov(rng, model.n_err)
     dx = jnp.asarray(0.05 * rng.normal(size=model.n_err))
     J = model.reset_jac(x, dx)
-    assert _rel(kf.reset_cov(model, x, dx, P), kf._sym(J @ P @ J.T)) < 1e-13
+    assert _rel(kf.reset_cov(model, x, dx, P), kalman.symmetrize(J @ P @ J.T)) < 1e-13
 
 
 @pytest.mark.parametrize("name", ["two_level", "two_level_paper", "two_level+bias"])
@@ -192,7 +194,7 @@ def test_fast_run_equals_dense_run(sim, name):
         x0, P0 = model.init(prep.params, x0[:3], x0[3:6], x0[6:10])
     p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3))
     fast = kf.run(model, p, flight, x0, P0)
-    dense = kf.run(model._replace(structured_for=None), p, flight, x0, P0)
+    dense = kf.run(model._replace(structure=None), p, flight, x0, P0)
     np.testing.assert_array_equal(fast.accepted, dense.accepted)
     for f in ("x", "P_diag", "innovation", "innovation_var"):
         assert _rel(getattr(fast, f), getattr(dense, f)) < 1e-11, f
@@ -234,11 +236,9 @@ def test_reduced_covariance_run_equals_full_run(sim, name):
     predictions and the carry equal the full-covariance engine's."""
     flight, prep = sim
     model = MODELS[name]
-    assert model.reduced_ok()
-    full = model._replace(reduced=None)
-    assert not full.reduced_ok()
-    assert not with_range_bias(model, 4).reduced_ok()  # extra states: the full path
-    assert not model._replace(inject=lambda x, P: (x, P)).reduced_ok()  # a replaced hook: the full path
+    assert model.structured().reduced is not None
+    full = model._replace(structure=model.structure._replace(reduced=None))
+    assert with_range_bias(model, 4).structured().reduced is None  # extra states: the full path
     x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
     P0 = P0 + 1e-4 * _rand_cov(np.random.default_rng(6), model.n_err)
     p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3))
@@ -265,7 +265,7 @@ def test_reduced_prediction_equals_dense_block(name):
     x = x.at[10:26].set(jnp.asarray(1e-2 * rng.normal(size=16)))
     u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 0.5 * rng.normal(size=3)]))
     core = _rand_cov(rng, 16)
-    red = model.reduced
+    red = model.structure.reduced
     for dt in (0.004, 0.01, 0.05):
         ref, _ = kf.predict_cov_dense(model, params, x, red.expand_cov(core), u, dt)
         got = red.predict_cov(x, u, dt, params, core)
@@ -286,8 +286,8 @@ def test_prediction_factors_give_the_prediction(name):
     top, phi, GQG = kf.prediction_factors(model, params)(x, u, 0.01)
     for fused in (False, True):
         assert _rel(predict_split(top, phi, P, GQG, fused=fused), ref) < 1e-12, fused
-    if model.reduced_ok():
-        red = model.reduced
+    red = None if model.structured() is None else model.structured().reduced
+    if red is not None:
         core = _rand_cov(rng, red.dim)
         t, ph, g = kf.prediction_factors(model, params, red)(x, u, 0.01)
         assert _rel(predict_split(t, ph, core, g, fused=True), red.predict_cov(x, u, 0.01, params, core)) < 1e-13
@@ -331,81 +331,16 @@ def _readings_run(sim, name):
     return model, p, flight, x0, P0
 
 
-@pytest.mark.parametrize(
-    "name,blocks",
-    [
-        ("two_level", ((10, 0), (10, 3), (7, 1))),
-        ("eskf", ((10, 0),)),
-        ("eskf+shared_bias", ((10, 0),)),
-        ("basic", ((10, 0),)),
-    ],
-)
-def test_blocked_run_equals_step_run(sim, name, blocks):
-    """``run(block=…)`` gives the step-by-step run's estimates, covariances, predictions, F and
-    carry (to rounding): aligned blocks (mostly fast), misaligned ones (every block slow, the
-    steps one by one), another length with a tail; the height, rest and recovery paths live."""
-    model, p, flight, x0, P0 = _readings_run(sim, name)
-    kw = dict(full_cov=True, store_predictions=True, return_carry=True)
-    ref, cref = kf.run(model, p, flight, x0, P0, **kw)
-    assert bool(jnp.any(ref.height_accepted)) and int(jnp.sum(ref.accepted)) > 0
-    for block in blocks:
-        est, c = kf.run(model, p, flight, x0, P0, block=block, **kw)
-        np.testing.assert_array_equal(est.accepted, ref.accepted)
-        np.testing.assert_array_equal(est.height_accepted, ref.height_accepted)
-        for f in ("x", "P_diag", "P", "innovation", "innovation_var", "nis", "height_nis", "x_pred", "P_pred", "F"):
-            assert _rel(getattr(est, f), getattr(ref, f)) < 1e-11, (block, f)
-        for a, b in zip(c, cref):
-            assert _rel(a, b) < 1e-11, block
-
-
-def test_blocked_run_gradient_equals_step_run_gradient(sim):
-    """``jax.grad`` through the blocked run (its ``lax.cond``, the vmapped factors, the two chains)
-    equals the gradient through the step-by-step run."""
-    flight, prep = sim
-    model = MODELS["two_level"]
-    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
-    short = flight._replace(**{k: getattr(flight, k)[:300] for k in sw.time_leaves(flight)})
-
-    def loss(theta, block):
-        p = prep.params._replace(
-            sigma_r=prep.params.sigma_r * jnp.exp(theta[0]),
-            noise=prep.params.noise._replace(sigma_w_acc=prep.params.noise.sigma_w_acc * jnp.exp(theta[1])),
-        )
-        return jnp.mean(jnp.sum(kf.run(model, p, short, x0, P0, block=block).position ** 2, axis=1))
-
-    th = jnp.asarray([0.1, -0.2])
-    g_step = jax.grad(loss)(th, None)
-    g_blk = jax.grad(loss)(th, (10, 0))
-    assert np.all(np.abs(np.asarray(g_step)) > 0)
-    assert _rel(g_blk, g_step) < 1e-9
-
-
-def test_auto_block(sim):
-    """The block length is the epoch spacing and the first block the first epoch; irregular or
-    traced masks give None."""
-    flight, _ = sim
-    assert kf.auto_block(flight) == (10, 0)
-    shifted = flight._replace(range_mask=jnp.roll(flight.range_mask, 3, axis=0))
-    assert kf.auto_block(shifted) == (10, 3)
-    assert kf.auto_block(_readings_flight(flight)) == (10, 0)  # a few slow blocks: still worth it
-    rng = np.random.default_rng(9)
-    irregular = flight._replace(range_mask=jnp.asarray(rng.random(flight.range_mask.shape) < 0.2))
-    assert kf.auto_block(irregular) is None  # readings at most steps: nothing to gain
-    seen = []
-    jax.jit(lambda m: seen.append(kf.auto_block(flight._replace(range_mask=m))) or m)(flight.range_mask)
-    assert seen == [None]
-
-
 @pytest.mark.parametrize("name", ["two_level", "eskf", "eskf+shared_bias", "basic"])
 def test_fused_products_run_equals_dots_run(sim, name):
     """``products="fused"`` (multiply-reduces, what a single run uses) and ``"dots"`` (what the
     batches use) give the same run to rounding: every output, the covariances, predictions and F,
-    with the height, rest and recovery paths live; ``"auto"`` is the fused one outside a vmap."""
+    with the height, rest and recovery paths live."""
     model, p, flight, x0, P0 = _readings_run(sim, name)
     kw = dict(full_cov=True, store_predictions=True, return_carry=True)
     dots, cd = kf.run(model, p, flight, x0, P0, products="dots", **kw)
     assert bool(jnp.any(dots.height_accepted)) and int(jnp.sum(dots.accepted)) > 0
-    for products in ("fused", "auto"):
+    for products in ("fused",):
         est, c = kf.run(model, p, flight, x0, P0, products=products, **kw)
         np.testing.assert_array_equal(est.accepted, dots.accepted)
         for f in ("x", "P_diag", "P", "innovation", "innovation_var", "nis", "height_nis", "x_pred", "P_pred", "F"):
@@ -414,20 +349,10 @@ def test_fused_products_run_equals_dots_run(sim, name):
             assert _rel(a, b) < 1e-11, products
 
 
-def test_products_auto_sees_a_vmap(sim, monkeypatch):
-    """``"auto"`` gives dots under a ``vmap`` (over parameters or flights) and fused products
-    otherwise, also inside a ``jit``; an unknown value is refused."""
+def test_products_unknown_value_refused(sim):
+    """A ``products`` value other than ``"fused"`` / ``"dots"`` is refused with a clear error."""
     flight, prep = sim
     model = MODELS["two_level"]
     x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
-    seen = []
-    real = kf._run
-    monkeypatch.setattr(kf, "_run", lambda *a, **k: seen.append(k["fused"]) or real(*a, **k))
-    kf.run(model, prep.params, flight, x0, P0)
-    jax.jit(lambda p: kf.run(model, p, flight, x0, P0).position)(prep.params)
-    jax.vmap(lambda s: kf.run(model, prep.params._replace(sigma_r=s), flight, x0, P0).position)(jnp.array([0.1, 0.2]))
-    two = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), flight)
-    jax.jit(jax.vmap(lambda f: kf.run(model, prep.params, f, x0, P0).position))(two)
-    assert seen == [True, True, False, False]
     with pytest.raises(ValueError, match="products"):
         kf.run(model, prep.params, flight, x0, P0, products="matmul")

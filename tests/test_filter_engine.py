@@ -130,7 +130,7 @@ def test_linear_special_case_matches_plain_kalman_filter():
 
 def test_moving_anchors_and_per_range_noise_match_plain_kalman_filter():
     """``Flight.anchor_track`` (per-step anchors) and ``Flight.range_sd`` (per-range 1-σ) against the
-    NumPy KF with per-step measurement rows and noise; the blocked path gives the same."""
+    NumPy KF with per-step measurement rows and noise."""
     n, T, M = 6, 300, 4
     A, B, Hs, r, zs, masks, params, flight, x0, P0 = linear_problem(n=n, T=T, M=M)
     rng = np.random.default_rng(11)
@@ -152,8 +152,6 @@ def test_moving_anchors_and_per_range_noise_match_plain_kalman_filter():
     # the fixed anchors are not what was used: the same flight without the track differs
     est_fixed = kf.run(model, params, fl._replace(anchor_track=None), jnp.asarray(x0), jnp.asarray(P0))
     assert float(np.max(np.abs(np.asarray(est_fixed.x) - xr))) > 1e-2
-    blocked = kf.run(model, params, fl, jnp.asarray(x0), jnp.asarray(P0), full_cov=True, block=(5, 0))
-    np.testing.assert_allclose(blocked.x, xr, rtol=0, atol=1e-11)
 
 
 def test_range_sd_equal_to_sigma_r_changes_nothing():

@@ -45,12 +45,12 @@ def test_whitened_update_equals_the_vector_kalman_update():
     np.testing.assert_allclose(np.asarray(P1), (np.eye(n) - K @ H) @ P, rtol=0, atol=1e-9)
     # the whitened NIS add up to the vector NIS y' S⁻¹ y
     y = z - H @ x
-    assert bool(ok) and np.isclose(float(np.sum(nis)), y @ np.linalg.solve(S, y), rtol=1e-9)
+    assert bool(np.all(ok)) and np.isclose(float(np.sum(nis)), y @ np.linalg.solve(S, y), rtol=1e-9)
     # nothing present: nothing changes, bit for bit
     x2, P2, nis2, ok2 = kf.plugin_update(
         model, params, POSITION_FIX, jnp.asarray(x), jnp.asarray(P), r._replace(mask=jnp.asarray(False))
     )
-    assert not bool(ok2) and np.array_equal(np.asarray(x2), x) and np.array_equal(np.asarray(P2), P)
+    assert not bool(np.any(ok2)) and np.array_equal(np.asarray(x2), x) and np.array_equal(np.asarray(P2), P)
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))
