@@ -101,7 +101,8 @@ def test_structured_prediction_of_the_stacked_model_equals_the_dense_formula():
     from jaxnav.models.base import default_params
 
     m = _stack("two_level")
-    assert m.structured() and m.predict_cov is not None
+    st = m.structured()
+    assert st is not None
     p = default_params()
     xs, us = sample_points(jax.random.PRNGKey(3), m, 3)
     A = jax.random.normal(jax.random.PRNGKey(4), (m.n_err, m.n_err))
@@ -111,7 +112,7 @@ def test_structured_prediction_of_the_stacked_model_equals_the_dense_formula():
     @jax.jit  # one program for the sample points (eager, each operation compiles its own)
     def both(x, u):
         F, G = m.jacobians(x, u, 0.02, p)
-        P1, FC = m.predict_cov(x, u, 0.02, p, P, C)
+        P1, FC = st.predict_cov(x, u, 0.02, p, P, C)
         return P1, F @ P @ F.T + G @ m.process_cov(p, 0.02) @ G.T, FC, F @ C
 
     for x, u in zip(xs, us):
@@ -119,4 +120,4 @@ def test_structured_prediction_of_the_stacked_model_equals_the_dense_formula():
         assert np.allclose(P1, dense, atol=1e-10)
         assert np.allclose(FC, ref, atol=1e-10)
     e = _stack("eskf")
-    assert e.structured() and e.reset_block is not None  # the base's reset block stays valid
+    assert e.structured() is not None and e.structured().reset_block is not None  # the base's reset block stays valid

@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.models.base import FilterParams, Model
+from jaxnav.models.base import FilterParams, Model, Structure
 
 
 def with_range_bias(
@@ -177,18 +177,22 @@ def _append_states(
         def reset(x, dx):
             return jnp.eye(ne + B, dtype=x.dtype).at[:ne, :ne].set(model.reset_jac(x[:n], dx[:ne]))
 
-    pcov = None
-    if model.predict_cov is not None and model.structured():
+    structure, base = None, model.structured()
+    if base is not None:
 
         def pcov(x, u, dt, params, P, C=None):
             """The base's structured ``predict_cov`` with the new states: F = blockdiag(F₀, φ),
             G Q Gᵀ = blockdiag(G₀ Q₀ G₀ᵀ, q), (P symmetric)."""
             f = jnp.broadcast_to(phi(dt, P.dtype), (B,))
             Cx = P[:ne, ne:] if C is None else jnp.concatenate([P[:ne, ne:], C[:ne]], axis=1)
-            P0, FC = model.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
+            P0, FC = base.predict_cov(x[:n], u, dt, params, P[:ne, :ne], Cx)
             Fb = FC[:, :B] * f[None, :]
             P1 = jnp.block([[P0, Fb], [Fb.T, f[:, None] * P[ne:, ne:] * f[None, :] + jnp.diag(q(dt, P.dtype, params))]])
             return P1, None if C is None else jnp.concatenate([FC[:, B:], f[:, None] * C[ne:]])
+
+        # the base's reset_block stays valid (J = I on the new states); its factors and reduced
+        # block do not describe the new states
+        structure = Structure((n + B, ne + B), pcov, reset_block=base.reset_block)
 
     return model._replace(
         name=name,
@@ -215,9 +219,7 @@ def _append_states(
         measure_height_jac=mhj,
         measure_velocity=mv,
         measure_velocity_jac=mvj,
-        # the base's reset_block stays valid (J = I on the new states)
-        predict_cov=pcov,
-        structured_for=(n + B, ne + B) if model.structured() else None,
+        structure=structure,
     )
 
 

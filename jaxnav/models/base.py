@@ -111,6 +111,31 @@ def default_params(
     )
 
 
+class Structure(NamedTuple):
+    """The optional structured-covariance hook of a :class:`Model`: faster forms of the engine's
+    dense covariance formulas, the same matrices to rounding.
+
+    dims : ``(dim, n_err)`` of the model it was written for.
+    predict_cov(x, u, dt, params, P, C=None) -> (P1, FC) : ``P1 = F P Fᵀ + G Q Gᵀ`` (eq 59) from
+        the block structure of F and G, and ``FC = F C`` for a cross-covariance C (n_err, k) with
+        states outside the model (None without C), so that combinators can compose it.
+    reset_block(x, dx) -> (s, J_b) : optional; ``reset_jac`` is the identity except the square
+        block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
+    factors(x, u, dt, params) -> (top, phi, GQG) : optional; ``predict_cov(..., P)[0] ==
+        predict_split(top, phi, P, GQG)``, the prediction's factors, independent of P, from which
+        the engine writes a single run's fused products.
+    reduced : optional :class:`ReducedCov`, for models whose covariance after any prediction lives
+        on a fixed subset of its rows and columns (zero elsewhere); the engine then carries only
+        that block.
+    """
+
+    dims: tuple
+    predict_cov: Callable
+    reset_block: Callable | None = None
+    factors: Callable | None = None
+    reduced: ReducedCov | None = None
+
+
 class Model(NamedTuple):
     """A state model: every function is pure; ``x`` is the (n,) state, ``u = [a_m, w_m]`` (6,).
 
@@ -144,20 +169,10 @@ class Model(NamedTuple):
 
     noise_blocks : (name, start, stop) of each block of the noise vector w.
 
-    Optional structured hooks (speed only: the engine's dense formulas are the reference and the
-    fallback; used only when ``structured_for == (dim, n_err)``, see :meth:`structured`):
-    ``predict_cov(x, u, dt, params, P, C=None) -> (P1, FC)`` gives ``P1 = F P Fᵀ + G Q Gᵀ`` (eq 59)
-    from the block structure of F and G, and ``FC = F C`` for a cross-covariance C (n_err, k) with
-    states outside the model (None without C) so that combinators can compose it;
-    ``reset_block(x, dx) -> (s, J_b)`` says that ``reset_jac`` is the identity except the square
-    block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
-    ``predict_factors(x, u, dt, params) -> (top, phi, GQG)`` with ``predict_cov(..., P)[0] ==
-    predict_split(top, phi, P, GQG)``: the prediction's factors, independent of P, which the
-    blocked engine path computes for a whole block of steps at once (used only while
-    :meth:`factors_ok`; ``factors_for = (dim, n_err, predict_cov)``).
-    ``reduced``: a :class:`ReducedCov` for models whose covariance, after any prediction, lives on
-    a fixed subset of its rows and columns (zero elsewhere); the engine then carries only that
-    block (used only while :meth:`reduced_ok`).
+    structure : the one optional hook, a :class:`Structure` (speed only: the engine's dense
+    formulas are the reference and the fallback).  It is written for this model; a combinator
+    that changes the state, the transition or the injection gives its own or None (the engine
+    checks only that its ``dims`` are the model's).
     """
 
     name: str
@@ -184,38 +199,12 @@ class Model(NamedTuple):
     measure_height_jac: Callable | None = None
     measure_velocity: Callable | None = None
     measure_velocity_jac: Callable | None = None
-    predict_cov: Callable | None = None
-    reset_block: Callable | None = None
-    structured_for: tuple | None = None
-    reduced: ReducedCov | None = None
-    predict_factors: Callable | None = None
-    factors_for: tuple | None = None
+    structure: Structure | None = None
 
-    def factors_ok(self) -> bool:
-        """Whether ``predict_factors`` was written for exactly this model (same dimensions and the
-        same ``predict_cov``; a combinator that replaces either falls back to dense factors)."""
-        return (
-            self.predict_factors is not None
-            and self.structured()
-            and self.factors_for == (self.dim, self.n_err, self.predict_cov)
-        )
-
-    def reduced_ok(self) -> bool:
-        """Whether the ``reduced`` hook was written for exactly this model: same dimensions and the
-        same ``predict_cov`` and ``inject`` (a combinator that adds states or replaces either one
-        falls back to the full covariance)."""
-        r = self.reduced
-        return (
-            r is not None
-            and self.structured()
-            and self.reset_jac is None
-            and r.of == (self.dim, self.n_err, self.predict_cov, self.inject)
-        )
-
-    def structured(self) -> bool:
-        """Whether the optional structured hooks were written for this model's dimensions (a model
-        copied with ``_replace`` and extra states falls back to the dense engine path)."""
-        return self.structured_for == (self.dim, self.n_err)
+    def structured(self) -> Structure | None:
+        """The model's :class:`Structure` where its ``dims`` are the model's, else None."""
+        st = self.structure
+        return st if st is not None and st.dims == (self.dim, self.n_err) else None
 
     @property
     def n_err(self) -> int:
@@ -240,11 +229,10 @@ class ReducedCov(NamedTuple):
 
     take(v (n,)) -> (r,);  expand(v (r,)) -> (n,) zero-padded;  take_cov(P) -> core (r, r);
     expand_cov(core) -> (n, n);  predict_cov(x, u, dt, params, core) -> core1 (that block of
-    ``F P Fᵀ + G Q Gᵀ``, before symmetrisation);  inject(x, core) -> (x, core) (``T P Tᵀ``);
-    of : ``(dim, n_err, predict_cov, inject)`` of the model it was written for.
+    ``F P Fᵀ + G Q Gᵀ``, before symmetrisation);  inject(x, core) -> (x, core) (``T P Tᵀ``).
     factors(x, u, dt, params) -> (top, phi, GQG) : optional, the prediction's factors, with
-    ``predict_cov(x, u, dt, params, core) == predict_split(top, phi, core, GQG)`` (for the blocked
-    engine path, which computes them for many steps at once).
+    ``predict_cov(x, u, dt, params, core) == predict_split(top, phi, core, GQG)`` (for the fused
+    products of a single run).
     """
 
     dim: int
@@ -254,7 +242,6 @@ class ReducedCov(NamedTuple):
     expand_cov: Callable
     predict_cov: Callable
     inject: Callable
-    of: tuple
     factors: Callable | None = None
 
 
@@ -277,8 +264,7 @@ def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = Fa
 
     ``fused`` writes the two products as multiply-reduces, which XLA fuses with their neighbours:
     faster for one run on a CPU (a dot's fixed cost outweighs its flops at n ≤ 26), slower under
-    ``vmap`` (a batched dot beats the broadcast); the blocked engine path uses it, see
-    :func:`jaxnav.filter.run`."""
+    ``vmap`` (a batched dot beats the broadcast); see ``products`` of :func:`jaxnav.filter.run`."""
     r = top.shape[0]
     if fused:
         A = jnp.sum(top[:, :, None] * P[None, :, :], axis=1)

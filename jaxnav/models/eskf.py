@@ -59,7 +59,15 @@ from jax import Array
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_step
-from jaxnav.models.base import FilterParams, Model, height_and_jac, predict_split, range_and_jac, white_dt
+from jaxnav.models.base import (
+    FilterParams,
+    Model,
+    Structure,
+    height_and_jac,
+    predict_split,
+    range_and_jac,
+    white_dt,
+)
 from jaxnav.noise_model import gm_phi
 
 # nominal-state slices (16,)
@@ -304,11 +312,7 @@ def make_model(name: str = "eskf") -> Model:
         boxplus=boxplus,
         boxminus=boxminus,
         reset_jac=reset_jac,
-        reset_block=reset_block,
-        predict_cov=predict_cov,
-        structured_for=(N, NE),
-        predict_factors=predict_factors,
-        factors_for=(N, NE, predict_cov),
+        structure=Structure((N, NE), predict_cov, reset_block=reset_block, factors=predict_factors),
     )
 
 

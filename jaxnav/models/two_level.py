@@ -59,6 +59,7 @@ from jaxnav.models.base import (
     FilterParams,
     Model,
     ReducedCov,
+    Structure,
     height_and_jac,
     predict_split,
     quat_cov_from_att,
@@ -483,7 +484,6 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
             expand_cov=_scatter_keep,
             predict_cov=predict_core,
             inject=inject_core,
-            of=(N, N, predict_cov, inject),
             factors=core_factors,
         )
     return Model(
@@ -509,9 +509,7 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         measure_height_jac=measure_height_jac,
         measure_velocity=measure_velocity,
         measure_velocity_jac=measure_velocity_jac,
-        predict_cov=predict_cov,
-        structured_for=(N, N),
-        reduced=reduced,
+        structure=None if predict_cov is None else Structure((N, N), predict_cov, reduced=reduced),
     )
 
 
