@@ -5,17 +5,18 @@ LOS/NLOS mixture, Joseph form) and a state model's transition, Jacobians, ⊞ an
 
 Per step ``k`` of the flight's grid (times ``t_k``), with the carry holding the prior at ``t_k``:
 
-1. **update** with the ranges present at step k (``range_mask[k]``): one scalar EKF update per
-   anchor in turn (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``, evaluated
-   in O(n²) as the rank-2 update of :func:`~jaxnav.kalman.joseph`), re-linearising after each; a range whose
-   normalised innovation squared exceeds the χ² gate is rejected (its NIS is still logged).
-   Missing anchors have K = 0, which leaves P unchanged bit for bit; a step with no reading at
-   all skips steps 1–2 (one ``lax.cond``, exact; a select of both under a vmap over flights).
-   Optionally (``params.huber_k`` finite) a range whose normalised innovation ``|y|/√S`` exceeds
-   k is down-weighted by the Huber weight: its R is inflated by ``(|y|/√S)/k`` (see :func:`update`).
-   Then each measurement kind of the flight (:func:`~jaxnav.measurements.flight_readings`: the
-   height sensor, the zero-velocity update at rest, plug-ins such as a position fix), its
-   components as scalar updates of the same form (:func:`plugin_update`).
+1. **update** with each measurement kind of the flight in turn
+   (:func:`~jaxnav.measurements.flight_readings`, a static loop: the ranges, the height sensor, the
+   zero-velocity update at rest, plug-ins such as a position fix).  Every reading component is one
+   scalar EKF update (eqs 60–62 with the Joseph form ``P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ``,
+   evaluated in O(n²) as the rank-2 update of :func:`~jaxnav.kalman.joseph`), re-linearised after
+   each; a component whose normalised innovation squared exceeds its χ² gate is rejected (its NIS is
+   still logged).  The ranges are one update per anchor column (:func:`update`); the other kinds
+   go through :func:`plugin_update`.  Missing readings have K = 0, which leaves P unchanged bit for
+   bit; a step with no reading at all skips steps 1–2 (one ``lax.cond``, exact; a select of both
+   under a vmap over flights).  Optionally (``params.huber_k`` finite) a range or height whose
+   normalised innovation ``|y|/√S`` exceeds k is down-weighted by the Huber weight: its R is
+   inflated by ``(|y|/√S)/k`` (see :func:`update`).
 2. **inject** the model's error states if any reading was accepted (Algorithm 1, steps 7–8).
    **Recovery** (``params.recover_after`` finite): the carry holds the time since the last accepted
    range; when it exceeds ``recover_after`` at a step whose present ranges were all rejected, the
@@ -49,7 +50,7 @@ from jaxnav import rotation as rot
 from jaxnav.flight import Flight, step_lengths
 from jaxnav.kalman import joseph
 from jaxnav.kalman import symmetrize as _sym
-from jaxnav.measurements import BUILTIN, Measurement, Readings, flight_readings
+from jaxnav.measurements import BUILTIN, HEIGHT, RANGE, Measurement, Readings, flight_readings
 from jaxnav.models.base import FilterParams, Model, predict_split
 
 
@@ -218,7 +219,7 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
     return jax.lax.cond(jnp.any(jnp.asarray(params.nlos_prob) > 0), lambda: columns(True), lambda: columns(False))
 
 
-def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r: Readings, red=None):
+def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r: Readings, const=None, red=None):
     """The readings of one measurement kind at one step (:mod:`jaxnav.measurements`).
 
     Components with variances from the parameters (``spec.variance``) are independent scalar
@@ -227,8 +228,9 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
     Jacobian ``L⁻¹ H``.  Each component is one :func:`scalar_update` (Joseph form; the χ² gate
     ``spec.gate``, or the run's ``params.gate`` where it is None; Huber only where
     ``spec.robust``), re-linearised at the state the previous component left.  r : the step's
-    :class:`~jaxnav.measurements.Readings` row (value (d,), cov (d, d) or None, mask ()).
-    Returns ``(x, P, nis (d,), accepted (d,))``."""
+    :class:`~jaxnav.measurements.Readings` row (value (d,), cov (d, d) or None, mask ()); const :
+    unused (the signature of ``Measurement.update``).  Returns ``(x, P, y, S, nis, accepted)``,
+    each (d,), of the (whitened) components."""
     d = spec.dim
     gate = params.gate if spec.gate is None else jnp.asarray(spec.gate, x.dtype)
     huber = params.huber_k if spec.robust else jnp.asarray(jnp.inf, x.dtype)
@@ -251,13 +253,13 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
             h = jax.scipy.linalg.solve_triangular(L, spec.predict(model, x, r.aux), lower=True)
             return h, jax.scipy.linalg.solve_triangular(L, spec.jacobian(model, x, r.aux), lower=True)
 
-    nis, acc = [], []
+    rep = []
     for i in range(d):  # sequential: each component at the state the previous one left
         h, H = comps(x)
-        x, P, _, _, ni, oki = scalar_update(model, gp, x, P, z[i], r.mask, h[i], H[i], var[i], red)
-        nis.append(ni)
-        acc.append(oki)
-    return x, P, jnp.stack(nis), jnp.stack(acc)
+        x, P, *ri = scalar_update(model, gp, x, P, z[i], r.mask, h[i], H[i], var[i], red)
+        rep.append(ri)
+    y, S, nis, ok = (jnp.stack(c) for c in zip(*rep))
+    return x, P, y, S, nis, ok
 
 
 def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
@@ -377,12 +379,18 @@ class _Step(NamedTuple):
 
     u: Array  # (6,) IMU sample [a_m, w_m]
     dt: Array  # () step to the next time [s]
-    z: Array  # (M,) ranges [m]
-    mask: Array  # (M,) range present
-    sd: Array  # (M,) or (0,) per-range 1-σ [m]
-    anchors: Array  # (M, 3) or (0,) anchor positions of a moving-anchor flight
     held: Array  # () or (0,) held-IMU density
     readings: tuple  # the step's row of each measurement kind's Readings
+
+
+class _Report(NamedTuple):
+    """One measurement kind's report at one step, each (k,) over its k slots (range columns,
+    whitened components): innovation, its variance S, NIS, accepted."""
+
+    y: Array
+    S: Array
+    nis: Array
+    ok: Array
 
 
 @partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "fused"))
@@ -395,78 +403,70 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         tt = jnp.concatenate([flight.t, jnp.asarray(t_next, flight.t.dtype)[None]])
         dt = jnp.diff(tt).astype(dtype)
     T = flight.t.shape[0]
-    anchors = flight.anchors.astype(dtype)
-    lever = jnp.zeros(3, dtype) if flight.lever_arm is None else flight.lever_arm.astype(dtype)
-    lever = jnp.broadcast_to(lever, anchors.shape)
-    # static switches: a flight without the optional leaf compiles no code for it
-    use_sd, moving, held = flight.range_sd is not None, flight.anchor_track is not None, flight.imu_held is not None
-    kinds = flight_readings(model, flight)  # ((Measurement, Readings), ...): height, rest, plug-ins
-    specs = tuple(m for m, _ in kinds)
+    held = flight.imu_held is not None  # static switch: a flight without it compiles no code for it
+    # every measurement kind of the flight, in the order fused (ranges, height, rest, plug-ins)
+    kinds = flight_readings(model, flight, dtype)
+    specs, consts = tuple(m for m, _, _ in kinds), tuple(c for _, _, c in kinds)
     user = tuple(m.name for m in specs if m not in BUILTIN)  # reported in Estimates.reading_nis
-    empty = jnp.zeros((T, 0), dtype)
     xs = _Step(
         u=jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(dtype),
         dt=dt,
-        z=flight.ranges.astype(dtype),
-        mask=flight.range_mask,
-        sd=flight.range_sd.astype(dtype) if use_sd else empty,
-        anchors=flight.anchor_track.astype(dtype) if moving else empty,
-        held=flight.imu_held.astype(dtype) if held else empty,
-        readings=tuple(r for _, r in kinds),
+        held=flight.imu_held.astype(dtype) if held else jnp.zeros((T, 0), dtype),
+        readings=tuple(r for _, r, _ in kinds),
     )
 
     def correct(red, x, P, since, k: _Step):
-        """Steps 1–2 at one step: ``(x, P, since, y, S, nis, ok, kind_nis, kind_ok)``."""
+        """Steps 1–2 at one step: ``(x, P, since, reports)``, one :class:`_Report` per kind."""
 
-        def measured(xPs):  # the range updates, then each measurement kind; injection, recovery
+        def measured(xPs):  # each kind's updates in turn; injection, recovery
             x, P, since = xPs
-            ak = k.anchors if moving else anchors
-            x, P, y, S, nis, ok = update(model, params, x, P, k.z, k.mask, ak, lever, red, k.sd if use_sd else None)
-            k_nis, k_ok = [], []
-            for spec, r in zip(specs, k.readings):
-                x, P, ni, oki = plugin_update(model, params, spec, x, P, r, red)
-                k_nis.append(ni)
-                k_ok.append(oki)
-            any_ok = _any_of([jnp.any(ok)] + [jnp.any(o) for o in k_ok])
+            reps = []
+            for spec, r, c in zip(specs, k.readings, consts):
+                x, P, *rep = (spec.update or plugin_update)(model, params, spec, x, P, r, c, red)
+                reps.append(_Report(*rep))
             xi, Pi = model.inject(x, P) if red is None else red.inject(x, P)
+            any_ok = _any_of([jnp.any(rp.ok) for rp in reps])
             x = jnp.where(any_ok, xi, x)
             P = jnp.where(any_ok, Pi, P)
-            P, since = _recover(params, P, since, jnp.any(k.mask), jnp.any(ok), k.dt)
-            return x, P, since, y, S, nis, ok, tuple(k_nis), tuple(k_ok)
+            locks = [(r, rp) for s, r, rp in zip(specs, k.readings, reps) if s.locks]
+            if locks:  # the re-acquisition clock watches the kinds that hold the position
+                present = _any_of([jnp.any(r.mask) for r, _ in locks])
+                P, since = _recover(params, P, since, present, _any_of([jnp.any(rp.ok) for _, rp in locks]), k.dt)
+            return x, P, since, tuple(reps)
 
         def quiet(xPs):  # nothing measured: K = 0 everywhere, no injection, no recovery, clock runs
             x, P, since = xPs
-            zm = jnp.zeros(k.mask.shape, x.dtype)
-            k_nis = tuple(jnp.zeros((s.dim,), x.dtype) for s in specs)
-            k_ok = tuple(jnp.zeros((s.dim,), bool) for s in specs)
-            return x, P, since + k.dt, zm, zm, zm, jnp.zeros(k.mask.shape, bool), k_nis, k_ok
+            zero = [jnp.zeros(r.value.shape[-1:], x.dtype) for r in k.readings]
+            reps = tuple(_Report(z, z, z, jnp.zeros(z.shape, bool)) for z in zero)
+            return x, P, since + k.dt, reps
 
-        anything = _any_of([jnp.any(k.mask)] + [r.mask for r in k.readings])
+        anything = _any_of([jnp.any(r.mask) for r in k.readings])
         # Steps without any reading (9 in 10 at 100 Hz IMU / 10 Hz UWB) skip steps 1–2 exactly.  A
         # real branch for one flight or a vmap over parameters only; where the flights (so the
         # masks) are batched, vmap turns it into a select of both branches.
         return jax.lax.cond(anything, measured, quiet, (x, P, since))
 
-    def outputs(red, x, P, y, S, nis, ok, k_nis, k_ok, xp, Pp, F):
+    def outputs(red, x, P, reps, xp, Pp, F):
         full, P_diag = (
             ((lambda M: M), jnp.diagonal(P)) if red is None else (red.expand_cov, red.expand(jnp.diagonal(P)))
         )
-        by_name = {s.name: (n_, o_) for s, n_, o_ in zip(specs, k_nis, k_ok)}
-        h_nis, h_ok = by_name.get("height", (jnp.zeros((1,), x.dtype), jnp.zeros((1,), bool)))
+        by_name = dict(zip((s.name for s in specs), reps))
+        rg = by_name[RANGE.name]
+        hz = by_name.get(HEIGHT.name, _Report(*(jnp.zeros((1,), x.dtype),) * 3, jnp.zeros((1,), bool)))
         out = dict(
             x=x,
             P_diag=P_diag,
             position=model.position(x),
-            innovation=y,
-            innovation_var=S,
-            nis=nis,
-            accepted=ok,
+            innovation=rg.y,
+            innovation_var=rg.S,
+            nis=rg.nis,
+            accepted=rg.ok,
             healthy=jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(P)),
-            height_nis=h_nis[0],
-            height_accepted=h_ok[0],
+            height_nis=hz.nis[0],
+            height_accepted=hz.ok[0],
         )
         if user:
-            out["reading_nis"] = {name: by_name[name][0] for name in user}
+            out["reading_nis"] = {name: by_name[name].nis for name in user}
         if full_cov is True:
             out["P"] = full(P)
         elif full_cov:
@@ -496,11 +496,11 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
     def make_step(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def step(carry, k: _Step):
             x, P, since = carry
-            x, P, since, y, S, nis, ok, k_nis, k_ok = correct(red, x, P, since, k)
+            x, P, since, reps = correct(red, x, P, since, k)
             # a held IMU sample (a step bridging a gap in the log) is no measurement: its white
             # noise densities are raised to those of the unknown motion (Flight.imu_held)
             xp, Pp, F = predict_step(red, x, P, k.u, k.dt, held_params(params, k.held) if held else params)
-            return (xp, Pp, since), outputs(red, x, P, y, S, nis, ok, k_nis, k_ok, xp, Pp, F)
+            return (xp, Pp, since), outputs(red, x, P, reps, xp, Pp, F)
 
         # reverse mode: rematerialise each step's intermediates from its carry (saving only the
         # small dots) instead of stacking them for the whole scan.  No effect on a forward run;

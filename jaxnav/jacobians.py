@@ -147,8 +147,8 @@ def check_model(
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))
     xh = xs.at[:, 2].set(jnp.abs(xs[:, 2]) + 0.5)  # above the floor, for the height sensor
     for spec in MEASUREMENTS.values():  # every registered measurement kind (jaxnav.measurements)
-        if spec.supports is not None and not spec.supports(model):
-            continue
+        if (spec.supports is not None and not spec.supports(model)) or spec.update is not None:
+            continue  # a kind with its own update (the ranges) has its own lines above
         H, H_ad = jax.vmap(lambda x, spec=spec: _plugin_matrices(model, spec, x))(xh)
         _merge(res["H"], _blockwise(((spec.name, 0, spec.dim),), rows, H, H_ad))
     res["n_states"] = n_states

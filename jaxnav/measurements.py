@@ -5,16 +5,18 @@ A sensor kind is a :class:`Measurement`: its name, the dimension of one reading,
 state, and its gating.  Its readings travel in ``Flight.readings[name]`` as :class:`Readings`
 (value, covariance, mask on the flight's grid, and any per-reading ``aux``); the filter engine
 (:func:`jaxnav.filter.run`) looks each name up in :data:`MEASUREMENTS` and applies the readings
-present at a step after the ranges, as sequential scalar EKF updates of the whitened reading (``L⁻¹ z`` with ``R = L Lᵀ``: independent unit-variance
-components, each re-linearised at the state the previous one left, the same Joseph-form
-:func:`jaxnav.filter.scalar_update` as the ranges).  ``jaxnav check-jacobians`` compares every
+present at a step after the built-in kinds, as sequential scalar EKF updates of the whitened
+reading (``L⁻¹ z`` with ``R = L Lᵀ``: independent unit-variance components, each re-linearised at
+the state the previous one left, the same Joseph-form :func:`jaxnav.filter.scalar_update` as the
+ranges).  ``jaxnav check-jacobians`` compares every
 registered measurement's ``H`` with ``jax.jacfwd`` of its ``h`` through the model's ``⊞``.
 
-:data:`HEIGHT` (a downward range finder) and :data:`ZUPT` (the zero-velocity update at rest) are
-two instances whose readings come from ``Flight`` fields and whose noise comes from the run's
-parameters (``variance``), so that ``sweep`` and ``tune`` reach it.  :data:`POSITION_FIX` is the
-third: a 3-D position of the body origin in the navigation
-frame with its covariance (a UWB system's own tag solution, motion capture, a GNSS-like fix).
+:data:`RANGE` (UWB ranges to the anchors, one scalar update per anchor column, its own
+``update``), :data:`HEIGHT` (a downward range finder) and :data:`ZUPT` (the zero-velocity update
+at rest) are the built-in instances: their readings come from ``Flight`` fields and their noise
+from the run's parameters, so that ``sweep`` and ``tune`` reach it.  :data:`POSITION_FIX` is the
+first plug-in: a 3-D position of the body origin in the navigation frame with its covariance (a
+UWB system's own tag solution, motion capture, a GNSS-like fix).
 docs/extending.md walks through it as the template for a new sensor.
 """
 
@@ -35,7 +37,7 @@ class Readings(NamedTuple):
     """
 
     value: Array
-    cov: Array
+    cov: Optional[Array]
     mask: Array
     aux: Optional[Array] = None
 
@@ -67,6 +69,14 @@ class Measurement(NamedTuple):
     supports : callable or None
         ``supports(model) -> bool``: whether a state model can predict this reading (None: every
         model); a flight's readings of a kind its model does not support are not fused.
+    update : callable or None
+        ``update(model, params, spec, x, P, r, const, red) -> (x, P, y, S, nis, ok)``, each report
+        (k,) for the k slots of a step's readings: a kind's own update of one step, where the
+        engine's generic :func:`jaxnav.filter.plugin_update` does not fit (the ranges: one scalar
+        update per anchor column, with the LOS / NLOS mixture).  None: the generic update.
+    locks : bool
+        Whether the re-acquisition clock (``FilterParams.recover_after``) watches this kind: the
+        time since one of its readings was last accepted (the ranges, which hold the position).
     """
 
     name: str
@@ -77,6 +87,8 @@ class Measurement(NamedTuple):
     variance: Optional[Callable] = None
     robust: bool = False
     supports: Optional[Callable] = None
+    update: Optional[Callable] = None
+    locks: bool = False
 
 
 def _position(model, x, aux=None):
@@ -94,6 +106,36 @@ def _position_jac(model, x, aux=None):
 
 #: a 3-D position fix of the body origin (navigation frame) with its covariance
 POSITION_FIX = Measurement("position", 3, _position, _position_jac)
+
+
+def _range(model, x, aux):
+    anchor, lever, col = aux
+    return model.measure(x, anchor, lever, col)[None]
+
+
+def _range_jac(model, x, aux):
+    anchor, lever, col = aux
+    return model.measure_jac(x, anchor, lever, col)[None]
+
+
+def _range_update(model, params, spec, x, P, r: Readings, const, red=None):
+    """The ranges of one step: :func:`jaxnav.filter.update` (one scalar update per anchor
+    column in turn).  r.value / r.mask (M,); r.cov (M,) per-range 1-σ [m] or None; r.aux (M, 3)
+    anchor positions at this step (moving anchors) or None; const = (anchors (M, 3), lever (M, 3))."""
+    from jaxnav.filter import update
+
+    anchors, lever = const
+    a = anchors if r.aux is None else r.aux.astype(x.dtype)
+    sd = None if r.cov is None else r.cov
+    return update(model, params, x, P, r.value.astype(x.dtype), r.mask, a, lever, red, sd)
+
+
+#: UWB ranges to the flight's anchors (eq 84): readings ``Flight.ranges`` / ``range_mask`` (T, M),
+#: per-range 1-σ ``Flight.range_sd`` or ``FilterParams.sigma_r``, moving anchors
+#: ``Flight.anchor_track``; the run's χ² gate, Huber weight and LOS / NLOS mixture; one scalar
+#: update per column (its own ``update``); the re-acquisition clock watches it.  Its Jacobian is
+#: checked by ``jaxnav check-jacobians`` (the ``H range`` lines).
+RANGE = Measurement("range", 1, _range, _range_jac, gate=None, robust=True, update=_range_update, locks=True)
 
 
 def _height(model, x, aux=None):
@@ -148,31 +190,44 @@ ZUPT = Measurement(
 )
 
 #: the kinds whose readings the engine builds from ``Flight`` fields, in the order they are fused
-BUILTIN = (HEIGHT, ZUPT)
+BUILTIN = (RANGE, HEIGHT, ZUPT)
 
 #: the registry the engine reads: name → :class:`Measurement`
 MEASUREMENTS: dict[str, Measurement] = {m.name: m for m in (*BUILTIN, POSITION_FIX)}
 
 
-def flight_readings(model, flight) -> tuple[tuple[Measurement, Readings], ...]:
-    """The readings a run of ``model`` fuses at each step after the ranges, in order: the built-in
-    kinds from the flight's fields (:data:`HEIGHT` from ``height``/``height_mask``, :data:`ZUPT`
-    from ``stationary``), then ``flight.readings`` by name; a kind the model does not support is
-    left out.  Returns ``((Measurement, Readings), ...)``."""
-    out = []
+def flight_readings(model, flight, dtype=None) -> tuple[tuple[Measurement, Readings, object], ...]:
+    """The readings a run of ``model`` fuses at each step, in order: the built-in kinds from the
+    flight's fields (:data:`RANGE` from ``ranges``/``range_mask``, :data:`HEIGHT` from
+    ``height``/``height_mask``, :data:`ZUPT` from ``stationary``), then ``flight.readings`` by
+    name; a kind the model does not support is left out.
+
+    Returns ``((Measurement, Readings, const), ...)``: ``Readings`` with a leading time axis,
+    ``const`` the kind's constants of the whole flight (the ranges: anchors and lever arm, (M, 3)
+    each, in ``dtype``; None for the others)."""
+    dtype = flight.accel.dtype if dtype is None else dtype
+    anchors = flight.anchors.astype(dtype)
+    lever = jnp.zeros(3, dtype) if flight.lever_arm is None else flight.lever_arm.astype(dtype)
+    out: list = [
+        (
+            RANGE,
+            Readings(flight.ranges, flight.range_sd, flight.range_mask, flight.anchor_track),
+            (anchors, jnp.broadcast_to(lever, anchors.shape)),
+        )
+    ]
     if flight.height is not None:
-        out.append((HEIGHT, Readings(flight.height[:, None], None, flight.height_mask)))
+        out.append((HEIGHT, Readings(flight.height[:, None], None, flight.height_mask), None))
     if flight.stationary is not None:
         T = flight.stationary.shape[0]
-        out.append((ZUPT, Readings(jnp.zeros((T, 3), flight.accel.dtype), None, flight.stationary)))
+        out.append((ZUPT, Readings(jnp.zeros((T, 3), dtype), None, flight.stationary), None))
     for name in sorted(flight.readings or {}):
         if name in {m.name for m in BUILTIN}:
             raise ValueError(
                 f"Flight.readings[{name!r}]: {name!r} is built from the flight's own fields; "
                 f"give those fields instead, or register the sensor under another name"
             )
-        out.append((lookup(name), flight.readings[name]))
-    return tuple((m, r) for m, r in out if m.supports is None or m.supports(model))
+        out.append((lookup(name), flight.readings[name], None))
+    return tuple((m, r, c) for m, r, c in out if m.supports is None or m.supports(model))
 
 
 def register(m: Measurement) -> Measurement:

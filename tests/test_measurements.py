@@ -37,7 +37,7 @@ def test_whitened_update_equals_the_vector_kalman_update():
     R = B @ B.T + 0.5 * np.eye(3)
     z = x[:3] + rng.normal(size=3)
     r = Readings(jnp.asarray(z), jnp.asarray(R), jnp.asarray(True))
-    x1, P1, nis, ok = kf.plugin_update(model, params, POSITION_FIX, jnp.asarray(x), jnp.asarray(P), r)
+    x1, P1, _, _, nis, ok = kf.plugin_update(model, params, POSITION_FIX, jnp.asarray(x), jnp.asarray(P), r)
     H = np.eye(3, n)
     S = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S)
@@ -47,7 +47,7 @@ def test_whitened_update_equals_the_vector_kalman_update():
     y = z - H @ x
     assert bool(np.all(ok)) and np.isclose(float(np.sum(nis)), y @ np.linalg.solve(S, y), rtol=1e-9)
     # nothing present: nothing changes, bit for bit
-    x2, P2, nis2, ok2 = kf.plugin_update(
+    x2, P2, _, _, nis2, ok2 = kf.plugin_update(
         model, params, POSITION_FIX, jnp.asarray(x), jnp.asarray(P), r._replace(mask=jnp.asarray(False))
     )
     assert not bool(np.any(ok2)) and np.array_equal(np.asarray(x2), x) and np.array_equal(np.asarray(P2), P)
@@ -164,3 +164,23 @@ def test_uwb_system_positions_fused_from_a_recording():
         if sd is not None:
             assert int(np.asarray(fl.readings["position"].mask).sum()) == tp.size
     assert res[0.03] < 0.8 * res[None], res
+
+
+def test_flight_kinds_in_order_and_builtin_names_refused(flight):
+    """A flight's measurement kinds are fused in a fixed order (ranges, height, rest, plug-ins by
+    name); a kind the model cannot predict is left out; the built-in names cannot be given as
+    plug-in readings (they come from the flight's own fields)."""
+    from jaxnav.measurements import HEIGHT, RANGE, ZUPT, flight_readings
+
+    fl, truth = flight
+    T = fl.t.shape[0]
+    fix = position_readings(fl.t, np.asarray(fl.t)[::50], np.asarray(truth.pos)[::50], 0.05)
+    f = fl._replace(
+        height=jnp.asarray(truth.pos)[:, 2], height_mask=jnp.ones(T, bool), stationary=jnp.zeros(T, bool)
+    )
+    kinds = flight_readings(MODELS["eskf"], f._replace(readings={"position": fix}))
+    assert [m.name for m, _, _ in kinds] == [RANGE.name, HEIGHT.name, ZUPT.name, POSITION_FIX.name]
+    no_height = MODELS["eskf"]._replace(measure_height=None, measure_height_jac=None)
+    assert [m.name for m, _, _ in flight_readings(no_height, f)] == [RANGE.name, ZUPT.name]
+    with pytest.raises(ValueError, match="built from the flight's own fields"):
+        flight_readings(MODELS["eskf"], fl._replace(readings={"height": fix}))
