@@ -243,6 +243,8 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
             return spec.predict(model, x, r.aux), spec.jacobian(model, x, r.aux)
 
     else:
+        if r.cov is None:
+            raise ValueError(f"readings of {spec.name!r} need a covariance (Readings.cov) or a Measurement.variance")
         eye = jnp.eye(d, dtype=x.dtype)
         cov = jnp.where(r.mask, r.cov.astype(x.dtype), eye)  # a safe factor where nothing is read
         L = jnp.linalg.cholesky(cov)

@@ -175,9 +175,7 @@ def test_flight_kinds_in_order_and_builtin_names_refused(flight):
     fl, truth = flight
     T = fl.t.shape[0]
     fix = position_readings(fl.t, np.asarray(fl.t)[::50], np.asarray(truth.pos)[::50], 0.05)
-    f = fl._replace(
-        height=jnp.asarray(truth.pos)[:, 2], height_mask=jnp.ones(T, bool), stationary=jnp.zeros(T, bool)
-    )
+    f = fl._replace(height=jnp.asarray(truth.pos)[:, 2], height_mask=jnp.ones(T, bool), stationary=jnp.zeros(T, bool))
     kinds = flight_readings(MODELS["eskf"], f._replace(readings={"position": fix}))
     assert [m.name for m, _, _ in kinds] == [RANGE.name, HEIGHT.name, ZUPT.name, POSITION_FIX.name]
     no_height = MODELS["eskf"]._replace(measure_height=None, measure_height_jac=None)
