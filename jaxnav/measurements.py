@@ -147,7 +147,7 @@ def _height_jac(model, x, aux=None):
 
 
 def _height_var(params, aux=None):
-    return jnp.reshape(jnp.asarray(params.sigma_h) ** 2, (1,))
+    return jnp.reshape(jnp.asarray(params.height.sigma_h) ** 2, (1,))
 
 
 #: the height sensor (a downward range finder, :func:`jaxnav.models.base.height_and_jac`), readings
@@ -173,7 +173,7 @@ def _velocity_jac(model, x, aux=None):
 
 
 def _zupt_var(params, aux=None):
-    s = jnp.asarray(params.sigma_zupt)
+    s = jnp.asarray(params.zupt.sigma_zupt)
     return jnp.broadcast_to(s * s, (3,))
 
 

@@ -101,9 +101,9 @@ from jaxnav.flight import Flight
 from jaxnav.models import MODELS
 from jaxnav.models.base import FilterParams, Model
 
-#: nested parameter groups whose fields keep their own names (the IMU noise: ``sigma_w_acc`` …);
+#: nested parameter groups whose fields keep their own names (``sigma_w_acc``, ``sigma_r``, ``gate`` …);
 #: the fields of other groups are named ``<group>_<field>`` (``init_pos`` …)
-FLAT_GROUPS = frozenset({"noise"})
+FLAT_GROUPS = frozenset({"noise", "ranges", "robust", "height", "zupt"})
 
 #: names that set several leaves at once, or one leaf per range column (see :data:`PER_COLUMN`)
 ALIASES: dict[str, tuple[str, ...]] = {

@@ -40,62 +40,191 @@ def default_init_std(dtype=float) -> InitStd:
     )
 
 
-class FilterParams(NamedTuple):
-    """Numeric parameters of a filter run (arrays only).
+class RangeParams(NamedTuple):
+    """The UWB ranges' parameters (:data:`jaxnav.measurements.RANGE`).
 
-    noise : IMU noise (σ_w, σ_b, τ_b per axis; see :mod:`jaxnav.noise_model` for units).
-
-    sigma_r : range noise 1-σ [m], scalar or (M,).
-
-    init : initial uncertainties.
-
-    g0 : gravity magnitude [m/s²].
-
-    gate : χ²(1) innovation gate on the normalised squared innovation (NIS); ``inf`` disables.
+    sigma_r : range noise 1-σ [m], scalar or (M,) per column.
 
     range_bias0 : 1-σ of the initial per-column (or shared) range bias [m] (bias models only).
 
-    range_bias_dev : 1-σ of the per-column deviations from the shared bias [m].
-
     range_bias_rw : random-walk density of the range biases [m/√s] (0: random constants).
 
-    huber_k : Huber threshold on the normalised innovation ``|y|/√S``; a range beyond it has its
-        R inflated by ``(|y|/√S)/k`` (its weight ``k/(|y|/√S)``); ``inf`` (default) disables.
-
-    recover_after : [s] when no range has been accepted for longer than this and the ranges of a
-        step are all rejected, the position–velocity covariance is inflated (re-acquisition);
-        ``inf`` (default) disables.
-
-    recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
-
-    sigma_h : height-sensor noise 1-σ [m] (used only when the flight carries heights).
-
-    sigma_zupt : 1-σ [m/s] of each component of the zero-velocity update at steps the flight marks
-        ``stationary`` (used only when it marks some).
-
-    nlos_prob, nlos_mean, nlos_sd : the range error as a two-component mixture (beyond the paper):
-        with probability ``nlos_prob`` a non-line-of-sight range, longer by ``N(nlos_mean,
-        nlos_sd²)`` [m]; each range update is then the moment-matched mixture of the two Kalman
-        updates (:func:`jaxnav.filter.scalar_update`).  ``nlos_prob = None`` (default) disables it
-        statically (nothing compiled); a value, even 0, compiles it under one ``lax.cond``.
+    range_bias_dev : 1-σ of the per-column deviations from the shared bias [m].
     """
 
-    noise: ImuNoise
-    sigma_r: Array
-    init: InitStd
-    g0: Array
-    gate: Array
+    sigma_r: ArrayLike = 0.1
     range_bias0: ArrayLike = 0.3
     range_bias_rw: ArrayLike = 0.0
     range_bias_dev: ArrayLike = 0.1
+
+
+class HeightParams(NamedTuple):
+    """The height sensor's parameters (:data:`jaxnav.measurements.HEIGHT`).
+
+    sigma_h : noise 1-σ [m] (used only when the flight carries heights).
+    """
+
+    sigma_h: ArrayLike = 0.05
+
+
+class ZuptParams(NamedTuple):
+    """The zero-velocity update's parameters (:data:`jaxnav.measurements.ZUPT`).
+
+    sigma_zupt : 1-σ [m/s] of each velocity component at the steps the flight marks
+        ``stationary`` (used only when it marks some).
+    """
+
+    sigma_zupt: ArrayLike = 0.01
+
+
+class RobustParams(NamedTuple):
+    """Gating, reweighting and re-acquisition (beyond the paper).
+
+    gate : χ²(1) innovation gate on the normalised squared innovation (NIS) of the ranges and
+        heights; ``inf`` disables.
+
+    huber_k : Huber threshold on the normalised innovation ``|y|/√S``; a range or height beyond
+        it has its R inflated by ``(|y|/√S)/k`` (its weight ``k/(|y|/√S)``); ``inf`` disables.
+
+    recover_after : [s] when no range has been accepted for longer than this and the ranges of a
+        step are all rejected, the position–velocity covariance is inflated (re-acquisition);
+        ``inf`` disables.
+
+    recover_inflate : variance factor of that inflation on the p, v block (σ × √factor).
+
+    nlos_prob, nlos_mean, nlos_sd : the range error as a two-component mixture: with probability
+        ``nlos_prob`` a non-line-of-sight range, longer by ``N(nlos_mean, nlos_sd²)`` [m]; each
+        range update is then the moment-matched mixture of the two Kalman updates
+        (:func:`jaxnav.kalman.mixture_gain`).  ``nlos_prob = None`` (default) disables it
+        statically (nothing compiled); a value, even 0, compiles it under one ``lax.cond``.
+    """
+
+    gate: ArrayLike = float("inf")
     huber_k: ArrayLike = float("inf")
     recover_after: ArrayLike = float("inf")
     recover_inflate: ArrayLike = 100.0
-    sigma_h: ArrayLike = 0.05
-    sigma_zupt: ArrayLike = 0.01
     nlos_prob: ArrayLike | None = None
     nlos_mean: ArrayLike = 0.8
     nlos_sd: ArrayLike = 0.5
+
+
+class _FilterParams(NamedTuple):
+    noise: ImuNoise
+    init: InitStd
+    g0: Array
+    ranges: RangeParams
+    robust: RobustParams
+    height: HeightParams = HeightParams()
+    zupt: ZuptParams = ZuptParams()
+
+
+#: the groups of :class:`FilterParams` whose fields are also read and replaced by their own names
+PARAM_GROUPS = ("ranges", "robust", "height", "zupt")
+_GROUP_OF: dict[str, str] = {
+    **dict.fromkeys(RangeParams._fields, "ranges"),
+    **dict.fromkeys(RobustParams._fields, "robust"),
+    **dict.fromkeys(HeightParams._fields, "height"),
+    **dict.fromkeys(ZuptParams._fields, "zupt"),
+}
+
+
+class FilterParams(_FilterParams):
+    """Numeric parameters of a filter run (arrays only), nested by concern.
+
+    noise : IMU noise (σ_w, σ_b, τ_b per axis, eqs 18–22, 76–79; see :mod:`jaxnav.noise_model`
+        for units).
+
+    init : initial uncertainties (:class:`InitStd`).
+
+    g0 : gravity magnitude [m/s²].
+
+    ranges : :class:`RangeParams` (σ_r, range-bias priors).  height : :class:`HeightParams`.
+    zupt : :class:`ZuptParams`.  robust : :class:`RobustParams` (χ² gate, Huber, re-acquisition,
+    LOS / NLOS mixture).
+
+    Each group's fields are also attributes of the parameters (``params.sigma_r`` is
+    ``params.ranges.sigma_r``), and ``_replace`` takes them by name (``params._replace(gate=9.0)``
+    replaces ``params.robust.gate``): a parameter has one place, and one name, which is also its
+    name in :mod:`jaxnav.sweep` and :mod:`jaxnav.tune`.
+    """
+
+    __slots__ = ()
+
+    def _replace(self, **kw) -> FilterParams:  # type: ignore[override]
+        own = {k: v for k, v in kw.items() if k in _FilterParams._fields}
+        for k in kw:
+            if k not in own and k not in _GROUP_OF:
+                raise TypeError(f"FilterParams has no parameter {k!r}")
+        for g in PARAM_GROUPS:
+            sub = {k: v for k, v in kw.items() if _GROUP_OF.get(k) == g}
+            if sub:
+                own[g] = own.get(g, getattr(self, g))._replace(**sub)
+        return FilterParams(*_FilterParams._replace(self, **own))
+
+    @property
+    def sigma_r(self) -> ArrayLike:
+        """``ranges.sigma_r``."""
+        return self.ranges.sigma_r
+
+    @property
+    def range_bias0(self) -> ArrayLike:
+        """``ranges.range_bias0``."""
+        return self.ranges.range_bias0
+
+    @property
+    def range_bias_rw(self) -> ArrayLike:
+        """``ranges.range_bias_rw``."""
+        return self.ranges.range_bias_rw
+
+    @property
+    def range_bias_dev(self) -> ArrayLike:
+        """``ranges.range_bias_dev``."""
+        return self.ranges.range_bias_dev
+
+    @property
+    def gate(self) -> ArrayLike:
+        """``robust.gate``."""
+        return self.robust.gate
+
+    @property
+    def huber_k(self) -> ArrayLike:
+        """``robust.huber_k``."""
+        return self.robust.huber_k
+
+    @property
+    def recover_after(self) -> ArrayLike:
+        """``robust.recover_after``."""
+        return self.robust.recover_after
+
+    @property
+    def recover_inflate(self) -> ArrayLike:
+        """``robust.recover_inflate``."""
+        return self.robust.recover_inflate
+
+    @property
+    def nlos_prob(self) -> ArrayLike | None:
+        """``robust.nlos_prob``."""
+        return self.robust.nlos_prob
+
+    @property
+    def nlos_mean(self) -> ArrayLike:
+        """``robust.nlos_mean``."""
+        return self.robust.nlos_mean
+
+    @property
+    def nlos_sd(self) -> ArrayLike:
+        """``robust.nlos_sd``."""
+        return self.robust.nlos_sd
+
+    @property
+    def sigma_h(self) -> ArrayLike:
+        """``height.sigma_h``."""
+        return self.height.sigma_h
+
+    @property
+    def sigma_zupt(self) -> ArrayLike:
+        """``zupt.sigma_zupt``."""
+        return self.zupt.sigma_zupt
 
 
 def default_params(
@@ -104,10 +233,10 @@ def default_params(
     """Table 1 noise (τ_b = 100 s), σ_r = 0.1 m, the broad initial uncertainty, no gating."""
     return FilterParams(
         noise=table1_mpu6000() if noise is None else noise,
-        sigma_r=jnp.asarray(sigma_r, dtype=float),
         init=default_init_std() if init is None else init,
         g0=jnp.asarray(GRAVITY),
-        gate=jnp.asarray(gate, dtype=float),
+        ranges=RangeParams(sigma_r=jnp.asarray(sigma_r, dtype=float)),
+        robust=RobustParams(gate=jnp.asarray(gate, dtype=float)),
     )
 
 
