@@ -414,3 +414,22 @@ def test_parameter_names_cover_every_leaf():
             if not np.array_equal(np.asarray(a), np.asarray(b))
         }
         assert changed == {path}, name
+
+
+def test_filter_params_groups_keep_one_name_per_parameter():
+    """FilterParams is nested by concern; a group's field is read by its own name, replaced by it
+    (in its group, the other groups untouched), survives a pytree round trip, and a name no group
+    has is refused."""
+    from jaxnav.models.base import PARAM_GROUPS, FilterParams, default_params
+
+    p = default_params()
+    q = p._replace(gate=9.0, sigma_h=0.2, sigma_r=jnp.asarray([0.1, 0.2]))
+    assert q.robust.gate == 9.0 and q.gate == 9.0 and q.height.sigma_h == 0.2
+    assert q.ranges.range_bias0 == p.ranges.range_bias0 and q.zupt == p.zupt and q.noise is p.noise
+    leaves, tree = jax.tree_util.tree_flatten(q)
+    r = jax.tree_util.tree_unflatten(tree, leaves)
+    assert type(r) is FilterParams and np.array_equal(r.sigma_r, [0.1, 0.2])
+    with pytest.raises(TypeError, match="no parameter"):
+        p._replace(sigma_rr=0.1)
+    for g in PARAM_GROUPS:  # every field of a group is a sweep name of its own
+        assert set(getattr(p, g)._fields) <= set(sw.PARAM_PATHS)
