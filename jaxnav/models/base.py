@@ -244,18 +244,25 @@ class Structure(NamedTuple):
     """The optional structured-covariance hook of a :class:`Model`: faster forms of the engine's
     dense covariance formulas, the same matrices to rounding.
 
-    dims : ``(dim, n_err)`` of the model it was written for.
-    predict_cov(x, u, dt, params, P, C=None) -> (P1, FC) : ``P1 = F P Fᵀ + G Q Gᵀ`` (eq 59) from
-        the block structure of F and G, and ``FC = F C`` for a cross-covariance C (n_err, k) with
-        states outside the model (None without C), so that combinators can compose it.
-    reset_block(x, dx) -> (s, J_b) : optional; ``reset_jac`` is the identity except the square
-        block ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
-    factors(x, u, dt, params) -> (top, phi, GQG) : optional; ``predict_cov(..., P)[0] ==
-        predict_split(top, phi, P, GQG)``, the prediction's factors, independent of P, from which
-        the engine writes a single run's fused products.
-    reduced : optional :class:`ReducedCov`, for models whose covariance after any prediction lives
-        on a fixed subset of its rows and columns (zero elsewhere); the engine then carries only
-        that block.
+    Attributes
+    ----------
+    dims : tuple
+        ``(dim, n_err)`` of the model it was written for.
+    predict_cov : callable
+        ``predict_cov(x, u, dt, params, P, C=None) -> (P1, FC)``: ``P1 = F P Fᵀ + G Q Gᵀ``
+        (eq 59) from the block structure of F and G, and ``FC = F C`` for a cross-covariance C
+        (n_err, k) with states outside the model (None without C), so that combinators can
+        compose it.
+    reset_block : callable or None
+        ``reset_block(x, dx) -> (s, J_b)``: ``reset_jac`` is the identity except the square block
+        ``[s:s+k, s:s+k] = J_b`` (so ``J P Jᵀ`` touches k rows and columns only).
+    factors : callable or None
+        ``factors(x, u, dt, params) -> (top, phi, GQG)`` with ``predict_cov(..., P)[0] ==
+        predict_split(top, phi, P, GQG)``: the prediction's factors, independent of P, from
+        which the engine writes a single run's fused products.
+    reduced : ReducedCov or None
+        For models whose covariance after any prediction lives on a fixed subset of its rows and
+        columns (zero elsewhere): the engine then carries only that block.
     """
 
     dims: tuple
