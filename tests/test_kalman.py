@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy import stats
+from scipy.integrate import trapezoid
 
 from jaxnav import kalman
 
@@ -115,9 +116,9 @@ def test_mixture_gain_equals_the_numerical_posterior_moments(y):
     x = np.linspace(-6.0, 6.0, 400001)
     lik = (1 - pi) * stats.norm.pdf(y - x, 0.0, np.sqrt(R)) + pi * stats.norm.pdf(y - x, mu, np.sqrt(R + sd**2))
     post = stats.norm.pdf(x, 0.0, np.sqrt(P)) * lik
-    post /= np.trapezoid(post, x)
-    mean = np.trapezoid(x * post, x)
-    var = np.trapezoid((x - mean) ** 2 * post, x)
+    post /= trapezoid(post, x)
+    mean = trapezoid(x * post, x)
+    var = trapezoid((x - mean) ** 2 * post, x)
     assert np.isclose(float(g) * P, mean, rtol=1e-6, atol=1e-9)
     assert np.isclose(P - float(c) * P * P, var, rtol=1e-6, atol=1e-9)
 
