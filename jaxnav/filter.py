@@ -267,8 +267,7 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
 def predict_cov_dense(model: Model, params: FilterParams, x, P, u, dt):
     """``F P Fᵀ + G Q Gᵀ`` (eq 59) with the dense ``model.jacobians``; returns (P1, F)."""
     F, G = model.jacobians(x, u, dt, params)
-    Qd = model.process_cov(params, dt)
-    return _sym(F @ P @ F.T + G @ Qd @ G.T), F
+    return kalman.predict_cov(F, P, G, model.process_cov(params, dt)), F
 
 
 def prediction_factors(model: Model, params: FilterParams, red=None):
