@@ -381,8 +381,7 @@ def dense_run(model, params, flight, x0, P0):
     eye = jnp.eye(n, dtype=dtype)
     sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (anchors.shape[0],))
     R = jnp.diag(sig**2)
-    zero3 = jnp.zeros(3, dtype)
-    hx = lambda x: jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)  # noqa: E731
+    hx = lambda x: jax.vmap(lambda a: jnp.linalg.norm(model.position(x) - a))(anchors)  # noqa: E731
     inj = lambda x: model.inject(x, eye)[0]  # noqa: E731
     f = lambda x, u, dt: model.transition(x, u, dt, params)  # noqa: E731
     fw = lambda w, x, u, dt: model.transition_noise(x, u, w, dt, params)  # noqa: E731
@@ -422,7 +421,6 @@ def dynamax_setup(model, params, flight, x0, P0, ref_post):
     anchors = flight.anchors.astype(dtype)
     M = anchors.shape[0]
     eye = jnp.eye(x0.shape[0], dtype=dtype)
-    zero3 = jnp.zeros(3, dtype)
     t = flight.t
     dt = jnp.concatenate([jnp.diff(t), jnp.median(jnp.diff(t))[None]]).astype(dtype)
     u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(dtype)
@@ -437,7 +435,7 @@ def dynamax_setup(model, params, flight, x0, P0, ref_post):
         return model.transition(xi, inp[:6], inp[6], params)
 
     def h(x, inp):
-        r = jax.vmap(lambda a: model.measure(x, a, zero3))(anchors)
+        r = jax.vmap(lambda a: jnp.linalg.norm(model.position(x) - a))(anchors)
         return jnp.where(inp[7 : 7 + M] > 0, r, 0.0)
 
     y = jnp.where(flight.range_mask, flight.ranges.astype(dtype), 0.0)

@@ -50,7 +50,7 @@ from jaxnav import rotation as rot
 from jaxnav.flight import Flight, step_lengths
 from jaxnav.kalman import joseph
 from jaxnav.kalman import symmetrize as _sym
-from jaxnav.measurements import BUILTIN, HEIGHT, RANGE, Measurement, Readings, flight_readings
+from jaxnav.measurements import BUILTIN, HEIGHT, RANGE, Measurement, Readings, flight_readings, observe
 from jaxnav.models.base import FilterParams, Model, predict_split
 
 
@@ -201,9 +201,8 @@ def update(model: Model, params: FilterParams, x, P, z, mask, anchors, lever, re
         def one(carry, inp):
             x, P = carry
             zj, mj, aj, lj, sj, j = inp
-            h = model.measure(x, aj, lj, j)
-            H = model.measure_jac(x, aj, lj, j)
-            x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h, H, sj * sj, red, mixture=mixture)
+            h, H = observe(RANGE, model, x, (aj, lj, j))
+            x, P, y, S, nis, ok = scalar_update(model, params, x, P, zj, mj, h[0], H[0], sj * sj, red, mixture=mixture)
             return (x, P), (y, S, nis, ok)
 
         cols = jnp.arange(mask.shape[0])
@@ -240,7 +239,7 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
         z = r.value.astype(x.dtype)
 
         def comps(x):
-            return spec.predict(model, x, r.aux), spec.jacobian(model, x, r.aux)
+            return observe(spec, model, x, r.aux)
 
     else:
         if r.cov is None:
@@ -252,8 +251,9 @@ def plugin_update(model: Model, params: FilterParams, spec: Measurement, x, P, r
         var = jnp.ones((d,), x.dtype)
 
         def comps(x):
-            h = jax.scipy.linalg.solve_triangular(L, spec.predict(model, x, r.aux), lower=True)
-            return h, jax.scipy.linalg.solve_triangular(L, spec.jacobian(model, x, r.aux), lower=True)
+            h, H = observe(spec, model, x, r.aux)
+            solve = jax.scipy.linalg.solve_triangular
+            return solve(L, h, lower=True), solve(L, H, lower=True)
 
     rep = []
     for i in range(d):  # sequential: each component at the state the previous one left

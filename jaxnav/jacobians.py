@@ -2,9 +2,11 @@
 
 For each model and each of many random states (including near-zero and large rotations, tiny
 and large time steps), the analytic ``F = ∂f/∂x``, ``G = ∂f/∂w`` (the noise enters where the
-model says: through the IMU inputs or the bias increments), the range Jacobian ``H`` and the
-injection Jacobian ``T`` are compared with forward-mode autodiff of the model's own functions, and
-so is the ``H`` of every registered plug-in measurement (:data:`jaxnav.measurements.MEASUREMENTS`).
+model says: through the IMU inputs or the bias increments) and the injection Jacobian ``T`` are
+compared with forward-mode autodiff of the model's own functions, and so is the ``H`` of every
+registered measurement (:data:`jaxnav.measurements.MEASUREMENTS`: the ranges, the height, the
+zero-velocity update, the position fix, a user's own), with the model's own terms
+(:func:`jaxnav.measurements.observe`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxnav import rotation as rot
-from jaxnav.measurements import MEASUREMENTS
+from jaxnav.measurements import MEASUREMENTS, POSITION_FIX, RANGE, observe
 from jaxnav.models.base import FilterParams, Model, default_params
 
 
@@ -68,14 +70,12 @@ def _merge(acc, new):
 
 
 @partial(jax.jit, static_argnames=("model",))
-def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
+def _matrices(model: Model, params: FilterParams, x, u, dt):
     F, G = model.jacobians(x, u, dt, params)
     d0 = jnp.zeros(model.n_err, x.dtype)
     fx = model.transition(x, u, dt, params)
     F_ad = jax.jacfwd(lambda d: model.minus(model.transition(model.plus(x, d), u, dt, params), fx))(d0)
     G_ad = noise_jacobian_autodiff(model, x, u, dt, params)
-    H = model.measure_jac(x, anchor, lever)[None, :]
-    H_ad = jax.grad(lambda d: model.measure(model.plus(x, d), anchor, lever))(d0)[None, :]
     T = model.inject_jac(x)
     Z = jnp.zeros((model.n_err, model.n_err), x.dtype)
     ix = model.inject(x, Z)[0]
@@ -87,15 +87,16 @@ def _matrices(model: Model, params: FilterParams, x, u, dt, anchor, lever):
         x1 = model.plus(x, dx)
         Rj = model.reset_jac(x, dx)
         Rj_ad = jax.jacfwd(lambda d: model.minus(model.plus(x, dx + d), x1))(d0)
-    return F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad
+    return F, F_ad, G, G_ad, T, T_ad, Rj, Rj_ad
 
 
 @partial(jax.jit, static_argnames=("model", "spec"))
-def _plugin_matrices(model: Model, spec, x):
-    """A plug-in measurement's analytic H and ``jax.jacfwd`` of its prediction through ``⊞``."""
+def _measurement_matrices(model: Model, spec, x, aux):
+    """A measurement's analytic H (with the model's terms, :func:`~jaxnav.measurements.observe`)
+    and ``jax.jacfwd`` of its prediction through ``⊞``."""
     d0 = jnp.zeros(model.n_err, x.dtype)
-    H = spec.jacobian(model, x, None)
-    H_ad = jax.jacfwd(lambda d: spec.predict(model, model.plus(x, d), None))(d0)
+    H = observe(spec, model, x, aux)[1]
+    H_ad = jax.jacfwd(lambda d: observe(spec, model, model.plus(x, d), aux)[0])(d0)
     return H, H_ad
 
 
@@ -136,20 +137,22 @@ def check_model(
     anchor = jnp.array([3.0, -2.0, 1.8])
     lever = jnp.array([0.05, -0.03, 0.02])
     rows = model.blocks
-    batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None, None, None))
+    batched = jax.vmap(_matrices, in_axes=(None, None, 0, 0, None))
     for dt in dts:
-        F, F_ad, G, G_ad, H, H_ad, T, T_ad, Rj, Rj_ad = batched(model, params, xs, us, dt, anchor, lever)
+        F, F_ad, G, G_ad, T, T_ad, Rj, Rj_ad = batched(model, params, xs, us, dt)
         _merge(res["F"], _blockwise(rows, rows, F, F_ad))
         _merge(res["G"], _blockwise(rows, model.noise_blocks, G, G_ad))
-        _merge(res["H"], _blockwise((("range", 0, 1),), rows, H, H_ad))
         _merge(res["T"], _blockwise(rows, rows, T, T_ad))
         if model.reset_jac is not None:
             _merge(res["R"], _blockwise(rows, rows, Rj, Rj_ad))
     xh = xs.at[:, 2].set(jnp.abs(xs[:, 2]) + 0.5)  # above the floor, for the height sensor
     for spec in MEASUREMENTS.values():  # every registered measurement kind (jaxnav.measurements)
-        if (spec.supports is not None and not spec.supports(model)) or spec.update is not None:
-            continue  # a kind with its own update (the ranges) has its own lines above
-        H, H_ad = jax.vmap(lambda x, spec=spec: _plugin_matrices(model, spec, x))(xh)
+        if spec.supports is not None and not spec.supports(model):
+            continue
+        # the ranges' aux: an anchor, a lever arm and column 1 (a column's own bias states); the
+        # position fix's: its lever arm
+        aux = (anchor, lever, 1) if spec is RANGE else (lever if spec is POSITION_FIX else None)
+        H, H_ad = jax.vmap(lambda x, spec=spec, aux=aux: _measurement_matrices(model, spec, x, aux))(xh)
         _merge(res["H"], _blockwise(((spec.name, 0, spec.dim),), rows, H, H_ad))
     res["n_states"] = n_states
     return res

@@ -27,6 +27,8 @@ from typing import Callable, NamedTuple, Optional
 import jax.numpy as jnp
 from jax import Array
 
+from jaxnav import rotation as rot
+
 
 class Readings(NamedTuple):
     """One sensor's readings on a flight's grid (T steps, d components).
@@ -91,31 +93,87 @@ class Measurement(NamedTuple):
     locks: bool = False
 
 
+def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):
+    """Range from the tag at ``p + C(q) ℓ`` to an anchor and its gradients (eqs 84, 87, 88).
+
+    Returns ``(r, dr_dp (3,), dr_dq (4,))``.  The norm is NaN-safe at zero distance.
+    """
+    d = p + rot.rotate(q, lever) - anchor
+    r2 = jnp.sum(d * d)
+    r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
+    u = jnp.where(r2 > 0, d / r, jnp.zeros_like(d))
+    r = jnp.where(r2 > 0, r, 0.0)
+    return r, u, jnp.sum(u[:, None] * rot.d_rotate_dq(q, lever), axis=0)
+
+
+def height_and_jac(p: Array, q: Array):
+    """Height-sensor model: a range sensor along the body −z axis over a flat floor at z = 0 reads
+    ``d = p_z / C₃₃(q)`` (tilt correction; C₃₃ = q0² − q1² − q2² + q3², eq 26).
+
+    Returns ``(d, dd_dp (3,), dd_dq (4,))``; guarded where the body is tilted beyond ~84°.
+    """
+    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
+    c33 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    c = jnp.where(c33 > 0.1, c33, 0.1)
+    d = p[2] / c
+    dc = jnp.stack([2 * q0, -2 * q1, -2 * q2, 2 * q3]) * (c33 > 0.1)
+    dd_dp = jnp.zeros(3, p.dtype).at[2].set(1.0 / c)
+    return d, dd_dp, -p[2] / (c * c) * dc
+
+
+def height_transform(z, length):
+    """``φ(z) = L log(1 + z/L)`` for ``z ≥ 0`` (``z`` below the floor: ``φ = z``), the
+    variance-stabilising transform of a height reading whose 1-σ grows like ``σ_h (1 + z/L)``
+    (see :func:`jaxnav.models.augment.with_height_noise_growth`); ``φ'(z) = 1/(1 + max(z, 0)/L)``."""
+    z = jnp.asarray(z)
+    zp = jnp.maximum(z, 0.0)
+    return jnp.where(z > 0, length * jnp.log1p(zp / length), z)
+
+
+def observe(spec: Measurement, model, x, aux=None):
+    """A reading's prediction and Jacobian at state ``x``: the sensor's own
+    (``spec.predict``, ``spec.jacobian``), then the model's :class:`~jaxnav.models.base.Term` s of
+    that kind in order (states the model carries for the sensor).
+
+    Returns ``(h (d,), H (d, n_err))``."""
+    h, H = spec.predict(model, x, aux), spec.jacobian(model, x, aux)
+    for term in model.terms:
+        if term.kind == spec.name:
+            h, H = term.apply(x, aux, h, H)
+    return h, H
+
+
 def _position(model, x, aux=None):
-    """The body-origin position of the state, ``model.position(x)`` (3,) [m]."""
-    return model.position(x)
+    """The position (3,) [m] of the fixed point: the body origin ``p``, or with a lever arm
+    ``aux = ℓ`` (3,) [m, body frame] the point ``p + C(q) ℓ`` (a tag, a marker, an antenna)."""
+    p = model.position(x)
+    return p if aux is None else p + rot.rotate(model.attitude(x), aux.astype(x.dtype))
 
 
 def _position_jac(model, x, aux=None):
-    """``∂p/∂δ`` (3, n_err): the identity on the first three error coordinates — every model's
-    error state starts with δp, ``x ⊞ δ`` moving the position by δp (checked for every model by
-    ``jaxnav check-jacobians``)."""
-    n = model.n_err
-    return jnp.eye(3, n, dtype=x.dtype)
+    """(3, n_err) by the chain rule through the model's ``nav_jac``: ``Jp`` (and
+    ``∂(C(q) ℓ)/∂q · Jq`` with a lever arm)."""
+    Jp, _, Jq = model.nav_jac(x)
+    if aux is None:
+        return Jp
+    return Jp + rot.d_rotate_dq(model.attitude(x), aux.astype(x.dtype)) @ Jq
 
 
-#: a 3-D position fix of the body origin (navigation frame) with its covariance
+#: a 3-D position fix (navigation frame) with its covariance, of the body origin or, with a lever
+#: arm in :attr:`Readings.aux` (:func:`position_readings`), of a point fixed to the body
 POSITION_FIX = Measurement("position", 3, _position, _position_jac)
 
 
 def _range(model, x, aux):
-    anchor, lever, col = aux
-    return model.measure(x, anchor, lever, col)[None]
+    anchor, lever, _ = aux
+    return range_and_jac(model.position(x), model.attitude(x), anchor, lever)[0][None]
 
 
 def _range_jac(model, x, aux):
-    anchor, lever, col = aux
-    return model.measure_jac(x, anchor, lever, col)[None]
+    anchor, lever, _ = aux
+    _, dp, dq = range_and_jac(model.position(x), model.attitude(x), anchor, lever)
+    Jp, _, Jq = model.nav_jac(x)
+    return (dp @ Jp + dq @ Jq)[None]
 
 
 def _range_update(model, params, spec, x, P, r: Readings, const, red=None):
@@ -130,46 +188,39 @@ def _range_update(model, params, spec, x, P, r: Readings, const, red=None):
     return update(model, params, x, P, r.value.astype(x.dtype), r.mask, a, lever, red, sd)
 
 
-#: UWB ranges to the flight's anchors (eq 84): readings ``Flight.ranges`` / ``range_mask`` (T, M),
-#: per-range 1-σ ``Flight.range_sd`` or ``FilterParams.sigma_r``, moving anchors
-#: ``Flight.anchor_track``; the run's χ² gate, Huber weight and LOS / NLOS mixture; one scalar
-#: update per column (its own ``update``); the re-acquisition clock watches it.  Its Jacobian is
-#: checked by ``jaxnav check-jacobians`` (the ``H range`` lines).
+#: UWB ranges to the flight's anchors (eq 84, from the tag at ``p + C(q) ℓ``; H eqs 86–88 through
+#: the model's ``nav_jac``): readings ``Flight.ranges`` / ``range_mask`` (T, M), aux
+#: ``(anchor, lever, column)``, per-range 1-σ ``Flight.range_sd`` or ``FilterParams.sigma_r``,
+#: moving anchors ``Flight.anchor_track``; the run's χ² gate, Huber weight and LOS / NLOS mixture;
+#: one scalar update per column (its own ``update``); the re-acquisition clock watches it.
 RANGE = Measurement("range", 1, _range, _range_jac, gate=None, robust=True, update=_range_update, locks=True)
 
 
 def _height(model, x, aux=None):
-    return model.measure_height(x)[None]
+    return height_and_jac(model.position(x), model.attitude(x))[0][None]
 
 
 def _height_jac(model, x, aux=None):
-    return model.measure_height_jac(x)[None]
+    _, dp, dq = height_and_jac(model.position(x), model.attitude(x))
+    Jp, _, Jq = model.nav_jac(x)
+    return (dp @ Jp + dq @ Jq)[None]
 
 
 def _height_var(params, aux=None):
     return jnp.reshape(jnp.asarray(params.height.sigma_h) ** 2, (1,))
 
 
-#: the height sensor (a downward range finder, :func:`jaxnav.models.base.height_and_jac`), readings
+#: the height sensor (a downward range finder, :func:`height_and_jac`), readings
 #: ``Flight.height`` / ``height_mask``: σ ``FilterParams.sigma_h``, the run's χ² gate and Huber weight
-HEIGHT = Measurement(
-    "height",
-    1,
-    _height,
-    _height_jac,
-    gate=None,
-    variance=_height_var,
-    robust=True,
-    supports=lambda model: model.measure_height is not None,
-)
+HEIGHT = Measurement("height", 1, _height, _height_jac, gate=None, variance=_height_var, robust=True)
 
 
 def _velocity(model, x, aux=None):
-    return model.measure_velocity(x)
+    return model.velocity(x)
 
 
 def _velocity_jac(model, x, aux=None):
-    return model.measure_velocity_jac(x)
+    return model.nav_jac(x)[1]
 
 
 def _zupt_var(params, aux=None):
@@ -179,15 +230,7 @@ def _zupt_var(params, aux=None):
 
 #: the zero-velocity update at the steps ``Flight.stationary`` marks (reading v = 0, σ
 #: ``FilterParams.sigma_zupt`` per axis): a known state, not a sensor, so never gated or reweighted
-ZUPT = Measurement(
-    "zupt",
-    3,
-    _velocity,
-    _velocity_jac,
-    gate=float("inf"),
-    variance=_zupt_var,
-    supports=lambda model: model.measure_velocity is not None,
-)
+ZUPT = Measurement("zupt", 3, _velocity, _velocity_jac, gate=float("inf"), variance=_zupt_var)
 
 #: the kinds whose readings the engine builds from ``Flight`` fields, in the order they are fused
 BUILTIN = (RANGE, HEIGHT, ZUPT)
@@ -249,7 +292,7 @@ def lookup(name: str) -> Measurement:
         ) from None
 
 
-def position_readings(t_grid, t_fix, pos, cov, snap: float = 1e-9) -> Readings:
+def position_readings(t_grid, t_fix, pos, cov, snap: float = 1e-9, lever=None) -> Readings:
     """Position fixes on a flight's grid: each fix on the grid step at its stamp.
 
     Parameters
@@ -258,10 +301,13 @@ def position_readings(t_grid, t_fix, pos, cov, snap: float = 1e-9) -> Readings:
         grid with the fixes as a stream of :func:`jaxnav.flight.reading_grid`, or give fixes at
         grid times, e.g. every k-th IMU step).
     t_fix : (K,) fix times [s].  pos : (K, 3) [m].  cov : (K, 3, 3) [m²] or (K,) / scalar 1-σ [m].
+    lever : (3,) [m] or None: the fixed point in the body frame (the fix is of ``p + C(q) ℓ``);
+        None: the body origin.
 
     Returns
     -------
-    :class:`Readings` with (T, 3) values, (T, 3, 3) covariances and the (T,) mask.
+    :class:`Readings` with (T, 3) values, (T, 3, 3) covariances, the (T,) mask and, with a lever
+    arm, ``aux`` (T, 3) holding it.
 
     Raises
     ------
@@ -292,4 +338,5 @@ def position_readings(t_grid, t_fix, pos, cov, snap: float = 1e-9) -> Readings:
     covs = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
     mask = np.zeros(T, bool)
     value[idx], covs[idx], mask[idx] = pos, c, True
-    return Readings(jnp.asarray(value), jnp.asarray(covs), jnp.asarray(mask))
+    aux = None if lever is None else jnp.asarray(np.broadcast_to(np.asarray(lever, float).reshape(3), (T, 3)))
+    return Readings(jnp.asarray(value), jnp.asarray(covs), jnp.asarray(mask), aux)

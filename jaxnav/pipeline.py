@@ -39,10 +39,11 @@ from jaxnav.calibrate import (
 from jaxnav.config import RunConfig, preset
 from jaxnav.errors import InputError
 from jaxnav.flight import Flight, eval_steps, imu_samples, with_imu
+from jaxnav.measurements import height_transform
 from jaxnav.metrics import position_errors
 from jaxnav.models import MODELS
 from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
-from jaxnav.models.base import FilterParams, Model, default_params, height_transform
+from jaxnav.models.base import FilterParams, Model, default_params
 from jaxnav.multilateration import multilaterate
 from jaxnav.screening import screen_ranges
 
@@ -142,7 +143,7 @@ def white_sigma_r(cfg: RunConfig, params: FilterParams) -> FilterParams:
 
 def prepare_heights(flight: Flight, cfg: RunConfig) -> Flight:
     """The flight with its heights variance-stabilised for ``build_model(..., heights=True)``
-    (``φ(z) = L log(1 + z/L)``, :func:`jaxnav.models.base.height_transform`); unchanged when the
+    (``φ(z) = L log(1 + z/L)``, :func:`jaxnav.measurements.height_transform`); unchanged when the
     noise does not grow (``L = inf``) or the flight has no heights."""
     if flight.height is None or not np.isfinite(cfg.sigma_h_length):
         return flight

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from jaxnav.jacobians import check_model
+from jaxnav.measurements import HEIGHT, RANGE, height_transform, observe
 from jaxnav.models import MODELS
 from jaxnav.models.augment import with_height_noise_growth, with_latency, with_range_bias, with_range_gm
-from jaxnav.models.base import height_transform
 
 
 def _stack(name):
@@ -38,7 +38,7 @@ def test_delayed_range_is_the_range_from_where_the_tag_was():
     p, v, d = jnp.array([0.5, -0.3, 1.0]), jnp.array([1.2, 0.4, -0.5]), 0.05
     x = jnp.concatenate([p, v, jnp.array([1.0, 0, 0, 0]), jnp.zeros(6), jnp.array([d])])
     a = jnp.array([3.0, -2.0, 1.8])
-    r = m.measure(x, a, jnp.zeros(3))
+    r = observe(RANGE, m, x, (a, jnp.zeros(3), 0))[0][0]
     exact = jnp.linalg.norm(p - v * d - a)
     assert abs(float(r - exact)) < 1.5 * float(jnp.sum(v * v)) * d * d / float(jnp.linalg.norm(p - a))
     assert abs(float(r - jnp.linalg.norm(p - a))) > 0.02  # the delay term is there (|v|·d ≈ 6.6 cm)
@@ -66,13 +66,16 @@ def test_one_delay_alone_keeps_the_other_sensor_model_as_it_was(ranges, height):
     )
     x = jnp.concatenate([x0, jnp.array([0.07])])
     a = jnp.array([3.0, -2.0, 1.8])
-    r, z = m.measure(x, a, jnp.zeros(3), 2), m.measure_height(x)
+    aux = (a, jnp.zeros(3), 2)
+    (r,), Hr = observe(RANGE, m, x, aux)
+    (z,), _ = observe(HEIGHT, m, x)
+    r0, z0 = observe(RANGE, base, x0, aux)[0][0], observe(HEIGHT, base, x0)[0][0]
     if ranges is None:
-        assert float(r) == pytest.approx(float(base.measure(x0, a, jnp.zeros(3), 2)))
-        assert float(z) == pytest.approx(float(base.measure_height(x0)) - 0.07 * 0.3)
+        assert float(r) == pytest.approx(float(r0))
+        assert float(z) == pytest.approx(float(z0) - 0.07 * 0.3)
     else:
-        assert float(z) == pytest.approx(float(base.measure_height(x0)))
-    assert m.measure_jac(x, a, jnp.zeros(3), 2).shape == (m.n_err,)
+        assert float(z) == pytest.approx(float(z0))
+    assert Hr.shape == (1, m.n_err)
 
 
 def test_gauss_markov_range_error_keeps_its_stationary_variance():

@@ -20,6 +20,7 @@ from jaxnav import filter as kf
 from jaxnav import kalman
 from jaxnav import sweep as sw
 from jaxnav import tune as tn
+from jaxnav.measurements import RANGE, observe
 from jaxnav.models import MODELS
 from jaxnav.models.augment import with_range_bias
 from jaxnav.models.base import default_params, predict_split
@@ -104,7 +105,7 @@ def test_scalar_update_equals_dense_reference(name):
     x, params = _state(model, rng)
     P = _rand_cov(rng, model.n_err) * 0.01
     anchor, lever = jnp.asarray([3.0, -2.0, 2.5]), jnp.asarray([0.02, 0.0, 0.05])
-    h, H = model.measure(x, anchor, lever, 1), model.measure_jac(x, anchor, lever, 1)
+    (h,), (H,) = observe(RANGE, model, x, (anchor, lever, 1))
     for gate, huber, dz, present in (
         (jnp.inf, jnp.inf, 0.05, True),
         (9.0, jnp.inf, 0.05, True),

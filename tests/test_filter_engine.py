@@ -6,12 +6,24 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav.flight import Flight
-from jaxnav.models.base import Model, default_params
+from jaxnav.models.base import Model, Term, default_params
+
+
+def linear_range_term(n):
+    """A model :class:`~jaxnav.models.base.Term` that makes the range of 'anchor' a the linear
+    measurement aᵀ x[:3] (it replaces the sensor's prediction and its H)."""
+
+    def linear(x, aux, h, H):
+        a = aux[0]
+        return (a @ x[:3])[None], jnp.zeros_like(H).at[..., :3].set(a)
+
+    return Term("range", linear)
 
 
 def _linear_model(A, B, n):
     """A linear-Gaussian model run through the engine: x' = A x + B w, range 'anchor' a gives
-    the linear measurement aᵀ x[:3] (so the EKF must reproduce the Kalman filter exactly)."""
+    the linear measurement aᵀ x[:3] (so the EKF must reproduce the Kalman filter exactly);
+    p = x[:3], v = x[3:6]."""
 
     def transition(x, u, dt, params):
         return A @ x
@@ -25,12 +37,6 @@ def _linear_model(A, B, n):
     def process_cov(params, dt):
         return jnp.diag(params.noise.sigma_w_acc**2)
 
-    def measure(x, anchor, lever, col=0):
-        return anchor @ x[:3]
-
-    def measure_jac(x, anchor, lever, col=0):
-        return jnp.zeros(n, x.dtype).at[:3].set(anchor)
-
     return Model(
         name="linear",
         dim=n,
@@ -41,13 +47,14 @@ def _linear_model(A, B, n):
         transition_noise=transition_noise,
         jacobians=jacobians,
         process_cov=process_cov,
-        measure=measure,
-        measure_jac=measure_jac,
         inject=lambda x, P: (x, P),
         inject_jac=lambda x: jnp.eye(n, dtype=x.dtype),
         init=None,
         position=lambda x: x[:3],
-        attitude=lambda x: None,
+        velocity=lambda x: x[3:6],
+        attitude=lambda x: jnp.array([1.0, 0.0, 0.0, 0.0], x.dtype),
+        nav_jac=lambda x: (jnp.eye(n, dtype=x.dtype)[:3], jnp.eye(n, dtype=x.dtype)[3:6], jnp.zeros((4, n), x.dtype)),
+        terms=(linear_range_term(n),),
     )
 
 
@@ -257,12 +264,6 @@ def _numpy_kf_zupt(A, B, Qw, x0, P0, Hs, zs, masks, r, still, sz):
     return np.array(out_x), np.array(out_P)
 
 
-def _with_velocity(model, n):
-    return model._replace(
-        measure_velocity=lambda x: x[3:6], measure_velocity_jac=lambda x: jnp.eye(n, dtype=x.dtype)[3:6]
-    )
-
-
 def test_zero_velocity_update_matches_plain_kalman_filter():
     """Steps marked ``stationary`` add the pseudo-measurement v = 0 (H = [0 I], R = σ_zupt² I),
     after the ranges: on the linear problem the engine must still be the textbook KF with those
@@ -273,7 +274,7 @@ def test_zero_velocity_update_matches_plain_kalman_filter():
     still = np.zeros(T, bool)
     still[:40] = True
     still[200:230] = True
-    model = _with_velocity(_linear_model(jnp.asarray(A), jnp.asarray(B), n), n)
+    model = _linear_model(jnp.asarray(A), jnp.asarray(B), n)
     params = params._replace(sigma_zupt=jnp.asarray(0.02))
     est = kf.run(
         model, params, flight._replace(stationary=jnp.asarray(still)), jnp.asarray(x0), jnp.asarray(P0), full_cov=True
@@ -294,7 +295,7 @@ def test_zero_velocity_update_is_never_gated():
     and σ² = 0.01, after k updates v = 1 / (1 + 100 k) (information adds up)."""
     n, T = 6, 5
     A = np.eye(n)
-    model = _with_velocity(_linear_model(jnp.asarray(A), jnp.zeros((n, 3)), n), n)
+    model = _linear_model(jnp.asarray(A), jnp.zeros((n, 3)), n)
     params = default_params(sigma_r=0.1, gate=1e-9)._replace(sigma_zupt=jnp.asarray(0.1))
     flight = Flight(
         t=jnp.arange(T) * 0.1,

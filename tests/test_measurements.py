@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from jaxnav import filter as kf
-from jaxnav.jacobians import _plugin_matrices, random_state
+from jaxnav import rotation as rot
+from jaxnav.jacobians import _measurement_matrices, random_state
 from jaxnav.measurements import MEASUREMENTS, POSITION_FIX, Measurement, Readings, position_readings, register
 from jaxnav.models import MODELS
 from jaxnav.models.base import default_params
@@ -55,12 +56,14 @@ def test_whitened_update_equals_the_vector_kalman_update():
 
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_position_fix_jacobian_matches_autodiff(name):
-    """The analytic H of the fix equals ``jax.jacfwd`` of its prediction through each model's ⊞."""
+    """The analytic H of the fix, of the body origin and of a point at a lever arm, equals
+    ``jax.jacfwd`` of its prediction through each model's ⊞."""
     model = MODELS[name]
     for i in range(4):
         x = random_state(jax.random.PRNGKey(i), model, scale_rot=(1e-7, 0.3, 1.5, 3.0)[i])
-        H, H_ad = _plugin_matrices(model, POSITION_FIX, x)
-        np.testing.assert_allclose(np.asarray(H), np.asarray(H_ad), rtol=0, atol=1e-12)
+        for aux in (None, jnp.array([0.3, -0.1, 0.05])):
+            H, H_ad = _measurement_matrices(model, POSITION_FIX, x, aux)
+            np.testing.assert_allclose(np.asarray(H), np.asarray(H_ad), rtol=0, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +97,24 @@ def test_position_fix_error_falls_with_its_rate(flight):
     assert errs[-1] < sd, errs
     nis = np.asarray(est.reading_nis["position"])[idx[10:]].reshape(-1)  # after the start-up transient
     assert abs(nis.mean() - 1.0) < 3 * np.sqrt(2.0 / nis.size), nis.mean()
+
+
+def test_position_fix_of_a_point_at_a_lever_arm(flight):
+    """Fixes (σ = 2 cm, 20 Hz) of a point 0.4 m from the body origin: given its lever arm, the body
+    origin is estimated below the fix's own 1-σ; taken for fixes of the origin, the estimate is
+    pulled towards the point, off by a large part of the 0.41 m arm."""
+    fl, truth = flight
+    T, sd = fl.t.shape[0], 0.02
+    lever = np.array([0.4, 0.0, 0.1])
+    idx = np.arange(0, T, 5)
+    q = np.asarray(truth.quat)[idx]
+    point = np.asarray(truth.pos)[idx] + np.asarray(jax.vmap(rot.rotate, in_axes=(0, None))(jnp.asarray(q), lever))
+    pos = point + np.random.default_rng(2).normal(0, sd, point.shape)
+    t_fix = np.asarray(fl.t)[idx]
+    _, with_arm = _run(fl, truth, position_readings(fl.t, t_fix, pos, sd, lever=lever))
+    _, without = _run(fl, truth, position_readings(fl.t, t_fix, pos, sd))
+    assert with_arm < sd, with_arm
+    assert without > 0.2, without
 
 
 def test_a_new_sensor_through_the_interface_alone(flight):
@@ -178,7 +199,14 @@ def test_flight_kinds_in_order_and_builtin_names_refused(flight):
     f = fl._replace(height=jnp.asarray(truth.pos)[:, 2], height_mask=jnp.ones(T, bool), stationary=jnp.zeros(T, bool))
     kinds = flight_readings(MODELS["eskf"], f._replace(readings={"position": fix}))
     assert [m.name for m, _, _ in kinds] == [RANGE.name, HEIGHT.name, ZUPT.name, POSITION_FIX.name]
-    no_height = MODELS["eskf"]._replace(measure_height=None, measure_height_jac=None)
-    assert [m.name for m, _, _ in flight_readings(no_height, f)] == [RANGE.name, ZUPT.name]
+    # a kind a model does not support (``Measurement.supports``) is left out for that model
+    only_basic = POSITION_FIX._replace(name="fix_basic_only", supports=lambda model: model.name == "basic")
+    register(only_basic)
+    try:
+        g = f._replace(readings={"fix_basic_only": fix})
+        assert [m.name for m, _, _ in flight_readings(MODELS["eskf"], g)] == [RANGE.name, HEIGHT.name, ZUPT.name]
+        assert [m.name for m, _, _ in flight_readings(MODELS["basic"], g)][-1] == "fix_basic_only"
+    finally:
+        MEASUREMENTS.pop("fix_basic_only")
     with pytest.raises(ValueError, match="built from the flight's own fields"):
         flight_readings(MODELS["eskf"], fl._replace(readings={"height": fix}))

@@ -811,6 +811,8 @@ def _linear_model(n: int = 4, q_bad_dt: float = np.inf):
     """x' = x (random walk); range column j measures e_jᵀ x.  ``process_cov`` is indefinite for a
     step longer than ``q_bad_dt``: without ranges P loses positive definiteness there while its
     diagonal stays positive (what only the full check sees)."""
+    from test_filter_engine import linear_range_term
+
     from jaxnav.models.base import Model
 
     eye = jnp.eye(n)
@@ -830,13 +832,14 @@ def _linear_model(n: int = 4, q_bad_dt: float = np.inf):
         transition_noise=lambda x, u, w, dt, p: x + w,
         jacobians=lambda x, u, dt, p: (eye.astype(x.dtype), eye.astype(x.dtype)),
         process_cov=process_cov,
-        measure=lambda x, a, lever, c=0: a @ x[:3],
-        measure_jac=lambda x, a, lever, c=0: jnp.zeros(n, x.dtype).at[:3].set(a),
         inject=lambda x, P: (x, P),
         inject_jac=lambda x: jnp.eye(n, dtype=x.dtype),
         init=None,
         position=lambda x: x[:3],
+        velocity=lambda x: jnp.zeros(3, x.dtype),
         attitude=lambda x: jnp.array([1.0, 0.0, 0.0, 0.0], x.dtype),
+        nav_jac=lambda x: (jnp.eye(n, dtype=x.dtype)[:3], jnp.zeros((3, n), x.dtype), jnp.zeros((4, n), x.dtype)),
+        terms=(linear_range_term(n),),
     )
 
 

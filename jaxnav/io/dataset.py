@@ -1268,7 +1268,8 @@ def logged_range_times(t: np.ndarray, col: np.ndarray, group: np.ndarray | None 
 
 
 def _position_fixes(T: int, steps: np.ndarray, ds: Dataset, sd: float, msgs: list):
-    """The UWB system's positions as :class:`jaxnav.measurements.Readings` on a grid of T steps."""
+    """The UWB system's positions as :class:`jaxnav.measurements.Readings` on a grid of T steps: of
+    the tag, at :attr:`Dataset.lever_arm` in the body frame (the fix's ``aux``)."""
     import jax.numpy as jnp
 
     from jaxnav.measurements import Readings
@@ -1279,11 +1280,13 @@ def _position_fixes(T: int, steps: np.ndarray, ds: Dataset, sd: float, msgs: lis
     value[steps[ok]] = ds.uwb_pos[ok]
     mask[steps[ok]] = True
     cov = np.broadcast_to(np.eye(3) * sd**2, (T, 3, 3)).copy()
+    lever = np.asarray(ds.lever_arm, float).reshape(3)
     msgs.append(
         f"to_flight: {int(mask.sum())} of {steps.shape[0]} UWB-system positions fused as position fixes "
-        f"(1-σ {sd:g} m per axis)"
+        f"(1-σ {sd:g} m per axis) of the tag at lever arm {np.round(lever, 4).tolist()} m"
     )
-    return Readings(jnp.asarray(value), jnp.asarray(cov), jnp.asarray(mask))
+    aux = np.broadcast_to(lever, (T, 3))
+    return Readings(jnp.asarray(value), jnp.asarray(cov), jnp.asarray(mask), jnp.asarray(aux))
 
 
 def to_flight(

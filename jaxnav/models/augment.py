@@ -8,6 +8,8 @@ systems show (−0.4 … 0 m on the Crazyflie flights), estimated online from th
 :func:`with_height_noise_growth` a height noise that grows with the reading.  All but the last
 are one private builder, :func:`_append_states` (B linear scalar states composed
 block-diagonally with the base's F, G, Q, reset, injection and structured ``predict_cov``).
+What each does to a sensor's prediction is a :class:`~jaxnav.models.base.Term` of the model: the
+sensors (:mod:`jaxnav.measurements`) know nothing of them.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav.models.base import FilterParams, Model, Structure
+from jaxnav.models.base import FilterParams, Model, Structure, Term
 
 
 def with_range_bias(
@@ -42,13 +44,11 @@ def with_range_bias(
         s = (jnp.arange(B) == col + S).astype(dtype)
         return s.at[0].set(1.0) if shared else s
 
-    n = model.dim
+    n, ne = model.dim, model.n_err
 
-    def measure(x, anchor, lever, col=0):
-        return model.measure(x[:n], anchor, lever, col) + sel(col, x.dtype) @ x[n:]
-
-    def measure_jac(x, anchor, lever, col=0):
-        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), sel(col, x.dtype)])
+    def bias(x, aux, h, H):
+        s = sel(aux[2], x.dtype)
+        return h + s @ x[n : n + B], H.at[..., ne : ne + B].add(s)
 
     def q(dt, dtype, params):
         return jnp.broadcast_to(jnp.asarray(params.range_bias_rw, dtype) ** 2 * dt, (B,))
@@ -59,7 +59,6 @@ def with_range_bias(
             s = jnp.concatenate([s[:1], jnp.broadcast_to(jnp.asarray(params.range_bias_dev, dtype), (n_cols,))])
         return s
 
-    ne = model.n_err
     blocks: tuple[tuple[str, int, int], ...]
     if common_only:
         blocks = (("range_bias_common", ne, ne + 1),)
@@ -78,8 +77,7 @@ def with_range_bias(
         name=name or f"{model.name}+{tag}bias",
         blocks=blocks,
         noise_name="w_rb",
-        measure=measure,
-        measure_jac=measure_jac,
+        terms=(Term("range", bias),),
     )
 
 
@@ -93,15 +91,13 @@ def _append_states(
     name: str,
     blocks: tuple,
     noise_name: str,
-    measure=None,
-    measure_jac=None,
-    measure_height=None,
-    measure_height_jac=None,
+    terms: tuple = (),
 ) -> Model:
     """``model`` with B additive scalar states appended, each a first-order linear process
     ``s_{k+1} = φ s_k + w_k`` (``phi(dt, dtype)`` → scalar or (B,); ``Var(w) = q(dt, dtype, params)``
-    (B,)), initial mean ``mean`` and 1-σ ``sd`` (B,), or ``sd(params, dtype)``.  The sensor models default to the base's on ``x[:n]``
-    (zero H on the new states); the combinators pass their own.  F, G, reset and the structured
+    (B,)), initial mean ``mean`` and 1-σ ``sd`` (B,), or ``sd(params, dtype)``.  ``terms`` are the
+    new states' parts of sensor predictions (:class:`~jaxnav.models.base.Term`), appended to the
+    base's; a sensor sees the new states only through them.  F, G, reset and the structured
     ``predict_cov`` hook are composed block-diagonally with the base's."""
     n, ne, m = model.dim, model.n_err, model.noise_dim
 
@@ -122,31 +118,11 @@ def _append_states(
         Q0 = model.process_cov(params, dt)
         return jnp.zeros((m + B, m + B), Q0.dtype).at[:m, :m].set(Q0).at[m:, m:].set(jnp.diag(q(dt, Q0.dtype, params)))
 
-    if measure is None:
-
-        def measure(x, anchor, lever, col=0):
-            return model.measure(x[:n], anchor, lever, col)
-
-        def measure_jac(x, anchor, lever, col=0):
-            return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
-
-    mh, mhj = measure_height, measure_height_jac
-    if model.measure_height is not None and mh is None:
-
-        def mh(x):
-            return model.measure_height(x[:n])
-
-        def mhj(x):
-            return jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
-
-    mv = mvj = None
-    if model.measure_velocity is not None:
-
-        def mv(x):
-            return model.measure_velocity(x[:n])
-
-        def mvj(x):
-            return jnp.concatenate([model.measure_velocity_jac(x[:n]), jnp.zeros((3, B), x.dtype)], axis=1)
+    def nav_jac(x):
+        pad = jnp.zeros((B,), x.dtype)
+        return tuple(
+            jnp.concatenate([J, jnp.broadcast_to(pad, J.shape[:-1] + (B,))], axis=-1) for J in model.nav_jac(x[:n])
+        )
 
     def inject(x, P):
         xb, P0 = model.inject(x[:n], P[:ne, :ne])
@@ -204,21 +180,18 @@ def _append_states(
         transition_noise=transition_noise,
         jacobians=jacobians,
         process_cov=process_cov,
-        measure=measure,
-        measure_jac=measure_jac,
         inject=inject,
         inject_jac=inject_jac,
         init=init,
         position=lambda x: model.position(x[:n]),
+        velocity=lambda x: model.velocity(x[:n]),
         attitude=lambda x: model.attitude(x[:n]),
+        nav_jac=nav_jac,
         err_dim=-1 if model.err_dim < 0 else ne + B,
         boxplus=plus,
         boxminus=minus,
         reset_jac=reset,
-        measure_height=mh,
-        measure_height_jac=mhj,
-        measure_velocity=mv,
-        measure_velocity_jac=mvj,
+        terms=model.terms + tuple(terms),
         structure=structure,
     )
 
@@ -233,54 +206,41 @@ def with_latency(
     """``model`` with constant sensor-delay states [s] appended: ``d_r`` (every range column) and/or
     ``d_h`` (the height sensor); ``ranges`` / ``height`` are ``(prior mean, prior 1-σ)`` or None.
 
-    A reading stamped at ``t`` was taken at ``t − d``; to first order in ``d`` (the states of every
-    model start with ``p``, ``v``, and so do their error states)::
+    A reading stamped at ``t`` was taken at ``t − d``; to first order in ``d``::
 
         r(t) = ‖p(t − d_r) + C ℓ − a‖ ≈ h_r(x) − d_r · ûᵀ v,   û = (p − a)/‖p − a‖
         z(t) = h_z(x(t − d_h))        ≈ h_z(x) − d_h · v_z
 
     (``û`` leaves out the lever arm — a few cm against metres of range — so the Jacobian stays exact
-    for the model as written.)  ``H`` gains ``−d_r (I − ûûᵀ) v/‖p − a‖`` on δp, ``−d_r û`` on δv and
-    ``−ûᵀv`` on ``d_r`` (height: ``−d_h`` on δv_z, ``−v_z`` on ``d_h``).  The delays are random
+    for the model as written.)  ``H`` gains ``−d_r (I − ûûᵀ) v/‖p − a‖`` on p, ``−d_r û`` on v
+    (through the model's ``nav_jac``) and ``−ûᵀv`` on ``d_r`` (height: ``−d_h`` on v_z, ``−v_z`` on
+    ``d_h``).  The delays are random
     constants (``rw`` [s/√s] lets them wander); F is the identity on them.
     """
     n, ne = model.dim, model.n_err
-    use_r, use_h = ranges is not None, height is not None and model.measure_height is not None
+    use_r, use_h = ranges is not None, height is not None
     B = int(use_r) + int(use_h)
     if B == 0:
         return model
     ir, ih = 0, int(use_r)  # offsets of d_r, d_h among the appended states
     priors = [p for p in (ranges if use_r else None, height if use_h else None) if p is not None]
 
-    def los(x, anchor):
-        d = x[0:3] - anchor
+    def delayed_range(x, aux, h, H):
+        d = model.position(x[:n]) - aux[0]
         r2 = jnp.sum(d * d)
         r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
-        return jnp.where(r2 > 0, d / r, 0.0), r
+        u_los = jnp.where(r2 > 0, d / r, 0.0)
+        v, lag = model.velocity(x[:n]), x[n + ir]
+        Jp, Jv, _ = model.nav_jac(x[:n])
+        dH = -lag * ((v - u_los * (u_los @ v)) / r) @ Jp - lag * u_los @ Jv
+        return h - lag * (u_los @ v), H.at[..., :ne].add(dH).at[..., ne + ir].set(-(u_los @ v))
 
-    measure = measure_jac = mh = mhj = None
-    if use_r:
+    def delayed_height(x, aux, h, H):
+        vz, lag = model.velocity(x[:n])[2], x[n + ih]
+        dH = -lag * model.nav_jac(x[:n])[1][2]
+        return h - lag * vz, H.at[..., :ne].add(dH).at[..., ne + ih].set(-vz)
 
-        def measure(x, anchor, lever, col=0):
-            u_los, _ = los(x, anchor)
-            return model.measure(x[:n], anchor, lever, col) - x[n + ir] * (u_los @ x[3:6])
-
-        def measure_jac(x, anchor, lever, col=0):
-            u_los, r = los(x, anchor)
-            v, d = x[3:6], x[n + ir]
-            dp = (v - u_los * (u_los @ v)) / r
-            H = jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), jnp.zeros(B, x.dtype)])
-            return H.at[0:3].add(-d * dp).at[3:6].add(-d * u_los).at[ne + ir].set(-(u_los @ v))
-
-    if use_h:
-
-        def mh(x):
-            return model.measure_height(x[:n]) - x[n + ih] * x[5]
-
-        def mhj(x):
-            H = jnp.concatenate([model.measure_height_jac(x[:n]), jnp.zeros(B, x.dtype)])
-            return H.at[5].add(-x[n + ih]).at[ne + ih].set(-x[5])
-
+    terms = ((Term("range", delayed_range),) if use_r else ()) + ((Term("height", delayed_height),) if use_h else ())
     blocks = ((("latency_r", ne + ir, ne + ir + 1),) if use_r else ()) + (
         (("latency_h", ne + ih, ne + ih + 1),) if use_h else ()
     )
@@ -294,10 +254,7 @@ def with_latency(
         name=name or f"{model.name}+latency",
         blocks=blocks,
         noise_name="w_lat",
-        measure=measure,
-        measure_jac=measure_jac,
-        measure_height=mh,
-        measure_height_jac=mhj,
+        terms=terms,
     )
 
 
@@ -305,23 +262,19 @@ def with_height_noise_growth(model: Model, length: float, name: str | None = Non
     """A height sensor whose noise grows with the distance it reads, ``σ(z) = σ_h (1 + z/L)``
     (a time-of-flight ranger: fewer photons back from farther), through the variance-stabilising
     transform ``φ(z) = L log(1 + z/L)`` (``φ' = 1/(1 + z/L)``, so ``φ(z_meas)`` has the constant
-    1-σ ``σ_h`` to first order): ``measure_height`` returns ``φ(h(x))``, its Jacobian
-    ``φ'(h(x)) H``.  The flight's heights must be given as ``φ(z)`` too
-    (:func:`jaxnav.models.base.height_transform`); the engine and its χ² gate are unchanged.
+    1-σ ``σ_h`` to first order): a :class:`~jaxnav.models.base.Term` maps the height prediction
+    to ``φ(h(x))`` and its Jacobian to ``φ'(h(x)) H``.  The flight's heights must be given as
+    ``φ(z)`` too (:func:`jaxnav.measurements.height_transform`); the engine and its χ² gate are unchanged.
     """
-    from jaxnav.models.base import height_transform
+    from jaxnav.measurements import height_transform
 
-    if model.measure_height is None or not length or length == float("inf"):
+    if not length or length == float("inf"):
         return model
 
-    def mh(x):
-        return height_transform(model.measure_height(x), length)
+    def grow(x, aux, h, H):
+        return height_transform(h, length), H / (1.0 + jnp.maximum(h, 0.0) / length)[..., None]
 
-    def mhj(x):
-        z = model.measure_height(x)
-        return model.measure_height_jac(x) / (1.0 + jnp.maximum(z, 0.0) / length)
-
-    return model._replace(name=name or f"{model.name}+hgrow", measure_height=mh, measure_height_jac=mhj)
+    return model._replace(name=name or f"{model.name}+hgrow", terms=model.terms + (Term("height", grow),))
 
 
 def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> Model:
@@ -338,11 +291,9 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
     def phi(dt, dtype):
         return jnp.exp(-jnp.asarray(dt, dtype) / tau)
 
-    def measure(x, anchor, lever, col=0):
-        return model.measure(x[:n], anchor, lever, col) + (jnp.arange(B) == col).astype(x.dtype) @ x[n:]
-
-    def measure_jac(x, anchor, lever, col=0):
-        return jnp.concatenate([model.measure_jac(x[:n], anchor, lever, col), (jnp.arange(B) == col).astype(x.dtype)])
+    def gm(x, aux, h, H):
+        s = (jnp.arange(B) == aux[2]).astype(x.dtype)
+        return h + s @ x[n : n + B], H.at[..., ne : ne + B].add(s)
 
     return _append_states(
         model,
@@ -354,6 +305,5 @@ def with_range_gm(model: Model, sigma, tau: float, name: str | None = None) -> M
         name=name or f"{model.name}+gm",
         blocks=(("range_gm", ne, ne + B),),
         noise_name="w_gm",
-        measure=measure,
-        measure_jac=measure_jac,
+        terms=(Term("range", gm),),
     )

@@ -272,6 +272,25 @@ class Structure(NamedTuple):
     reduced: ReducedCov | None = None
 
 
+class Term(NamedTuple):
+    """A state model's own part of a sensor's prediction: states it carries for that sensor (a
+    range bias, a sensor delay) or a transform of its reading (a height noise that grows).
+
+    Attributes
+    ----------
+    kind : str
+        The :class:`~jaxnav.measurements.Measurement` name it applies to (``"range"``, ``"height"``…).
+    apply : callable
+        ``apply(x, aux, h, H) -> (h, H)``: the prediction (d,) and its Jacobian (d, n_err) with the
+        term applied, from those of the sensor alone (or of the terms before it); ``aux`` is the
+        reading's auxiliary data (the ranges: ``(anchor (3,), lever (3,), column)``; None for the
+        height and the zero-velocity update).
+    """
+
+    kind: str
+    apply: Callable
+
+
 class Model(NamedTuple):
     """A state model: every function is pure; ``x`` is the (n,) state, ``u = [a_m, w_m]`` (6,).
 
@@ -282,18 +301,17 @@ class Model(NamedTuple):
                                                                  as the model declares (G = ∂/∂w at 0)
         jacobians(x, u, dt, params) -> (F (n, n), G (n, m))       analytic ∂f/∂x, ∂f/∂w (eq 53)
         process_cov(params, dt) -> Q (m, m)                        covariance of w (eqs 78–79)
-        measure(x, anchor (3,), lever (3,), col) -> range [m]      one range (eq 84); col = column index
-        measure_jac(x, anchor, lever, col) -> H row (n_err,)       analytic (eqs 86–88)
         inject(x, P) -> (x, P)                                     after an update (Algorithm 1, 7–8)
         inject_jac(x) -> J (n, n)                                  ∂inject/∂x, applied as J P Jᵀ
         init(params, p0, v0, q0) -> (x0, P0)
-        position(x) -> (3,), attitude(x) -> (4,)
+        position(x) -> (3,) [m], velocity(x) -> (3,) [m/s] (navigation frame),
+        attitude(x) -> (4,) body-to-navigation quaternion
+        nav_jac(x) -> (Jp (3, n_err), Jv (3, n_err), Jq (4, n_err))
+                                                                 ∂(p, v, q)(x ⊞ δ)/∂δ at δ = 0
 
-    measure_height(x) -> height [m] and measure_height_jac(x) -> (n_err,): the optional height
-    sensor (see :func:`height_and_jac`); None for models without it.
-    measure_velocity(x) -> (3,) velocity [m/s] (navigation frame) and measure_velocity_jac(x) ->
-    (3, n_err): the zero-velocity pseudo-measurement of a vehicle at rest (``Flight.stationary``);
-    None for models without it.
+    A model knows no sensor: every measurement (:mod:`jaxnav.measurements`: the ranges, the height,
+    the zero-velocity update, a position fix, a user's own) predicts its reading from the
+    navigation state ``(p, v, q)`` and gets its ``H`` by the chain rule through ``nav_jac``.
 
     Error-state models (covariance on a tangent space of dimension ``err_dim`` < ``dim``) also give
     ``boxplus(x, dx) -> x`` (the retraction used by the update, ``x ⊞ K y``), ``boxminus(x1, x0) -> dx``
@@ -305,10 +323,13 @@ class Model(NamedTuple):
 
     noise_blocks : (name, start, stop) of each block of the noise vector w.
 
-    structure : the one optional hook, a :class:`Structure` (speed only: the engine's dense
-    formulas are the reference and the fallback).  It is written for this model; a combinator
-    that changes the state, the transition or the injection gives its own or None (the engine
-    checks only that its ``dims`` are the model's).
+    terms : the model's own parts of sensor predictions (:class:`Term`), applied in order after
+    the sensor's: the states a combinator appends for a sensor (:mod:`jaxnav.models.augment`).
+
+    structure : the one optional speed hook, a :class:`Structure` (the engine's dense formulas are
+    the reference and the fallback).  It is written for this model; a combinator that changes the
+    state, the transition or the injection gives its own or None (the engine checks only that its
+    ``dims`` are the model's).
     """
 
     name: str
@@ -320,21 +341,18 @@ class Model(NamedTuple):
     transition_noise: Callable
     jacobians: Callable
     process_cov: Callable
-    measure: Callable
-    measure_jac: Callable
     inject: Callable
     inject_jac: Callable
     init: Callable
     position: Callable
+    velocity: Callable
     attitude: Callable
+    nav_jac: Callable
     err_dim: int = -1
     boxplus: Callable | None = None
     boxminus: Callable | None = None
     reset_jac: Callable | None = None
-    measure_height: Callable | None = None
-    measure_height_jac: Callable | None = None
-    measure_velocity: Callable | None = None
-    measure_velocity_jac: Callable | None = None
+    terms: tuple = ()
     structure: Structure | None = None
 
     def structured(self) -> Structure | None:
@@ -417,44 +435,18 @@ def predict_split(top: Array, phi: Array, P: Array, GQG: Array, fused: bool = Fa
     )
 
 
-def range_and_jac(p: Array, q: Array, anchor: Array, lever: Array):
-    """Range from the tag at ``p + C(q) ℓ`` to an anchor and its gradients (eqs 84, 87, 88).
+def selection_nav_jac(p: slice, v: slice, q: slice, n_err: int) -> Callable:
+    """``nav_jac`` of a model whose error state holds p, v and q itself at ``p``, ``v``, ``q``
+    (additive models: ``x ⊞ δ = x + δ``): rows of the identity (n_err,)."""
 
-    Returns ``(r, dr_dp (3,), dr_dq (4,))``.  The norm is NaN-safe at zero distance.
-    """
-    d = p + rot.rotate(q, lever) - anchor
-    r2 = jnp.sum(d * d)
-    r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
-    u = jnp.where(r2 > 0, d / r, jnp.zeros_like(d))
-    r = jnp.where(r2 > 0, r, 0.0)
-    return r, u, jnp.sum(u[:, None] * rot.d_rotate_dq(q, lever), axis=0)
+    def nav_jac(x):
+        eye = jnp.eye(n_err, dtype=x.dtype)
+        return eye[p], eye[v], eye[q]
+
+    return nav_jac
 
 
 def quat_cov_from_att(q: Array, att_std: Array) -> Array:
     """4×4 covariance of q for attitude 1-σ ``att_std`` [rad] about the body axes (right-perturbed)."""
     X = rot.xi_matrix(q)  # ∂(q ⊗ q{θ})/∂θ at θ = 0 is ½ L(q)[:, 1:] = Q(q) (eq 29)
     return X @ jnp.diag(att_std**2) @ X.T
-
-
-def height_and_jac(p: Array, q: Array):
-    """Height-sensor model: a range sensor along the body −z axis over a flat floor at z = 0 reads
-    ``d = p_z / C₃₃(q)`` (tilt correction; C₃₃ = q0² − q1² − q2² + q3², eq 26).
-
-    Returns ``(d, dd_dp (3,), dd_dq (4,))``; guarded where the body is tilted beyond ~84°.
-    """
-    q0, q1, q2, q3 = q[0], q[1], q[2], q[3]
-    c33 = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
-    c = jnp.where(c33 > 0.1, c33, 0.1)
-    d = p[2] / c
-    dc = jnp.stack([2 * q0, -2 * q1, -2 * q2, 2 * q3]) * (c33 > 0.1)
-    dd_dp = jnp.zeros(3, p.dtype).at[2].set(1.0 / c)
-    return d, dd_dp, -p[2] / (c * c) * dc
-
-
-def height_transform(z, length):
-    """``φ(z) = L log(1 + z/L)`` for ``z ≥ 0`` (``z`` below the floor: ``φ = z``), the
-    variance-stabilising transform of a height reading whose 1-σ grows like ``σ_h (1 + z/L)``
-    (see :func:`jaxnav.models.augment.with_height_noise_growth`); ``φ'(z) = 1/(1 + max(z, 0)/L)``."""
-    z = jnp.asarray(z)
-    zp = jnp.maximum(z, 0.0)
-    return jnp.where(z > 0, length * jnp.log1p(zp / length), z)

@@ -12,7 +12,7 @@ import jax.numpy as jnp
 
 from jaxnav import rotation as rot
 from jaxnav.mechanization import gravity_vector, ins_jacobians, ins_step, normalize_jacobian
-from jaxnav.models.base import FilterParams, Model, height_and_jac, quat_cov_from_att, range_and_jac, white_dt
+from jaxnav.models.base import FilterParams, Model, quat_cov_from_att, selection_nav_jac, white_dt
 
 P, V, Q = slice(0, 3), slice(3, 6), slice(6, 10)
 BLOCKS = (("p", 0, 3), ("v", 3, 6), ("q", 6, 10))
@@ -54,32 +54,6 @@ def process_cov(params: FilterParams, dt):
     return jnp.diag(jnp.concatenate([n.sigma_w_acc**2, n.sigma_w_gyr**2]) / white_dt(dt))
 
 
-def measure(x, anchor, lever, col=0):
-    return range_and_jac(x[P], x[Q], anchor, lever)[0]
-
-
-def measure_jac(x, anchor, lever, col=0):
-    _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
-    return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
-
-
-def measure_height(x):
-    return height_and_jac(x[P], x[Q])[0]
-
-
-def measure_height_jac(x):
-    _, dp, dq = height_and_jac(x[P], x[Q])
-    return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq])
-
-
-def measure_velocity(x):
-    return x[V]
-
-
-def measure_velocity_jac(x):
-    return jnp.zeros((3, x.shape[0]), x.dtype).at[:, V].set(jnp.eye(3, dtype=x.dtype))
-
-
 def inject(x, Pm):
     """Re-normalise q after an update; P is mapped through the normalisation Jacobian."""
     J = inject_jac(x)
@@ -109,15 +83,11 @@ MODEL = Model(
     transition_noise=transition_noise,
     jacobians=jacobians,
     process_cov=process_cov,
-    measure=measure,
-    measure_jac=measure_jac,
     inject=inject,
     inject_jac=inject_jac,
     init=init,
     position=lambda x: x[P],
+    velocity=lambda x: x[V],
     attitude=lambda x: x[Q],
-    measure_height=measure_height,
-    measure_height_jac=measure_height_jac,
-    measure_velocity=measure_velocity,
-    measure_velocity_jac=measure_velocity_jac,
+    nav_jac=selection_nav_jac(P, V, Q, 10),
 )

@@ -63,9 +63,7 @@ from jaxnav.models.base import (
     FilterParams,
     Model,
     Structure,
-    height_and_jac,
     predict_split,
-    range_and_jac,
     white_dt,
 )
 from jaxnav.noise_model import gm_phi
@@ -226,37 +224,10 @@ def process_cov(params: FilterParams, dt) -> Array:
     return jnp.diag(process_var(params, dt))
 
 
-def measure(x: Array, anchor: Array, lever: Array, col=0) -> Array:
-    """Range [m] from the tag at ``p + C(q) ℓ`` to ``anchor`` (eq 84 with the lever arm)."""
-    return range_and_jac(x[P], x[Q], anchor, lever)[0]
-
-
-def measure_jac(x: Array, anchor: Array, lever: Array, col=0) -> Array:
-    """``H`` (15,) on the tangent space: ``[uᵀ, 0, −uᵀ C(q)[ℓ]×, 0, 0]`` (eqs 86–88)."""
-    _, u_los, _ = range_and_jac(x[P], x[Q], anchor, lever)
-    dth = -u_los @ rot.rotation_matrix(x[Q]) @ rot.skew(lever)
-    return jnp.zeros(NE, x.dtype).at[EP].set(u_los).at[ET].set(dth)
-
-
-def measure_height(x: Array) -> Array:
-    """Height-sensor reading [m] (:func:`~jaxnav.models.base.height_and_jac`)."""
-    return height_and_jac(x[P], x[Q])[0]
-
-
-def measure_height_jac(x: Array) -> Array:
-    """(15,): ∂d/∂p and ∂d/∂q · ∂q/∂δθ with ∂(q ⊗ q{δθ})/∂δθ = Q(q) (eq 29) at δθ = 0."""
-    _, dp, dq = height_and_jac(x[P], x[Q])
-    return jnp.zeros(NE, x.dtype).at[EP].set(dp).at[ET].set(dq @ rot.xi_matrix(x[Q]))
-
-
-def measure_velocity(x: Array) -> Array:
-    """Velocity [m/s] (3,), navigation frame: the zero-velocity update's prediction."""
-    return x[V]
-
-
-def measure_velocity_jac(x: Array) -> Array:
-    """(3, 15): the δv rows."""
-    return jnp.zeros((3, NE), x.dtype).at[:, EV].set(jnp.eye(3, dtype=x.dtype))
+def nav_jac(x: Array):
+    """``∂(p, v, q)(x ⊞ δ)/∂δ``: the δp and δv rows, and ``∂(q ⊗ q{δθ})/∂δθ = Q(q)`` (eq 29) on δθ."""
+    eye = jnp.eye(NE, dtype=x.dtype)
+    return eye[EP], eye[EV], jnp.zeros((4, NE), x.dtype).at[:, ET].set(rot.xi_matrix(x[Q]))
 
 
 def inject(x: Array, Pm: Array):
@@ -297,17 +268,13 @@ def make_model(name: str = "eskf") -> Model:
         transition_noise=transition_noise,
         jacobians=jacobians,
         process_cov=process_cov,
-        measure=measure,
-        measure_jac=measure_jac,
         inject=inject,
         inject_jac=inject_jac,
         init=init,
         position=lambda x: x[P],
+        velocity=lambda x: x[V],
         attitude=lambda x: x[Q],
-        measure_height=measure_height,
-        measure_height_jac=measure_height_jac,
-        measure_velocity=measure_velocity,
-        measure_velocity_jac=measure_velocity_jac,
+        nav_jac=nav_jac,
         err_dim=NE,
         boxplus=boxplus,
         boxminus=boxminus,

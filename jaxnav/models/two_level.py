@@ -60,10 +60,9 @@ from jaxnav.models.base import (
     Model,
     ReducedCov,
     Structure,
-    height_and_jac,
     predict_split,
     quat_cov_from_att,
-    range_and_jac,
+    selection_nav_jac,
     white_dt,
 )
 from jaxnav.noise_model import gm_phi
@@ -399,26 +398,6 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
     def process_cov(params: FilterParams, dt):
         return jnp.diag(process_var(params, dt))
 
-    def measure(x, anchor, lever, col=0):
-        return range_and_jac(x[P], x[Q], anchor, lever)[0]
-
-    def measure_jac(x, anchor, lever, col=0):  # eq 86 (+ the lever-arm term on q)
-        _, dp, dq = range_and_jac(x[P], x[Q], anchor, lever)
-        return jnp.concatenate([dp, jnp.zeros(3, x.dtype), dq, jnp.zeros(N - 10, x.dtype)])
-
-    def measure_height(x):  # on the nominal p, q, like the ranges (eq 86)
-        return height_and_jac(x[P], x[Q])[0]
-
-    def measure_height_jac(x):
-        _, dp, dq = height_and_jac(x[P], x[Q])
-        return jnp.zeros(N, x.dtype).at[P].set(dp).at[Q].set(dq)
-
-    def measure_velocity(x):  # the nominal v, like the ranges and the height
-        return x[V]
-
-    def measure_velocity_jac(x):
-        return jnp.zeros((3, N), x.dtype).at[:, V].set(jnp.eye(3, dtype=x.dtype))
-
     predict_cov = None
     if cfg.reset:
 
@@ -498,17 +477,13 @@ def make_model(cfg: TwoLevelConfig = TwoLevelConfig.sound(), name: str | None = 
         transition_noise=transition_noise,
         jacobians=jacobians,
         process_cov=process_cov,
-        measure=measure,
-        measure_jac=measure_jac,
         inject=inject,
         inject_jac=inject_jac,
         init=init,
-        position=lambda x: x[P],
+        position=lambda x: x[P],  # the nominal p, v, q: the sensors see them (eq 86)
+        velocity=lambda x: x[V],
         attitude=lambda x: x[Q],
-        measure_height=measure_height,
-        measure_height_jac=measure_height_jac,
-        measure_velocity=measure_velocity,
-        measure_velocity_jac=measure_velocity_jac,
+        nav_jac=selection_nav_jac(P, V, Q, N),
         structure=None if predict_cov is None else Structure((N, N), predict_cov, reduced=reduced),
     )
 
