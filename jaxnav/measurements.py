@@ -130,6 +130,13 @@ def height_transform(z, length):
     return jnp.where(z > 0, length * jnp.log1p(zp / length), z)
 
 
+def _chain(dp: Array, Jp: Array, dq: Array, Jq: Array) -> Array:
+    """``dp Jp + dq Jq`` (n_err,): a scalar reading's H by the chain rule through the model's
+    ``nav_jac``, as multiply-reduces (no dot: XLA fuses them into the update, and reverse mode does
+    not store them per step)."""
+    return jnp.sum(dp[:, None] * Jp, axis=0) + jnp.sum(dq[:, None] * Jq, axis=0)
+
+
 def observe(spec: Measurement, model, x, aux=None):
     """A reading's prediction and Jacobian at state ``x``: the sensor's own
     (``spec.predict``, ``spec.jacobian``), then the model's :class:`~jaxnav.models.base.Term` s of
@@ -156,7 +163,7 @@ def _position_jac(model, x, aux=None):
     Jp, _, Jq = model.nav_jac(x)
     if aux is None:
         return Jp
-    return Jp + rot.d_rotate_dq(model.attitude(x), aux.astype(x.dtype)) @ Jq
+    return Jp + rot.matmul_small(rot.d_rotate_dq(model.attitude(x), aux.astype(x.dtype)), Jq)
 
 
 #: a 3-D position fix (navigation frame) with its covariance, of the body origin or, with a lever
@@ -173,7 +180,7 @@ def _range_jac(model, x, aux):
     anchor, lever, _ = aux
     _, dp, dq = range_and_jac(model.position(x), model.attitude(x), anchor, lever)
     Jp, _, Jq = model.nav_jac(x)
-    return (dp @ Jp + dq @ Jq)[None]
+    return _chain(dp, Jp, dq, Jq)[None]
 
 
 def _range_update(model, params, spec, x, P, r: Readings, const, red=None):
@@ -203,7 +210,7 @@ def _height(model, x, aux=None):
 def _height_jac(model, x, aux=None):
     _, dp, dq = height_and_jac(model.position(x), model.attitude(x))
     Jp, _, Jq = model.nav_jac(x)
-    return (dp @ Jp + dq @ Jq)[None]
+    return _chain(dp, Jp, dq, Jq)[None]
 
 
 def _height_var(params, aux=None):

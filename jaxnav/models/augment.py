@@ -232,7 +232,7 @@ def with_latency(
         u_los = jnp.where(r2 > 0, d / r, 0.0)
         v, lag = model.velocity(x[:n]), x[n + ir]
         Jp, Jv, _ = model.nav_jac(x[:n])
-        dH = -lag * ((v - u_los * (u_los @ v)) / r) @ Jp - lag * u_los @ Jv
+        dH = -lag * jnp.sum(((v - u_los * (u_los @ v)) / r)[:, None] * Jp + u_los[:, None] * Jv, axis=0)
         return h - lag * (u_los @ v), H.at[..., :ne].add(dH).at[..., ne + ir].set(-(u_los @ v))
 
     def delayed_height(x, aux, h, H):
