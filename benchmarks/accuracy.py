@@ -35,6 +35,7 @@ from jaxnav.io.convert_aer1513 import convert_aer1513  # noqa: E402
 from jaxnav.io.convert_miluv import convert_miluv  # noqa: E402
 from jaxnav.io.dataset import to_flight  # noqa: E402
 from jaxnav.pipeline import METHODS, run_methods, summarize  # noqa: E402
+from jaxnav.report import self_calibration_json  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -75,6 +76,11 @@ def main(argv=None) -> int:
     ap.add_argument("--flights", default="", help="only flights whose name contains this")
     ap.add_argument("--set", default="{}", help="JSON object of RunConfig fields to override (ablations)")
     ap.add_argument("--placement", default="stamp", choices=("stamp", "nearest"), help="to_flight's reading placement")
+    ap.add_argument(
+        "--kind",
+        default="",
+        help="run every flight with this preset instead of its own (generic: as a recording of unknown kind, self-calibrated)",
+    )
     args = ap.parse_args(argv)
     override = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(args.set).items()}
     methods = tuple(m for m in args.methods.split(",") if m)
@@ -86,7 +92,7 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             ds = load()
             fl = to_flight(ds, placement=args.placement)
-            kind = kind_of(ds.meta)
+            kind = args.kind or kind_of(ds.meta)
             res, info = run_methods(fl, methods, preset(kind)._replace(**override))
             s = summarize(fl, res)
             rows[name] = {
@@ -94,6 +100,7 @@ def main(argv=None) -> int:
                 "latency_s": info.latency_s,
                 "delays": info.delays,
                 "range_offset_m": info.calibration.bias0,
+                "self_calibration": self_calibration_json(info),
                 "seconds": time.perf_counter() - t0,
                 "methods": s,
             }

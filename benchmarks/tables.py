@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/tables.py throughput [benchmarks/results/throughput.json]
     python benchmarks/tables.py accuracy [benchmarks/results/accuracy.json]
+    python benchmarks/tables.py generic [benchmarks/results/accuracy_generic.json]
 
 The JSON files are written by ``benchmarks/throughput.py`` and ``benchmarks/accuracy.py``; this
 script only formats them, so a table in the docs can always be checked against its raw numbers.
@@ -107,13 +108,38 @@ def accuracy(path: Path) -> str:
     return "\n".join(rows)
 
 
+def generic(path: Path, own: Path = RESULTS / "accuracy.json") -> str:
+    """Each flight run as a recording of unknown kind (self-calibrated ``generic``) against its
+    own preset (the committed accuracy table) and the ranges alone."""
+    r, o = json.loads(path.read_text()), json.loads(own.read_text())["flights"]
+    rows = [
+        "| flight | eskf, no preset | eskf, own preset | ratio | uwb_only | better than uwb_only by | chosen: offset, σ_w,a, σ_b,a, b_a0, σ_w,g | self-calibration [s] |",
+        "|---|---:|---:|---:|---:|---:|---|---:|",
+    ]
+    for name, f in r["flights"].items():
+        g = f["methods"]["eskf"]["mean_error_m"]
+        p = o.get(name, {}).get("methods", {}).get("eskf", {}).get("mean_error_m")
+        u = f["methods"].get("uwb_only", {}).get("mean_error_m")
+        u = None if u is None or u != u else u
+        sc = f.get("self_calibration") or {}
+        c = sc.get("chosen", {})
+        chosen = ", ".join(f"{c[k]:g}" if isinstance(c[k], float) else str(c[k]) for k in c) if c else "–"
+        rows.append(
+            f"| {name} | {g:.3f} | {'–' if p is None else f'{p:.3f}'} | {'–' if p is None else f'{g / p:.2f}'} | "
+            f"{'–' if u is None else f'{u:.3f}'} | {'–' if u is None else f'{1 - g / u:+.0%}'} | {chosen} | "
+            f"{sc.get('seconds', float('nan')):.0f} |"
+        )
+    return "\n".join(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("throughput", "accuracy"):
+    if not argv or argv[0] not in ("throughput", "accuracy", "generic"):
         print(__doc__, file=sys.stderr)
         return 2
-    path = Path(argv[1]) if len(argv) > 1 else RESULTS / f"{argv[0]}.json"
-    print(throughput(path) if argv[0] == "throughput" else accuracy(path))
+    name = "accuracy_generic" if argv[0] == "generic" else argv[0]
+    path = Path(argv[1]) if len(argv) > 1 else RESULTS / f"{name}.json"
+    print({"throughput": throughput, "accuracy": accuracy, "generic": generic}[argv[0]](path))
     return 0
 
 

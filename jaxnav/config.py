@@ -91,6 +91,10 @@ class RunConfig(NamedTuple):
         (:func:`jaxnav.screening.screen_ranges`): a range farther than ``screen_floor_m +
         screen_v_max · span`` from the median of its column's neighbours is dropped and reported;
         ``screen_floor_m = inf``: no screening.
+    self_calibrate : choose the range model (``bias``), the accelerometer and gyro noise and the
+        initial accelerometer-bias 1-σ from the recording itself, by the likelihood of a first
+        pass's range innovations (:func:`jaxnav.selfcal.self_calibrate`); on for ``generic``, the
+        preset of a recording of unknown kind.
     """
 
     kind: str
@@ -123,6 +127,7 @@ class RunConfig(NamedTuple):
     nlos_sd: float = 0.5
     screen_floor_m: float = 3.0
     screen_v_max: float = 5.0
+    self_calibrate: bool = False
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:
@@ -216,6 +221,7 @@ PRESETS = {
         nlos_prob=0.2,
         nlos_mean=1.25,
         nlos_sd=0.4330127018922193,
+        self_calibrate=True,
     ),
 }
 

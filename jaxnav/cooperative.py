@@ -253,7 +253,9 @@ def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int 
     Returns ``(prepared flight, model, params (white σ_r), x0, P0, calibrated σ_r (M,))``."""
     from jaxnav.pipeline import MODELS, build_model, initial_state, prepare_flight, white_sigma_r
 
-    fl, cal, params, *_ = prepare_flight(flight, cfg)
+    prep = prepare_flight(flight, cfg)
+    fl, cal, params = prep.flight, prep.calibration, prep.params
+    cfg = cfg if prep.config is None else prep.config
     M = int(fl.anchors.shape[0])
     sr = np.broadcast_to(np.asarray(cal.sigma_r, float), (M,))
     if n_extra:

@@ -90,12 +90,15 @@ class RunInfo(NamedTuple):
     latency_profile: dict
     delays: dict = {}
     repairs: tuple = ()
+    self_calibration: object = None  # a jaxnav.selfcal.SelfCalibration, when the run chose its configuration
 
 
 class Prepared(NamedTuple):
     """What :func:`prepare_flight` gives the filters: the prepared flight, the start-up
-    calibration, the filter parameters, the UWB latency [s] and its NLL profile, and ``repairs``,
-    one line per change made to the data (screened ranges), for the run's report."""
+    calibration, the filter parameters, the UWB latency [s] and its NLL profile, ``repairs``, one
+    line per change made to the data (screened ranges), for the run's report, the configuration
+    the filters run with and, when it was chosen from the data, the
+    :class:`~jaxnav.selfcal.SelfCalibration`."""
 
     flight: Flight
     calibration: Calibration
@@ -103,6 +106,8 @@ class Prepared(NamedTuple):
     latency_s: float
     latency_profile: dict
     repairs: tuple = ()
+    config: RunConfig | None = None
+    self_calibration: object = None
 
 
 def denoise_flight(flight: Flight, wavelet: str = "db4", levels: int = 2) -> Flight:
@@ -230,16 +235,8 @@ def check_gyro_units(flight: Flight, cfg: RunConfig, cal: Calibration, params: F
         raise InputError(msg, field="imu.csv columns gx,gy,gz")
 
 
-def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
-    """Everything a run does to a flight before its filters, shared by :func:`run_methods` and
-    :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data, as one list of
-    stages: drop the heights when the configuration does not use them, gross-outlier screening of
-    the ranges (:func:`jaxnav.screening.screen_ranges`), start-up calibration (:func:`jaxnav.calibrate.calibrate`,
-    on the raw IMU), shock clipping (:func:`clip_impacts`), the configuration's parameters, the gyro
-    unit check (:func:`check_gyro_units`), the
-    static gyro bias removed (``cfg.static_gyro_bias_sd``), the profile-likelihood UWB latency and
-    range shift (when the preset searches one), the height transform (:func:`prepare_heights`)
-    and the zero-velocity steps (:func:`mark_stationary`, ``cfg.zupt``).
+def _prepare(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
+    """The stages of :func:`prepare_flight` with one configuration, in order (see there).
 
     Returns a :class:`Prepared`.
     """
@@ -272,7 +269,32 @@ def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
         flight = shift_ranges(flight, int(round(latency / dt)))
     flight = prepare_heights(flight, cfg)
     flight = mark_stationary(flight, cal.static_s if cfg.zupt else 0.0)
-    return Prepared(flight, cal, params, latency, profile, tuple(repairs))
+    return Prepared(flight, cal, params, latency, profile, tuple(repairs), cfg)
+
+
+def prepare_flight(flight: Flight, cfg: RunConfig, progress=None) -> Prepared:
+    """Everything a run does to a flight before its filters, shared by :func:`run_methods` and
+    :func:`jaxnav.sweep.prepare` so that sweeps and tuning see the same data, as one list of
+    stages (:func:`_prepare`): drop the heights when the configuration does not use them,
+    gross-outlier screening of the ranges (:func:`jaxnav.screening.screen_ranges`), start-up
+    calibration (:func:`jaxnav.calibrate.calibrate`, on the raw IMU), shock clipping
+    (:func:`clip_impacts`), the configuration's parameters, the gyro unit check
+    (:func:`check_gyro_units`), the static gyro bias removed (``cfg.static_gyro_bias_sd``), the
+    profile-likelihood UWB latency and range shift (when the preset searches one), the height
+    transform (:func:`prepare_heights`) and the zero-velocity steps (:func:`mark_stationary`,
+    ``cfg.zupt``); then, with ``cfg.self_calibrate``, self-calibration
+    (:func:`jaxnav.selfcal.self_calibrate`) and the stages again with the chosen configuration.
+
+    Returns a :class:`Prepared` (``config``: the configuration the filters run with).
+    """
+    if not cfg.self_calibrate:
+        return _prepare(flight, cfg, progress)
+    from jaxnav.selfcal import self_calibrate
+
+    if progress is not None:
+        progress("self-calibration")
+    sc = self_calibrate(flight, cfg)
+    return _prepare(flight, sc.config, progress)._replace(self_calibration=sc)
 
 
 def run_methods(
@@ -294,7 +316,9 @@ def run_methods(
         raise InputError(f"unknown method(s) {unknown}; choose from {list(ALL_METHODS)}", field="--methods")
     dtype = flight.accel.dtype
     M = int(flight.anchors.shape[0])
-    flight, cal, params, latency, profile, repairs = prepare_flight(flight, cfg, progress)
+    prep = prepare_flight(flight, cfg, progress)
+    flight, cal, params, latency, profile, repairs = prep[:6]
+    cfg = cfg if prep.config is None else prep.config  # self-calibration may have chosen it
     denoised = None
     delays: dict = {}
     out = {}
@@ -321,7 +345,7 @@ def run_methods(
             delays = _delay_estimates(model, est, name) or delays
     if "latency_r" in delays:
         latency = delays["latency_r"]["s"]
-    return out, RunInfo(cfg, cal, latency, profile, delays, repairs)
+    return out, RunInfo(cfg, cal, latency, profile, delays, repairs, prep.self_calibration)
 
 
 def summarize(flight: Flight, results: dict[str, MethodResult]) -> dict:

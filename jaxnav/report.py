@@ -157,6 +157,23 @@ def _delay_lines(info) -> list[str]:
     ]
 
 
+def self_calibration_json(info) -> dict | None:
+    """The run's :class:`~jaxnav.selfcal.SelfCalibration` for ``--json`` (None when the
+    configuration was not chosen from the data)."""
+    sc = getattr(info, "self_calibration", None)
+    if sc is None:
+        return None
+    return {
+        "chosen": sc.chosen,
+        "nll_per_range": sc.nll_per_range,
+        "preset_nll_per_range": sc.given_nll_per_range,
+        "n_candidates": len(sc.candidates),
+        "seconds": sc.seconds,
+        "one_eskf_run_s": sc.one_run_s,
+        "message": sc.message(),
+    }
+
+
 def repairs(reader: list | None, info=None, results: dict | None = None) -> list[str]:
     """Every change made to the data or to a filter run, one line each, in the order they were
     made: the reader's (``Dataset.report``: dropped and converted rows, placements), the run's
@@ -188,7 +205,7 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
         f"IMU steps: {flight.t.shape[0]}, range columns: {flight.anchors.shape[0]}, "
         f"duration {float(flight.t[-1] - flight.t[0]):.1f} s",
         "",
-        "## Configuration (one per sensor kind, nothing tuned per flight)",
+        "## Configuration (one per sensor kind; a recording of unknown kind chooses its own, below)",
         "",
         f"- sensor kind: `{cfg.kind}`; range-bias model: `{cfg.bias}`; χ² gate {cfg.gate:g}; "
         f"re-acquisition after {cfg.recover_after:g} s",
@@ -204,6 +221,7 @@ def write_report(path: Path, ds, flight: Flight, summary: dict, info, obj: dict,
         _rest_line(info),
         _latency_line(info),
         *_delay_lines(info),
+        *([f"- {info.self_calibration.message()}"] if getattr(info, "self_calibration", None) is not None else []),
         "",
         "## Errors against truth [m]",
         "",

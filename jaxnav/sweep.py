@@ -291,7 +291,9 @@ def prepare(
     if dtype is not None:
         flight = with_dtype(flight, dtype)
     dtype = flight.accel.dtype
-    flight, cal, params, latency, *_ = prepare_flight(flight, cfg)
+    prep = prepare_flight(flight, cfg)
+    flight, cal, params, latency = prep[:4]
+    cfg = cfg if prep.config is None else prep.config  # self-calibration may have chosen it
     if denoised:
         flight = denoise_flight(flight)
     start = Start(

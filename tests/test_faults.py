@@ -201,3 +201,24 @@ def test_a_recording_without_a_preset_beats_the_ranges_alone(shared_data, tmp_pa
     assert obj["kind"] == "generic"
     m = obj["methods"]
     assert m["eskf"]["healthy"] and m["eskf"]["mean_error_m"] <= 0.7 * m["uwb_only"]["mean_error_m"], m
+
+
+def test_a_recording_of_unknown_kind_calibrates_itself(sim, clean, tmp_path, capsys):
+    """The simulated flight run as ``generic`` (no preset): its hand-set values (a common range
+    offset, a consumer IMU's noise) are 0.7 m off on this 4-anchor flight; self-calibration picks
+    from the recording itself, without truth, and the run lands within 1.5× of the simulator's own
+    preset, ≥ 30 % better than the ranges alone.  The choice and its cost are on stderr and in
+    results.json."""
+    d = write_dataset(_dataset(sim), tmp_path / "unknown")
+    out = tmp_path / "out"
+    assert main(["run", str(d), "--methods", "uwb_only,eskf", "--kind", "generic", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    line = [ln for ln in err.splitlines() if ln.startswith("self-calibration:")]
+    assert len(line) == 1 and "candidates" in line[0] and "× one eskf run" in line[0], err
+    obj = json.loads((out / "results.json").read_text())
+    sc = obj["self_calibration"]
+    assert sc["nll_per_range"] <= sc["preset_nll_per_range"] and sc["n_candidates"] >= 16
+    m = obj["methods"]
+    assert m["eskf"]["mean_error_m"] <= 1.5 * clean, (m, clean)
+    assert m["eskf"]["mean_error_m"] <= 0.7 * m["uwb_only"]["mean_error_m"], m
+    assert "self-calibration" in (out / "report.md").read_text()

@@ -74,7 +74,16 @@ def run(args) -> int:
     from jaxnav.config import kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import METHODS, run_methods, summarize
-    from jaxnav.report import repairs, result_json, table, time_offset, write_figures, write_report, write_trajectories
+    from jaxnav.report import (
+        repairs,
+        result_json,
+        self_calibration_json,
+        table,
+        time_offset,
+        write_figures,
+        write_report,
+        write_trajectories,
+    )
 
     ds = read_dataset(args.dir)
     flight = to_flight(
@@ -97,12 +106,15 @@ def run(args) -> int:
     if not args.json:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(methods) + (1 if cfg.latency_grid else 0), desc=ds.name, file=sys.stderr, unit="method")
+        stages = len(methods) + (1 if cfg.latency_grid else 0) + (1 if cfg.self_calibrate else 0)
+        bar = tqdm(total=stages, desc=ds.name, file=sys.stderr, unit="stage")
+    started: list = []
 
     def progress(name):
         if bar is not None:
             bar.set_postfix_str(name)
-            bar.update(0 if name == methods[0] and bar.n == 0 and not cfg.latency_grid else 1)
+            bar.update(1 if started else 0)  # each stage advances the bar when the next begins
+            started.append(name)
 
     from jaxnav.errors import InputError
     from jaxnav.multilateration import mirror_note
@@ -128,9 +140,12 @@ def run(args) -> int:
     note = mirror_note(flight, uses_height=cfg.use_height and flight.height is not None)
     obj["notes"] = [note] if note else []
     obj["repairs"] = repairs(ds.report, info, results)
+    obj["self_calibration"] = self_calibration_json(info)
     if not args.json:  # where the user looks: one line per repair on stderr
         for line in obj["repairs"]:
             print(f"repair: {line}", file=sys.stderr)
+        if obj["self_calibration"] is not None:
+            print(obj["self_calibration"]["message"], file=sys.stderr)
     if flight.truth_pos is not None:
         obj["truth_time_offset_s"] = time_offset(flight, results)
     if args.out:
