@@ -43,13 +43,22 @@ GRID = {
 class SelfCalibration(NamedTuple):
     """The outcome of :func:`self_calibrate`.
 
-    config : the run configuration with the chosen values (``self_calibrate`` off).
-    chosen : the chosen candidate (a dict of :data:`GRID`'s names).
-    nll_per_range : its mixture NLL per range [nats]; ``given_nll_per_range`` that of the
-        configuration as given (the preset's own values).
-    candidates : every candidate with its NLL per range (a list of dicts).
-    seconds : wall time of the selection [s]; ``one_run_s`` that of one ``eskf`` run of the flight
-        (after compilation), for the cost as a multiple.
+    Attributes
+    ----------
+    config : RunConfig
+        The run configuration with the chosen values (``self_calibrate`` off).
+    chosen : dict
+        The chosen candidate, by :data:`GRID`'s names.
+    nll_per_range : float
+        Its mixture NLL per range [nats].
+    given_nll_per_range : float
+        That of the configuration as given (the preset's own values).
+    candidates : list
+        Every candidate with its NLL per range (dicts).
+    seconds : float
+        Wall time of the selection [s].
+    one_run_s : float
+        That of one ``eskf`` run of the flight after compilation (the cost's unit).
     """
 
     config: RunConfig
