@@ -95,6 +95,10 @@ class RunConfig(NamedTuple):
         initial accelerometer-bias 1-σ from the recording itself, by the likelihood of a first
         pass's range innovations (:func:`jaxnav.selfcal.self_calibrate`); on for ``generic``, the
         preset of a recording of unknown kind.
+    reacquire : watch the ``eskf`` runs (:data:`jaxnav.pipeline.REACQUIRED`) for a lost lock (range
+        innovations inconsistent with their predicted variance) and restart them from the most
+        likely of a bank of headings and positions (:mod:`jaxnav.acquire`); costs nothing while
+        lock holds.  The paper's methods run as published.
     """
 
     kind: str
@@ -128,6 +132,7 @@ class RunConfig(NamedTuple):
     screen_floor_m: float = 3.0
     screen_v_max: float = 5.0
     self_calibrate: bool = False
+    reacquire: bool = True
 
 
 def _init(pos, vel, att_rp, att_yaw, ba, bg) -> InitStd:

@@ -353,6 +353,7 @@ def run_checked(
     chunk: int = 4096,
     full_cov=False,
     store_predictions: bool = False,
+    reacquire=None,
 ) -> tuple[kf.Estimates, dict]:
     """:func:`jaxnav.filter.run` with the health check and a policy.
 
@@ -364,13 +365,17 @@ def run_checked(
     full_check : also check symmetry and positive semi-definiteness of the full covariance at
         every step (free when ``full_cov=True``; else a chunked re-run, :func:`check_covariance`).
     max_repairs : the most covariance resets tried under ``repair``.
+    reacquire : None, or a :class:`jaxnav.acquire.Reacquirer`: after each healthy piece of the run
+        it is asked whether the filter lost lock and from which state to restart (under every
+        policy; its restarts are listed in ``repairs`` with ``kind`` ``"re-acquisition"``).
 
     Returns
     -------
     (Estimates, report)
         The report is :func:`check`'s dict of the *original* run (``first_bad``, ``problem``…),
-        with ``repairs`` (one dict per reset: ``step``, ``time_s``, ``problem``, ``restart``) and,
-        after repairs, ``healthy`` / ``healthy_after_repair`` for the returned estimates.
+        with ``repairs`` (one dict per reset or re-acquisition: ``kind``, ``step``, ``time_s``,
+        ``problem``, ``restart``) and, after repairs, ``healthy`` / ``healthy_after_repair`` for
+        the returned estimates.
 
     Raises
     ------
@@ -392,34 +397,49 @@ def run_checked(
 
     est, extra = one(flight, x0, P0)
     report = check(est, flight, model, name=name, extra=extra)
-    if report["healthy"] or policy == "report":
-        return est, report
-    if policy == "raise":
+    if not report["healthy"] and policy == "raise":
         raise health_error(report)
+    fix_health = policy == "repair"
+    if reacquire is None and (report["healthy"] or not fix_health):
+        return est, report
 
-    # ---- repair: split at the first bad step, reset P to P0, re-run from the last healthy posterior
+    # ---- repair: split at the first bad step, reset P to P0, re-run from the last healthy posterior;
+    # ---- re-acquisition: split where the filter lost lock, re-run from the reacquirer's state
     t = np.asarray(flight.t)
     pieces: list = []  # (offset, estimates, steps kept)
     links: dict = {}  # step k-1 -> (prior at k, its covariance, F) that the restart at k used
     repairs = report["repairs"]
+    n_resets = 0
     start, cur, cur_extra = 0, est, extra
-    last_x = x0
+    last_x = x_piece = x0  # the last healthy posterior; the prior the current piece started from
     masked_at = -1
     while True:
         n_left = T - start
-        k, flags = _first_bad(cur, model, cur_extra)
+        k, flags = _first_bad(cur, model, cur_extra) if fix_health else (-1, {})
         if k < 0 or k >= n_left:  # healthy to the end (the padded tail does not count)
+            r = reacquire(cur, start, n_left, x_piece) if reacquire is not None else None
+            if r is not None:
+                K, xs, Ps, notes = r
+                repairs += [{"kind": "re-acquisition", **note} for note in notes]
+                if K >= start:
+                    if K > start:
+                        pieces.append((start, cur, K - start))
+                    if K > 0:  # a restart is a new start: F = 0 passes no information back across it
+                        links[K - 1] = (xs, Ps, jnp.zeros_like(Ps))
+                    start, last_x, x_piece = K, xs, xs
+                    cur, cur_extra = one(_pad_slice(flight, start, T), xs, Ps)
+                    continue
             pieces.append((start, cur, n_left))
             break
         K = start + k
         problem = _describe(flags, k, cur)
-        if len(repairs) >= max_repairs:
+        if n_resets >= max_repairs:
             raise health_error(
                 {
                     **report,
                     "first_bad": K,
                     "time_s": float(t[K]),
-                    "problem": f"{problem} (still, after {len(repairs)} repairs)",
+                    "problem": f"{problem} (still, after {n_resets} repairs)",
                 }
             )
         if k > 0:
@@ -450,15 +470,20 @@ def run_checked(
                     "problem": f"{problem} (even with P = P0 and the step's measurements left out)",
                 }
             )
-        repairs.append({"step": K, "time_s": float(t[K]), "problem": problem, "restart": how})
+        repairs.append(
+            {"kind": "covariance reset", "step": K, "time_s": float(t[K]), "problem": problem, "restart": how}
+        )
+        n_resets += 1
         if K > 0:
             links[K - 1] = (xs, Ps, F)
-        start = K
+        start, x_piece = K, xs
         sub = _pad_slice(flight, start, T)
         if mask:
             sub = _drop_measurements(sub, 0)
         cur, cur_extra = one(sub, xs, Ps)
-    out = _concat(pieces, T)
+    if len(pieces) == 1 and pieces[0][1] is est:  # lock held (or was not re-acquired): the run as it was
+        return est, report
+    out = _concat(pieces, T) if len(pieces) > 1 else pieces[0][1]
     if out.x_pred is not None and links:  # the smoother must see the priors the restarts used
         ks = jnp.asarray(sorted(links))
         xp = jnp.stack([links[k][0] for k in sorted(links)])
@@ -470,6 +495,11 @@ def run_checked(
             F=out.F.at[ks].set(Fk.astype(out.F.dtype)),
         )
     after = check(out, flight, model, name=name)
+    if n_resets == 0:  # only re-acquired: the report describes the returned run
+        report = {**after, "repairs": repairs}
+        if not after["healthy"] and policy == "raise":
+            raise health_error(report)
+        return out, report
     report.update(healthy=after["healthy"], healthy_after_repair=after["healthy"])
     if not after["healthy"]:
         raise health_error({**after, "repairs": repairs})
@@ -481,9 +511,19 @@ def run_checked(
 
 
 def run_filter(
-    model, params, flight: Flight, x0, P0, *, policy: str = "report", name: str = "filter", smoothed: bool = False
+    model,
+    params,
+    flight: Flight,
+    x0,
+    P0,
+    *,
+    policy: str = "report",
+    name: str = "filter",
+    smoothed: bool = False,
+    reacquire=None,
 ):
-    """One filter method of :func:`jaxnav.pipeline.run_methods` under a health policy.
+    """One filter method of :func:`jaxnav.pipeline.run_methods` under a health policy (and, with
+    ``reacquire``, re-acquisition after a lost lock: :func:`run_checked`).
 
     Returns ``(estimates, position (T, 3) ndarray, first_bad, report, attitude (T, 4) ndarray)``;
     ``first_bad`` is the first unhealthy step of the returned estimates (−1 if none; for the
@@ -506,11 +546,12 @@ def run_filter(
             full_cov=True,
             store_predictions=True,
             full_check=True,
+            reacquire=reacquire,
         )
         sm = rts_smooth(model, est)
         pos, xs = np.asarray(sm.position), sm.x
     else:
-        est, report = run_checked(model, params, flight, x0, P0, policy=policy, name=name)
+        est, report = run_checked(model, params, flight, x0, P0, policy=policy, name=name, reacquire=reacquire)
         pos, xs = np.asarray(est.position), est.x
     att = np.asarray(jax.vmap(model.attitude)(xs))
     bad = kf.first_unhealthy(est)

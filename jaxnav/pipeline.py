@@ -27,6 +27,7 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav import health as _health
+from jaxnav.acquire import Reacquirer
 from jaxnav.calibrate import (
     REST_MARGIN_S,
     Calibration,
@@ -61,6 +62,9 @@ _FILTER_METHODS = {
     "eskf_smoothed": ("eskf", False, True),
 }
 ALL_METHODS = ("uwb_only",) + tuple(_FILTER_METHODS)
+#: the methods watched for a lost lock and re-acquired (``RunConfig.reacquire``, :mod:`jaxnav.acquire`);
+#: the paper's methods run as published, so that the comparison with the paper stays its own
+REACQUIRED = ("eskf", "eskf_smoothed")
 
 
 class MethodResult(NamedTuple):
@@ -306,7 +310,9 @@ def run_methods(
     ``health`` is the policy for a run that goes bad (non-finite, or a covariance that is not
     positive semi-definite): ``"report"`` (default; ``MethodResult.health`` says where),
     ``"raise"`` (:class:`~jaxnav.errors.FilterHealthError`) or ``"repair"`` (covariance reset at the
-    bad step); see :mod:`jaxnav.health`.
+    bad step); see :mod:`jaxnav.health`.  With ``cfg.reacquire`` the methods of :data:`REACQUIRED`
+    are also watched for a lost lock and re-acquired (:mod:`jaxnav.acquire`); each restart is in
+    ``MethodResult.health["repairs"]``.
     Returns ``(results by method, RunInfo)``.
     """
     _health.check_policy(health)
@@ -337,8 +343,16 @@ def run_methods(
             denoised = denoise_flight(flight)
         fl = denoised if use_denoised and denoised is not None else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
+        run_params = white_sigma_r(cfg, params)
+        relock = None
+        if cfg.reacquire and name in REACQUIRED:
+
+            def make_state(p, v, q, model=model, base=MODELS[model_name].dim):
+                return initial_state(model, base, params, cal._replace(p0=p, v0=v, q0=q), cfg, dtype)
+
+            relock = Reacquirer(model, run_params, fl, make_state, cal.fixes)
         est, pos, bad, hrep, att = _health.run_filter(
-            model, white_sigma_r(cfg, params), fl, x0, P0, policy=health, name=name, smoothed=smoothed
+            model, run_params, fl, x0, P0, policy=health, name=name, smoothed=smoothed, reacquire=relock
         )
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
         if (not delays or name == "eskf") and est is not None and bad < 0:

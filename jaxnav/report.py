@@ -178,16 +178,19 @@ def repairs(reader: list | None, info=None, results: dict | None = None) -> list
     """Every change made to the data or to a filter run, one line each, in the order they were
     made: the reader's (``Dataset.report``: dropped and converted rows, placements), the run's
     preparation (:attr:`jaxnav.pipeline.RunInfo.repairs`: screened ranges) and each method's
-    health repairs (covariance resets, :func:`jaxnav.health.run_checked`).  The command line
-    prints them on stderr, puts them in ``--json`` as ``"repairs"`` and in report.md."""
+    health repairs (covariance resets and re-acquisitions after a lost lock,
+    :func:`jaxnav.health.run_checked`).  The command line prints them on stderr, puts them in
+    ``--json`` as ``"repairs"`` and in report.md."""
     out = list(reader or [])
     if info is not None:
         out += list(getattr(info, "repairs", ()))
     for name, r in (results or {}).items():
         for rep in (r.health or {}).get("repairs") or []:
+            if not rep.get("changed", True):  # a lost lock that no restart explained: in the health report only
+                continue
             out.append(
-                f"{name}: covariance reset at step {rep.get('step')} (t = {float(rep.get('time_s', 0.0)):.3f} s): "
-                f"{rep.get('problem')}; {rep.get('restart')}"
+                f"{name}: {rep.get('kind', 'covariance reset')} at step {rep.get('step')} "
+                f"(t = {float(rep.get('time_s', 0.0)):.3f} s): {rep.get('problem')}; {rep.get('restart')}"
             )
     return out
 

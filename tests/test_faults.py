@@ -158,6 +158,63 @@ def test_cli_prints_each_repair_on_stderr_and_in_json(sim, tmp_path, capsys):
     assert obj["methods"]["uwb_only"]["mean_error_m"] < 0.5
 
 
+def _turned(s, deg):
+    """The flight with its IMU turned about the body z axis by ``deg``: the vehicle starts facing a
+    heading the filter does not know (gravity gives roll and pitch only; every preset starts at
+    heading 0 with a 1-σ of 20–30°)."""
+    c, sn = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    return dict(s, accel=s["accel"] @ R.T, gyro=s["gyro"] @ R.T)
+
+
+def test_a_start_at_an_unknown_heading_is_reacquired_and_reported(sim, clean, tmp_path, capsys):
+    """Facing 135° away from the assumed heading, the filter integrates the first accelerations
+    the wrong way: without re-acquisition it ends several times the clean error.  Its range
+    innovations show the lost lock; the most likely of the headings re-starts the run, and the
+    run lands within 1.5× the clean one, saying so on stderr and in the JSON."""
+    ds = _dataset(_turned(sim, 135.0))
+    flight = to_flight(ds)
+    res, _ = run_methods(flight, ("eskf",), preset("sim")._replace(reacquire=False))
+    truth, tv = np.asarray(flight.truth_pos), np.asarray(flight.truth_valid)
+    lost = position_errors(res["eskf"].position, truth, tv)["mean_error_m"]
+    assert lost > 3.0 * clean, (lost, clean)
+    d = write_dataset(ds, tmp_path / "turned")
+    assert main(["run", str(d), "--methods", "eskf", "--kind", "sim"]) == 0
+    err = [ln for ln in capsys.readouterr().err.splitlines() if "re-acquisition" in ln]
+    assert len(err) == 1 and err[0].startswith("repair: eskf: re-acquisition") and "heading turned by" in err[0], err
+    assert main(["run", str(d), "--methods", "eskf", "--kind", "sim", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert [f"repair: {m}" for m in obj["repairs"] if "re-acquisition" in m] == err
+    assert obj["methods"]["eskf"]["mean_error_m"] <= 1.5 * clean, (obj["methods"]["eskf"], clean)
+
+
+def test_a_filter_started_far_from_its_fix_is_reacquired(sim, clean):
+    """Started 10 m from where the ranges put it, the filter locks onto a wrong solution (with 4
+    anchors at one height the ranges admit more than one): its innovations say so, and the
+    multilateration fix restarts it, within 1.5× the clean run."""
+    from jaxnav.acquire import Reacquirer
+    from jaxnav.health import run_checked
+    from jaxnav.models import MODELS
+    from jaxnav.pipeline import build_model, initial_state, prepare_flight
+
+    cfg = preset("sim")
+    prep = prepare_flight(to_flight(_dataset(sim)), cfg)
+    fl, cal, params = prep.flight, prep.calibration, prep.params
+    model = build_model("eskf", cfg, int(fl.anchors.shape[0]))
+
+    def make_state(p, v, q):
+        return initial_state(model, MODELS["eskf"].dim, params, cal._replace(p0=p, v0=v, q0=q), cfg, fl.accel.dtype)
+
+    x0, P0 = make_state(cal.p0 + np.array([-8.0, -6.0, 0.0]), cal.v0, cal.q0)
+    truth, tv = np.asarray(fl.truth_pos), np.asarray(fl.truth_valid)
+    est, rep = run_checked(model, params, fl, x0, P0)
+    assert position_errors(est.position, truth, tv)["mean_error_m"] > 10 * clean
+    est, rep = run_checked(model, params, fl, x0, P0, reacquire=Reacquirer(model, params, fl, make_state, cal.fixes))
+    assert position_errors(est.position, truth, tv)["mean_error_m"] <= 1.5 * clean
+    (note,) = [r for r in rep["repairs"] if r["kind"] == "re-acquisition"]
+    assert note["changed"] and "multilateration fix" in note["restart"], note
+
+
 def test_gyro_in_deg_s_is_an_exit_2_error_naming_the_file(sim, tmp_path, capsys):
     """A gyro logged in deg/s whose rates alone look possible in rad/s (the simulated flight's
     |ω| of a few tenths of a rad/s becomes a few "rad/s"): the ranges contradict the attitude it
