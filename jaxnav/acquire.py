@@ -235,8 +235,8 @@ class Reacquirer:
                 "step": K,
                 "time_s": float(self.t[K]),
                 "problem": (
-                    f"lost lock: median |innovation|/√S {z:.1f} (> {lock.z_lost:g}) at t = "
-                    f"{self.t[start + k]:.2f} s, ≤ {lock.z_ok:g} last at t = {self.t[K]:.2f} s"
+                    f"lost lock at t = {self.t[start + k]:.2f} s (median |innovation|/√S {z:.1f} > "
+                    f"{lock.z_lost:g} over the last {lock.span_s:g} s)"
                 ),
                 "changed": False,
             }
@@ -291,7 +291,6 @@ class Reacquirer:
                 f"{gain:.2f} nats per range more likely than the run (≤ {lock.margin:g})"
             )
             return None
-        how = f"the most likely of {len(hyps)} restarts, {gain:.2f} nats per range more likely than the run over {lock.window_s:g} s"
         if x_start is not None:
             # a heading wrong at K may have been wrong since the piece began: the piece again
             # from each heading, compared over the same steps with the run re-acquired at K
@@ -308,12 +307,15 @@ class Reacquirer:
             if nll0[h] < spliced:
                 note["step"], note["time_s"] = start, float(t[start])
                 note["restart"] = (
-                    f"re-started at t = {t[start]:.2f} s with the heading turned by {_deg(psis[h])}, "
-                    f"{(spliced - nll0[h]) / n_r:.2f} nats per range more likely than re-acquiring at "
-                    f"t = {t[K]:.2f} s ({how})"
+                    f"re-started from t = {t[start]:.2f} s with the heading turned by {_deg(psis[h])} (the most "
+                    f"likely of {len(psis)} headings, {(spliced - nll0[h]) / max(int(mask[:upto].sum()), 1):.2f} nats per range better "
+                    f"than re-acquiring at t = {t[K]:.2f} s)"
                 )
                 return start, heads[h][0], heads[h][1]
-        note["restart"] = f"re-acquired from {label}, heading turned by {_deg(psi)} ({how})"
+        note["restart"] = (
+            f"re-acquired at t = {t[K]:.2f} s from {label}, heading turned by {_deg(psi)} (the most likely of "
+            f"{len(hyps)} restarts, {gain:.2f} nats per range better than the run over the next {lock.window_s:g} s)"
+        )
         return K, x_b, P_b
 
 
