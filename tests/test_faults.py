@@ -196,6 +196,7 @@ def test_a_filter_started_far_from_its_fix_is_reacquired(sim, clean):
     from jaxnav.health import run_checked
     from jaxnav.models import MODELS
     from jaxnav.pipeline import build_model, initial_state, prepare_flight
+    from jaxnav.smooth import rts_smooth
 
     cfg = preset("sim")
     prep = prepare_flight(to_flight(_dataset(sim)), cfg)
@@ -209,10 +210,15 @@ def test_a_filter_started_far_from_its_fix_is_reacquired(sim, clean):
     truth, tv = np.asarray(fl.truth_pos), np.asarray(fl.truth_valid)
     est, rep = run_checked(model, params, fl, x0, P0)
     assert position_errors(est.position, truth, tv)["mean_error_m"] > 10 * clean
-    est, rep = run_checked(model, params, fl, x0, P0, reacquire=Reacquirer(model, params, fl, make_state, cal.fixes))
-    assert position_errors(est.position, truth, tv)["mean_error_m"] <= 1.5 * clean
+    relock = Reacquirer(model, params, fl, make_state, cal.fixes)
+    est, rep = run_checked(model, params, fl, x0, P0, reacquire=relock, full_cov=True, store_predictions=True)
+    filtered = position_errors(est.position, truth, tv)["mean_error_m"]
+    assert filtered <= 1.5 * clean
     (note,) = [r for r in rep["repairs"] if r["kind"] == "re-acquisition"]
     assert note["changed"] and "multilateration fix" in note["restart"], note
+    # the smoother sees the restart as a new start: nothing of the lost piece leaks into the rest
+    smoothed = position_errors(np.asarray(rts_smooth(model, est).position), truth, tv)["mean_error_m"]
+    assert np.isfinite(smoothed) and smoothed < filtered, (smoothed, filtered)
 
 
 def test_gyro_in_deg_s_is_an_exit_2_error_naming_the_file(sim, tmp_path, capsys):
