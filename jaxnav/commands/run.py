@@ -116,14 +116,19 @@ def run(args) -> int:
             bar.update(1 if started else 0)  # each stage advances the bar when the next begins
             started.append(name)
 
-    from jaxnav.errors import InputError
+    from jaxnav.errors import InputError, JaxnavError
     from jaxnav.multilateration import mirror_note
 
     try:
         results, info = run_methods(flight, methods, cfg, progress=progress)
-    except InputError as e:  # a check of the preparation that names a canonical file: name its path
-        if e.path is None and e.field and e.field.split(" ")[0] in ("imu.csv", "ranges.csv"):
-            name, _, rest = e.field.partition(" ")
+    except JaxnavError as e:
+        if bar is not None:  # clear the bar's line: the error is the one line left on stderr
+            bar.leave = False
+            bar.close()
+        # a check of the preparation that names a canonical file: name its path
+        first, _, rest = (getattr(e, "field", None) or "").partition(" ")
+        name = {"imu": "imu.csv", "ranges": "ranges.csv"}.get(first, first)
+        if isinstance(e, InputError) and e.path is None and name in ("imu.csv", "ranges.csv"):
             raise InputError(str(e).split("] ", 1)[-1], Path(args.dir) / name, rest or None) from None
         raise
     if bar is not None:

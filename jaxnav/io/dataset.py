@@ -24,12 +24,22 @@ Repair policy (the same for files and arrays)
 * A repeated time stamp (for ranges: the same time, anchor and tag) whose values are identical is a
   re-sent packet: dropped and counted.  A repeated stamp with *different* values is ambiguous and
   raises, naming both lines.
-* Ranges ``< 0`` or ``> MAX_RANGE_M`` (1000 m) are dropped and counted; if more than half of the
-  rows are implausible the file is rejected (wrong units or wrong column).
+* Ranges ``<= 0`` (0 is the "no measurement" value of many logs) or ``> MAX_RANGE_M`` (1000 m)
+  are dropped and counted; if more than half of the rows are implausible the file is rejected
+  (wrong units or wrong column).  Ranges of one tag to two anchors within ``PAIR_DT_S`` that differ
+  by more than the anchors' distance (median excess over ``RANGE_PAIR_EXCESS_M``) are not metres
+  in the anchors' frame (centimetres, or mismatched anchor ids): an error; so are pairs that sum to
+  less than the anchors' distance (anchor coordinates in millimetres).
+* A cut-off last line of a CSV (fewer fields than the header: the logger stopped mid-line) is
+  dropped and reported; a short row elsewhere is an error.  Columns the reader does not use are
+  named in the report.  A file whose header is one field holding ``;``, tab, ``|`` or spaces is not
+  comma-separated: an error saying so.
 * Truth quaternions with ``| |q| - 1 | > 1e-12`` are normalised and counted (float32 sources show
   ~1e-7); zero quaternions are dropped like NaN rows.
 * A range naming an anchor that ``anchors.csv`` lacks, fewer than 3 anchors, duplicate anchor ids,
-  anchors that coincide or lie on one line, anchor coordinates beyond ``MAX_ANCHOR_M`` (not a local
+  two anchors at one position (within ``MIN_ANCHOR_SPREAD_M``), anchors that lie on one line,
+  heights whose median is below ``MIN_MEDIAN_HEIGHT_M`` (a z-down sensor) or more than
+  ``MAX_HEIGHT_ABOVE_ANCHORS_M`` above the highest anchor (not metres), anchor coordinates beyond ``MAX_ANCHOR_M`` (not a local
   frame), missing files/columns, empty files, non-numeric cells and time spans that do not overlap
   the IMU span (or ranges of which most lie outside it) are errors.
 * IMU units (see :mod:`jaxnav.io.imu_csv`): an accelerometer whose median ``|a|`` says g or milli-g, or a
@@ -72,6 +82,16 @@ QUAT_NORM_TOL = 1e-12
 MAX_ANCHOR_M = 1.0e4
 #: Anchors whose second principal extent is below this [m] lie on one line (or coincide): an error.
 MIN_ANCHOR_SPREAD_M = 0.01
+#: Ranges of one tag to two anchors within this [s] of each other are compared by the triangle
+#: inequality |r_i - r_j| <= |a_i - a_j| (see _check_range_scale) ...
+PAIR_DT_S = 0.1
+#: ... in at least this many pairs, and a median excess above this [m] means not metres.
+MIN_RANGE_PAIRS = 20
+RANGE_PAIR_EXCESS_M = 1.0
+#: Heights whose median is below this [m] are measured downwards (z down): an error.
+MIN_MEDIAN_HEIGHT_M = -0.1
+#: Heights whose median lies this far [m] above the highest anchor are not metres: an error.
+MAX_HEIGHT_ABOVE_ANCHORS_M = 100.0
 #: Declarable IMU units (meta.json "units") and their factor to SI.
 ACCEL_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "g": _imu.G0, "mg": _imu.G0 / 1000.0}
 GYRO_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0, "dps": math.pi / 180.0}
@@ -203,14 +223,19 @@ def _read_csv(
     optional: Sequence[str] = (),
     strings: Sequence[str] = (),
     allow_no_rows: bool = False,
+    report: Optional[list] = None,
 ) -> tuple[dict, np.ndarray, list]:
     """Read a CSV with a header line into columns.
 
     Returns ``(columns, line_numbers, header)``: numeric columns as float arrays (empty cells → NaN),
     ``strings`` columns as arrays of stripped str.  Optional columns absent from the header are
-    absent from ``columns``.  Blank lines and lines starting with ``#`` are skipped.
+    absent from ``columns``.  Blank lines and lines starting with ``#`` are skipped.  With a
+    ``report`` list, a cut-off last row (fewer fields than the header) is dropped and the columns
+    the reader does not use are named there; without one, a short row anywhere is an error.
     """
     spec = ",".join(required)
+    if path.is_dir():
+        raise InputError(f"is a directory, not a file; {path.name} must be a CSV with header {spec}", path)
     if not path.is_file():
         raise InputError(f"file not found; expected a CSV with header {spec}", path)
     header = None
@@ -245,13 +270,26 @@ def _read_csv(
     missing = [c for c in required if c not in header]
     if missing:
         raise InputError(
-            f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); the header must contain {spec}",
+            f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); the header must contain {spec}"
+            + _delimiter_hint(header),
             path,
             f"line {header_line}",
         )
     if not rows and not allow_no_rows:
         raise InputError(f"no data rows after the header; a {path.name} needs at least one row", path)
     width = len(header)
+    if report is not None and rows and len(rows[-1]) < width:
+        # a logger stopped mid-line: the last row is cut off (a short row elsewhere is an error)
+        report.append(
+            f"{path.name}: dropped the truncated last line {lines[-1]} ({len(rows[-1])} of {width} fields; "
+            "the recording was cut off there)"
+        )
+        rows, lines = rows[:-1], lines[:-1]
+        if not rows and not allow_no_rows:
+            raise InputError(f"no complete data rows after the header; a {path.name} needs at least one row", path)
+    unknown = [h for h in header if h and h not in (*required, *optional)]
+    if report is not None and unknown:
+        report.append(f"{path.name}: ignored column(s) {','.join(unknown)} (jaxnav reads {','.join((*required, *optional))})")
     for row, ln in zip(rows, lines):
         if len(row) < width:
             raise InputError(
@@ -289,6 +327,20 @@ def _read_csv(
                     ) from None
             raise InputError("non-numeric value", path, f"column {name}") from None  # pragma: no cover
     return cols, np.asarray(lines, dtype=np.int64), header
+
+
+def _delimiter_hint(header: list) -> str:
+    """Why a header lacks its columns when the file is not comma-separated (e.g. a spreadsheet's
+    export with ``;`` between fields and ``,`` as the decimal mark)."""
+    if len(header) != 1:
+        return ""
+    for sep, name in ((";", "';'"), ("\t", "tab"), ("|", "'|'"), (" ", "space")):
+        if sep in header[0].strip():
+            return (
+                f"; the file separates fields with {name}, but jaxnav reads comma-separated values: "
+                "save it as CSV with ',' between fields and '.' as the decimal mark"
+            )
+    return ""
 
 
 def _norm_id(s: Any) -> str:
@@ -662,6 +714,48 @@ def _check_inside(label: str, src: _Src, t: np.ndarray, t_ref: np.ndarray, what:
         )
 
 
+def _check_range_scale(src: _Src, t, anchor, r, tag, anchors, anchor_path) -> None:
+    """Ranges must be metres in the anchors' frame: two ranges of one tag to anchors i and j taken
+    within ``PAIR_DT_S`` differ by at most the anchors' distance (triangle inequality; motion,
+    noise and NLOS add little).  Where the median excess over such pairs is above
+    ``RANGE_PAIR_EXCESS_M``, the ranges are in another unit (cm) or do not belong to these anchors;
+    where two such ranges sum to less than the anchors' distance (the same median rule), the
+    anchor coordinates are in another unit (mm)."""
+    if t.shape[0] < 2:
+        return
+    nxt = np.arange(1, t.shape[0])
+    pair = (anchor[1:] != anchor[:-1]) & (t[1:] - t[:-1] <= PAIR_DT_S)
+    if tag is not None:
+        pair &= tag[1:] == tag[:-1]
+    if pair.sum() < MIN_RANGE_PAIRS:
+        return
+    i, j = nxt[pair] - 1, nxt[pair]
+    d = np.linalg.norm(anchors[anchor[i]] - anchors[anchor[j]], axis=1)
+    deficit = d - (r[i] + r[j])  # the other side of the triangle: r_i + r_j >= |a_i - a_j|
+    med = float(np.median(deficit))
+    if med > RANGE_PAIR_EXCESS_M:
+        k = int(j[np.argmax(deficit > RANGE_PAIR_EXCESS_M)])
+        raise InputError(
+            f"ranges to two anchors taken within {PAIR_DT_S:g} s sum to less than the anchors' distance "
+            f"(median shortfall {med:.3g} m over {i.size} pairs), which no position allows: the anchor "
+            f"coordinates are not in metres (millimetres? divide x,y,z by 1000) or the ranges are not (e.g. "
+            f"{src.label} {src.at(k)})",
+            anchor_path,
+            "columns x,y,z",
+        )
+    excess = np.abs(r[i] - r[j]) - d
+    med = float(np.median(excess))
+    if med > RANGE_PAIR_EXCESS_M:
+        k = int(j[np.argmax(excess > RANGE_PAIR_EXCESS_M)])
+        raise InputError(
+            f"ranges to two anchors taken within {PAIR_DT_S:g} s differ by more than the anchors' distance "
+            f"(median excess {med:.3g} m over {i.size} pairs), which no position allows: the ranges are not "
+            "in metres (centimetres? divide by 100) or the anchor ids/coordinates do not match anchors.csv",
+            src.path,
+            f"{src.at(k)}, column range",
+        )
+
+
 def _shape_check(x, shape_tail, label, what):
     x = np.asarray(x, dtype=float)
     if x.ndim != 1 + len(shape_tail) or tuple(x.shape[1:]) != tuple(shape_tail):
@@ -729,6 +823,17 @@ def _assemble(
             "e.g. ECEF: subtract a local origin",
             anchor_src.path,
             f"{anchor_src.at(i)}, columns x,y,z",
+        )
+    dist = np.linalg.norm(anchors[:, None] - anchors[None], axis=-1)
+    same = np.argwhere(np.triu(dist < MIN_ANCHOR_SPREAD_M, k=1))
+    if same.size:
+        i, j = (int(v) for v in same[0])
+        raise InputError(
+            f"anchors {str(anchor_ids[i])!r} ({anchor_src.at(i)}) and {str(anchor_ids[j])!r} ({anchor_src.at(j)}) "
+            f"have the same position {anchors[i].tolist()} m; two anchors cannot stand in one place: fix the "
+            "copied coordinates (or remove the duplicate anchor and its ranges)",
+            anchor_src.path,
+            f"{anchor_src.at(j)}, columns x,y,z",
         )
     spread = np.linalg.svd(anchors - anchors.mean(axis=0), compute_uv=False)
     if spread[1] / math.sqrt(anchors.shape[0]) < MIN_ANCHOR_SPREAD_M:
@@ -814,18 +919,18 @@ def _assemble(
         idx, tags = idx[keep], (None if tags is None else tags[keep])
         rr2 = vals[:, 0]
         # implausible values
-        implaus = (rr2 < 0) | (rr2 > MAX_RANGE_M)
+        implaus = (rr2 <= 0) | (rr2 > MAX_RANGE_M)  # 0: the "no measurement" value of many logs
         if implaus.any():
             i = int(np.flatnonzero(implaus)[0])
             if implaus.sum() * 2 > rr2.shape[0]:
                 raise InputError(
-                    f"{int(implaus.sum())} of {rr2.shape[0]} ranges are negative or above "
+                    f"{int(implaus.sum())} of {rr2.shape[0]} ranges are zero, negative or above "
                     f"{MAX_RANGE_M:g} m (e.g. {float(rr2[i])!r}); ranges must be in metres",
                     src2.path,
                     f"{src2.at(i)}, column range",
                 )
             report.append(
-                f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) < 0 or > "
+                f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) <= 0 or > "
                 f"{MAX_RANGE_M:g} m (first {float(rr2[i])!r} at {src2.at(i)})"
             )
             ok = ~implaus
@@ -838,6 +943,7 @@ def _assemble(
         order = _sort_dedupe(src2, [rt2, idx, tag_code], rr2[:, None], report, "range", group=group)
         range_t, range_anchor, range_m = rt2[order], idx[order], rr2[order]
         range_tag = None if tags is None else tags[order]
+        _check_range_scale(src2.take(order), range_t, range_anchor, range_m, range_tag, anchors, anchor_src.path)
         if imu_t.size:
             _check_overlap(src2.label, src2.path, range_t, imu_t, "range")
             _check_inside(src2.label, src2.take(order), range_t, imu_t, "range")
@@ -895,6 +1001,22 @@ def _assemble(
                 f"±{MAX_HEIGHT_M:g} m (first at {hsrc.at(int(np.flatnonzero(absurd)[0]))})"
             )
             height_t, height_m = height_t[~absurd], height_m[~absurd]
+        if height_t.size and float(np.median(height_m)) < MIN_MEDIAN_HEIGHT_M:
+            raise InputError(
+                f"the heights are negative (median {float(np.median(height_m)):.3g} m); height is metres "
+                "above the floor (z up): negate the column if the sensor logs z down",
+                hsrc.path,
+                "column height",
+            )
+        top = float(anchors[:, 2].max()) + MAX_HEIGHT_ABOVE_ANCHORS_M
+        if height_t.size and float(np.median(height_m)) > top:
+            raise InputError(
+                f"the median height {float(np.median(height_m)):.4g} m lies more than "
+                f"{MAX_HEIGHT_ABOVE_ANCHORS_M:g} m above the highest anchor: heights must be metres "
+                "(millimetres? divide by 1000; centimetres? divide by 100)",
+                hsrc.path,
+                "column height",
+            )
         if height_t.size == 0:
             height_t = height_m = None
 
@@ -966,6 +1088,12 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
         non-overlapping time spans, a malformed meta.json or (unless ``allow_no_imu``) no IMU.
     """
     root = Path(path)
+    if root.is_file():
+        raise InputError(
+            "is a file, not a dataset directory; give the folder that holds imu.csv, ranges.csv and "
+            "anchors.csv (see docs/datasets.md)",
+            root,
+        )
     if not root.is_dir():
         raise InputError(
             "dataset directory not found; give a folder with imu.csv, ranges.csv and anchors.csv "
@@ -996,7 +1124,7 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
 
     # anchors
     p = root / FILES["anchors"]
-    cols, lines, _ = _read_csv(p, ANCHOR_COLUMNS, strings=("anchor",))
+    cols, lines, _ = _read_csv(p, ANCHOR_COLUMNS, strings=("anchor",), report=report)
     anchor_ids = np.asarray([_norm_id(a) for a in cols["anchor"]], dtype=str)
     anchors = np.column_stack([cols["x"], cols["y"], cols["z"]])
     anchor_src = fsrc(p, lines)
@@ -1004,7 +1132,7 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     imu = imu_src = None
     p = root / FILES["imu"]
     if has_imu:
-        cols, lines, _ = _read_csv(p, IMU_COLUMNS)
+        cols, lines, _ = _read_csv(p, IMU_COLUMNS, report=report)
         imu = (
             cols["t"],
             np.column_stack([cols[c] for c in IMU_COLUMNS[1:4]]),
@@ -1016,7 +1144,7 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     p = root / FILES["ranges"]
     if has_imu or p.is_file():
         cols, lines, _ = _read_csv(
-            p, RANGE_COLUMNS, optional=("tag",), strings=("anchor", "tag"), allow_no_rows=not has_imu
+            p, RANGE_COLUMNS, optional=("tag",), strings=("anchor", "tag"), allow_no_rows=not has_imu, report=report
         )
         ranges = (cols["t"], cols["anchor"], cols["range"], cols.get("tag"))
         range_src = fsrc(p, lines)
@@ -1024,7 +1152,7 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     truth = truth_src = None
     p = root / FILES["truth"]
     if p.is_file():
-        cols, lines, header = _read_csv(p, TRUTH_COLUMNS, optional=QUAT_COLUMNS)
+        cols, lines, header = _read_csv(p, TRUTH_COLUMNS, optional=QUAT_COLUMNS, report=report)
         present = [c for c in QUAT_COLUMNS if c in cols]
         if present and len(present) != 4:
             raise InputError(
@@ -1040,14 +1168,14 @@ def read_dataset(path: str | Path, *, allow_no_imu: bool = False) -> Dataset:
     height = height_src = None
     p = root / FILES["height"]
     if p.is_file():
-        cols, lines, _ = _read_csv(p, HEIGHT_COLUMNS)
+        cols, lines, _ = _read_csv(p, HEIGHT_COLUMNS, report=report)
         height = (cols["t"], cols["height"])
         height_src = fsrc(p, lines)
 
     uwb = uwb_src = None
     p = root / FILES["uwb_positions"]
     if p.is_file():
-        cols, lines, _ = _read_csv(p, UWB_POS_COLUMNS)
+        cols, lines, _ = _read_csv(p, UWB_POS_COLUMNS, report=report)
         uwb = (cols["t"], np.column_stack([cols[c] for c in ("x", "y", "z")]))
         uwb_src = fsrc(p, lines)
 
