@@ -286,6 +286,12 @@ CASES = {
     ),
     "ranges_duplicated_rows": Case(_duplicate_rows, "repair", "ranges.csv", ("dropped 10 exact duplicate",)),
     "imu_time_backwards_once": Case(_backwards_once, "repair", "imu.csv", ("sorted", "1 backward"), "eskf"),
+    "imu_corrupt_spike_rows": Case(
+        lambda d: _set_cells(d / "imu.csv", [700, 900], "az", "65504.0"), "repair", "imu.csv", ("dropped 2", "corrupt"), "eskf"
+    ),
+    "imu_gravity_removed": Case(
+        lambda d: _map(d / "imu.csv", "az", lambda a: a - 9.80665), "repair", "imu.csv", ("no gravity",), "eskf"
+    ),
     "imu_conflicting_duplicate_stamp": Case(
         lambda d: _set_cells(d / "imu.csv", [300], "t", "2.99"), "error", "imu.csv", ("line 302", "different values")
     ),
@@ -348,6 +354,19 @@ CASES = {
         lambda d: _drop_anchor(d, "3", from_anchors=False), "error", "ranges.csv", ("4 distinct anchors",)
     ),
     # ---- range values
+    "ranges_empty_anchor_cell": Case(
+        lambda d: _set_cells(d / "ranges.csv", [7], "anchor", ""), "error", "ranges.csv", ("line 9", "empty anchor id")
+    ),
+    "ranges_tag_unknown": Case(
+        lambda d: (
+            _edit_rows(d / "ranges.csv", lambda h, rows: [[*r, "B"] for r in rows]),
+            _replace_text(d / "ranges.csv", "t,anchor,range\n", "t,anchor,range,tag\n"),
+            _meta(d, tags={"A": [0.0, 0.0, 0.0]}),
+        ),
+        "error",
+        "ranges.csv",
+        ("'B'",),
+    ),
     "ranges_some_negative": Case(
         lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "-1.0"), "repair", "ranges.csv", ("dropped 20",)
     ),
@@ -364,6 +383,7 @@ CASES = {
     "meta_lever_arm_wrong_type": Case(lambda d: _meta(d, lever_arm="0.1,0,0"), "error", "meta.json", ("lever_arm",)),
     "meta_units_wrong_type": Case(lambda d: _meta(d, units="g"), "error", "meta.json", ("units",)),
     "meta_not_an_object": Case(lambda d: (d / "meta.json").write_text("[1, 2]"), "error", "meta.json", ("object",)),
+    "meta_imu_wrong_type": Case(lambda d: _meta(d, imu="yes"), "error", "meta.json", ("imu",)),
     "meta_time_offsets_wrong_type": Case(lambda d: _meta(d, time_offsets=[1]), "error", "meta.json", ("time_offsets",)),
     # ---- truth and height
     "truth_nan_rows": Case(
@@ -374,6 +394,9 @@ CASES = {
     ),
     "truth_quaternion_incomplete": Case(_quat_partial, "error", "truth.csv", ("qw",)),
     "truth_without_quaternion": Case(_quat_drop, "clean"),
+    "uwb_positions_header_renamed": Case(
+        lambda d: (d / "uwb_positions.csv").write_text("time,x,y,z\n0.0,1.5,0.0,1.0\n"), "error", "uwb_positions.csv", ("t",)
+    ),
     "height_in_mm": Case(
         lambda d: (_height_from_truth(d), _scale_cols(d / "height.csv", "height", 1e3)),
         "error",
@@ -404,6 +427,15 @@ def _finite(obj) -> bool:
     return True
 
 
+def _one_line(err: str) -> str:
+    """The one line a terminal shows on stderr (a cleared progress bar leaves only carriage returns)."""
+    lines = [ln.rsplit("\r", 1)[-1] for ln in err.split("\n")]
+    lines = [ln for ln in lines if ln.strip()]
+    assert len(lines) == 1, f"stderr has {len(lines)} lines: {err[-2000:]}"
+    assert "Traceback" not in lines[0]
+    return lines[0]
+
+
 def _repair_lines(err: str) -> list[str]:
     return [ln[len("repair: ") :] for ln in err.splitlines() if ln.startswith("repair: ")]
 
@@ -428,15 +460,13 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
     case.break_it(d)
     code, out, err = _run(d, case.methods, False, capsys)
     if case.outcome == "error":
-        # the lines a terminal shows: what follows the last carriage return of each line
-        lines = [ln.rsplit("\r", 1)[-1] for ln in err.split("\n")]
-        lines = [ln for ln in lines if ln.strip()]
         assert code == 2, f"exit {code}, stderr: {err[-2000:]}"
-        assert len(lines) == 1, f"stderr has {len(lines)} lines: {err[-2000:]}"
-        assert str(d / case.file) in lines[0], lines[0]
+        line = _one_line(err)
+        assert str(d / case.file) in line, line
         for word in case.expect:
-            assert word in lines[0], f"{word!r} not in: {lines[0]}"
-        assert "Traceback" not in err
+            assert word in line, f"{word!r} not in: {line}"
+        code, out, err_json = _run(d, case.methods, True, capsys)
+        assert code == 2 and out == "" and _one_line(err_json) == line
         return
     assert code == 0, f"exit {code}, stderr: {err[-2000:]}"
     text_repairs = _repair_lines(err)

@@ -881,6 +881,12 @@ def _assemble(
         idx = np.empty(ra.shape[0], dtype=np.int64)
         for i, a in enumerate(ra):
             j = lookup.get(a)
+            if a == "":
+                raise InputError(
+                    "empty anchor id; fill the anchor column on every row (or remove the row)",
+                    range_src.path,
+                    f"{range_src.at(i)}, column anchor",
+                )
             if j is None:
                 known = ", ".join(anchor_ids[:12].tolist()) + (" ..." if len(anchor_ids) > 12 else "")
                 raise InputError(
