@@ -117,9 +117,7 @@ def _height_from_truth(d: Path, sign: float = 1.0) -> None:
     """A downward range sensor at 10 Hz: the truth height (z) every 10th truth row."""
     header, rows = _read(d / "truth.csv")
     z = header.index("z")
-    (d / "height.csv").write_text(
-        "t,height\n" + "".join(f"{r[0]},{sign * float(r[z])!r}\n" for r in rows[::10])
-    )
+    (d / "height.csv").write_text("t,height\n" + "".join(f"{r[0]},{sign * float(r[z])!r}\n" for r in rows[::10]))
 
 
 def _drop_anchor(d: Path, anchor: str, from_ranges: bool = True, from_anchors: bool = True) -> None:
@@ -259,12 +257,20 @@ CASES = {
     "imu_semicolon_delimiter": Case(lambda d: _delimiter(d, ";"), "error", "imu.csv", ("';'", "comma")),
     "imu_tab_delimiter": Case(lambda d: _delimiter(d, "\t"), "error", "imu.csv", ("tab", "comma")),
     "imu_decimal_comma": Case(_decimal_comma, "error", "imu.csv", ("';'", "decimal")),
-    "imu_text_in_cell": Case(lambda d: _set_cells(d / "imu.csv", [99], "ay", "n/a"), "error", "imu.csv", ("line 101", "ay")),
+    "imu_text_in_cell": Case(
+        lambda d: _set_cells(d / "imu.csv", [99], "ay", "n/a"), "error", "imu.csv", ("line 101", "ay")
+    ),
     "imu_empty_file": Case(lambda d: (d / "imu.csv").write_text(""), "error", "imu.csv", ("empty",)),
     "ranges_header_only": Case(
         lambda d: (d / "ranges.csv").write_text("t,anchor,range\n"), "error", "ranges.csv", ("no data rows",)
     ),
     "imu_truncated_last_line": Case(_truncate_last, "repair", "imu.csv", ("truncated", "line 2001")),
+    "anchors_truncated_last_line": Case(
+        lambda d: (d / "anchors.csv").write_text((d / "anchors.csv").read_text()[:-8]),
+        "error",
+        "anchors.csv",
+        ("line 5", "field"),
+    ),
     "bom": Case(_bom, "clean"),
     "windows_line_endings": Case(_crlf, "clean"),
     "imu_not_utf8": Case(
@@ -273,7 +279,9 @@ CASES = {
         "imu.csv",
         ("UTF-8",),
     ),
-    "dir_is_a_file": Case(lambda d: (shutil.rmtree(d), d.write_text("t,ax\n")), "error", "", ("not a dataset directory",)),
+    "dir_is_a_file": Case(
+        lambda d: (shutil.rmtree(d), d.write_text("t,ax\n")), "error", "", ("not a dataset directory",)
+    ),
     "imu_is_a_directory": Case(_unreadable_dir, "error", "imu.csv", ("directory",)),
     "ranges_dangling_symlink": Case(_dangling, "error", "ranges.csv", ("not found",)),
     # ---- values and rows
@@ -287,7 +295,11 @@ CASES = {
     "ranges_duplicated_rows": Case(_duplicate_rows, "repair", "ranges.csv", ("dropped 10 exact duplicate",)),
     "imu_time_backwards_once": Case(_backwards_once, "repair", "imu.csv", ("sorted", "1 backward"), "eskf"),
     "imu_corrupt_spike_rows": Case(
-        lambda d: _set_cells(d / "imu.csv", [700, 900], "az", "65504.0"), "repair", "imu.csv", ("dropped 2", "corrupt"), "eskf"
+        lambda d: _set_cells(d / "imu.csv", [700, 900], "az", "65504.0"),
+        "repair",
+        "imu.csv",
+        ("dropped 2", "corrupt"),
+        "eskf",
     ),
     "imu_gravity_removed": Case(
         lambda d: _map(d / "imu.csv", "az", lambda a: a - 9.80665), "repair", "imu.csv", ("no gravity",), "eskf"
@@ -295,7 +307,9 @@ CASES = {
     "imu_conflicting_duplicate_stamp": Case(
         lambda d: _set_cells(d / "imu.csv", [300], "t", "2.99"), "error", "imu.csv", ("line 302", "different values")
     ),
-    "imu_clock_reset": Case(lambda d: _map(d / "imu.csv", "t", lambda t: t - 10.0 if t >= 10.0 else t), "error", "imu.csv", ("clock",)),
+    "imu_clock_reset": Case(
+        lambda d: _map(d / "imu.csv", "t", lambda t: t - 10.0 if t >= 10.0 else t), "error", "imu.csv", ("clock",)
+    ),
     "imu_5s_gap": Case(_imu_gap, "repair", "imu.csv", ("gap",), "eskf"),
     "imu_10hz": Case(lambda d: _edit_rows(d / "imu.csv", lambda h, rows: rows[::10]), "clean", methods="eskf"),
     # ---- time base
@@ -311,7 +325,9 @@ CASES = {
     "ranges_outside_imu_span": Case(lambda d: _shift_ranges(d, 100.0), "error", "ranges.csv", ("overlap",)),
     "ranges_partly_after_imu_end": Case(lambda d: _shift_ranges(d, 5.0), "repair", "", ("outside the IMU span",)),
     # ---- IMU units
-    "imu_accel_in_g": Case(lambda d: _scale_cols(d / "imu.csv", "ax,ay,az", 1 / 9.80665), "error", "imu.csv", ("units of g",)),
+    "imu_accel_in_g": Case(
+        lambda d: _scale_cols(d / "imu.csv", "ax,ay,az", 1 / 9.80665), "error", "imu.csv", ("units of g",)
+    ),
     "imu_accel_in_g_declared": Case(
         lambda d: (_scale_cols(d / "imu.csv", "ax,ay,az", 1 / 9.80665), _meta(d, units={"accel": "g"})),
         "repair",
@@ -344,9 +360,14 @@ CASES = {
         ("unknown anchor", "AN0"),
     ),
     "anchors_two_identical": Case(_identical_anchors, "error", "anchors.csv", ("same position",)),
-    "anchors_in_mm": Case(lambda d: _scale_cols(d / "anchors.csv", "x,y,z", 1e3), "error", "anchors.csv", ("millimetres",)),
+    "anchors_in_mm": Case(
+        lambda d: _scale_cols(d / "anchors.csv", "x,y,z", 1e3), "error", "anchors.csv", ("millimetres",)
+    ),
     "anchors_row_duplicated": Case(
-        lambda d: _edit_rows(d / "anchors.csv", lambda h, rows: [*rows, rows[0]]), "error", "anchors.csv", ("more than once",)
+        lambda d: _edit_rows(d / "anchors.csv", lambda h, rows: [*rows, rows[0]]),
+        "error",
+        "anchors.csv",
+        ("more than once",),
     ),
     "anchors_collinear": Case(_collinear, "error", "anchors.csv", ("one line",)),
     "only_3_anchors": Case(lambda d: _drop_anchor(d, "3"), "error", "ranges.csv", ("4 distinct anchors",)),
@@ -368,18 +389,31 @@ CASES = {
         ("'B'",),
     ),
     "ranges_some_negative": Case(
-        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "-1.0"), "repair", "ranges.csv", ("dropped 20",)
+        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "-1.0"),
+        "repair",
+        "ranges.csv",
+        ("dropped 20",),
     ),
     "ranges_some_zero": Case(
-        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "0.0"), "repair", "ranges.csv", ("dropped 20",)
+        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "0.0"),
+        "repair",
+        "ranges.csv",
+        ("dropped 20",),
     ),
     "ranges_some_huge": Case(
-        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 40), "range", "1e9"), "repair", "ranges.csv", ("dropped 10",)
+        lambda d: _set_cells(d / "ranges.csv", range(0, 400, 40), "range", "1e9"),
+        "repair",
+        "ranges.csv",
+        ("dropped 10",),
     ),
     "ranges_in_mm": Case(lambda d: _scale_cols(d / "ranges.csv", "range", 1e3), "error", "ranges.csv", ("metres",)),
-    "ranges_in_cm": Case(lambda d: _scale_cols(d / "ranges.csv", "range", 1e2), "error", "ranges.csv", ("centimetres",)),
+    "ranges_in_cm": Case(
+        lambda d: _scale_cols(d / "ranges.csv", "range", 1e2), "error", "ranges.csv", ("centimetres",)
+    ),
     # ---- meta.json
-    "meta_invalid_json": Case(lambda d: (d / "meta.json").write_text('{"name": "x",}'), "error", "meta.json", ("invalid JSON",)),
+    "meta_invalid_json": Case(
+        lambda d: (d / "meta.json").write_text('{"name": "x",}'), "error", "meta.json", ("invalid JSON",)
+    ),
     "meta_lever_arm_wrong_type": Case(lambda d: _meta(d, lever_arm="0.1,0,0"), "error", "meta.json", ("lever_arm",)),
     "meta_units_wrong_type": Case(lambda d: _meta(d, units="g"), "error", "meta.json", ("units",)),
     "meta_not_an_object": Case(lambda d: (d / "meta.json").write_text("[1, 2]"), "error", "meta.json", ("object",)),
@@ -395,7 +429,10 @@ CASES = {
     "truth_quaternion_incomplete": Case(_quat_partial, "error", "truth.csv", ("qw",)),
     "truth_without_quaternion": Case(_quat_drop, "clean"),
     "uwb_positions_header_renamed": Case(
-        lambda d: (d / "uwb_positions.csv").write_text("time,x,y,z\n0.0,1.5,0.0,1.0\n"), "error", "uwb_positions.csv", ("t",)
+        lambda d: (d / "uwb_positions.csv").write_text("time,x,y,z\n0.0,1.5,0.0,1.0\n"),
+        "error",
+        "uwb_positions.csv",
+        ("t",),
     ),
     "height_in_mm": Case(
         lambda d: (_height_from_truth(d), _scale_cols(d / "height.csv", "height", 1e3)),

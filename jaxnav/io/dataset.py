@@ -39,9 +39,9 @@ Repair policy (the same for files and arrays)
 * A range naming an anchor that ``anchors.csv`` lacks, fewer than 3 anchors, duplicate anchor ids,
   two anchors at one position (within ``MIN_ANCHOR_SPREAD_M``), anchors that lie on one line,
   heights whose median is below ``MIN_MEDIAN_HEIGHT_M`` (a z-down sensor) or more than
-  ``MAX_HEIGHT_ABOVE_ANCHORS_M`` above the highest anchor (not metres), anchor coordinates beyond ``MAX_ANCHOR_M`` (not a local
-  frame), missing files/columns, empty files, non-numeric cells and time spans that do not overlap
-  the IMU span (or ranges of which most lie outside it) are errors.
+  ``MAX_HEIGHT_ABOVE_ANCHORS_M`` above the highest anchor (not metres), anchor coordinates beyond
+  ``MAX_ANCHOR_M`` (not a local frame), missing files/columns, empty files, non-numeric cells and
+  time spans that do not overlap the IMU span (or ranges of which most lie outside it) are errors.
 * IMU units (see :mod:`jaxnav.io.imu_csv`): an accelerometer whose median ``|a|`` says g or milli-g, or a
   gyro whose rate statistics say deg/s, is an error naming the fix — unless ``meta.json`` declares
   ``"units": {"accel": "g", "gyro": "deg/s"}``, in which case the reader converts and reports it
@@ -230,8 +230,8 @@ def _read_csv(
     Returns ``(columns, line_numbers, header)``: numeric columns as float arrays (empty cells → NaN),
     ``strings`` columns as arrays of stripped str.  Optional columns absent from the header are
     absent from ``columns``.  Blank lines and lines starting with ``#`` are skipped.  With a
-    ``report`` list, a cut-off last row (fewer fields than the header) is dropped and the columns
-    the reader does not use are named there; without one, a short row anywhere is an error.
+    ``report`` list, a cut-off last row of a time series (fewer fields than the header) is dropped
+    and the columns the reader does not use are named there; otherwise a short row is an error.
     """
     spec = ",".join(required)
     if path.is_dir():
@@ -278,8 +278,9 @@ def _read_csv(
     if not rows and not allow_no_rows:
         raise InputError(f"no data rows after the header; a {path.name} needs at least one row", path)
     width = len(header)
-    if report is not None and rows and len(rows[-1]) < width:
-        # a logger stopped mid-line: the last row is cut off (a short row elsewhere is an error)
+    if report is not None and "t" in required and rows and len(rows[-1]) < width:
+        # a logger stopped mid-line: the last row of a time series is cut off (a short row
+        # elsewhere, or in the anchors file, is an error)
         report.append(
             f"{path.name}: dropped the truncated last line {lines[-1]} ({len(rows[-1])} of {width} fields; "
             "the recording was cut off there)"
@@ -289,7 +290,9 @@ def _read_csv(
             raise InputError(f"no complete data rows after the header; a {path.name} needs at least one row", path)
     unknown = [h for h in header if h and h not in (*required, *optional)]
     if report is not None and unknown:
-        report.append(f"{path.name}: ignored column(s) {','.join(unknown)} (jaxnav reads {','.join((*required, *optional))})")
+        report.append(
+            f"{path.name}: ignored column(s) {','.join(unknown)} (jaxnav reads {','.join((*required, *optional))})"
+        )
     for row, ln in zip(rows, lines):
         if len(row) < width:
             raise InputError(
