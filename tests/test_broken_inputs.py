@@ -398,7 +398,7 @@ CASES = {
         lambda d: _set_cells(d / "ranges.csv", range(0, 400, 20), "range", "0.0"),
         "repair",
         "ranges.csv",
-        ("dropped 20",),
+        ("dropped 20", "exactly 0 m"),
     ),
     "ranges_some_huge": Case(
         lambda d: _set_cells(d / "ranges.csv", range(0, 400, 40), "range", "1e9"),

@@ -24,8 +24,8 @@ Repair policy (the same for files and arrays)
 * A repeated time stamp (for ranges: the same time, anchor and tag) whose values are identical is a
   re-sent packet: dropped and counted.  A repeated stamp with *different* values is ambiguous and
   raises, naming both lines.
-* Ranges ``<= 0`` (0 is the "no measurement" value of many logs) or ``> MAX_RANGE_M`` (1000 m)
-  are dropped and counted; if more than half of the rows are implausible the file is rejected
+* Ranges ``< 0``, ``== 0`` (the "no measurement" value of many logs) or ``> MAX_RANGE_M``
+  (1000 m) are dropped and counted; if more than half of the rows are implausible the file is rejected
   (wrong units or wrong column).  Ranges of one tag to two anchors within ``PAIR_DT_S`` that differ
   by more than the anchors' distance (median excess over ``RANGE_PAIR_EXCESS_M``) are not metres
   in the anchors' frame (centimetres, or mismatched anchor ids): an error; so are pairs that sum to
@@ -927,22 +927,31 @@ def _assemble(
         keep = ~bad
         idx, tags = idx[keep], (None if tags is None else tags[keep])
         rr2 = vals[:, 0]
-        # implausible values
-        implaus = (rr2 <= 0) | (rr2 > MAX_RANGE_M)  # 0: the "no measurement" value of many logs
-        if implaus.any():
-            i = int(np.flatnonzero(implaus)[0])
-            if implaus.sum() * 2 > rr2.shape[0]:
+        # implausible values; an exact 0 is the "no measurement" value of many logs
+        zero = rr2 == 0
+        implaus = (rr2 < 0) | (rr2 > MAX_RANGE_M)
+        bad = zero | implaus
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            if bad.sum() * 2 > rr2.shape[0]:
                 raise InputError(
-                    f"{int(implaus.sum())} of {rr2.shape[0]} ranges are zero, negative or above "
+                    f"{int(bad.sum())} of {rr2.shape[0]} ranges are zero, negative or above "
                     f"{MAX_RANGE_M:g} m (e.g. {float(rr2[i])!r}); ranges must be in metres",
                     src2.path,
                     f"{src2.at(i)}, column range",
                 )
-            report.append(
-                f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) <= 0 or > "
-                f"{MAX_RANGE_M:g} m (first {float(rr2[i])!r} at {src2.at(i)})"
-            )
-            ok = ~implaus
+            if implaus.any():
+                k = int(np.flatnonzero(implaus)[0])
+                report.append(
+                    f"{src2.label}: dropped {int(implaus.sum())} implausible range(s) < 0 or > "
+                    f"{MAX_RANGE_M:g} m (first {float(rr2[k])!r} at {src2.at(k)})"
+                )
+            if zero.any():
+                report.append(
+                    f"{src2.label}: dropped {int(zero.sum())} range(s) of exactly 0 m (a logger's "
+                    f'"no measurement" value; first at {src2.at(int(np.flatnonzero(zero)[0]))})'
+                )
+            ok = ~bad
             rt2, rr2, idx, src2 = rt2[ok], rr2[ok], idx[ok], src2.take(ok)
             tags = None if tags is None else tags[ok]
         if rt2.shape[0] == 0 and require_imu:
