@@ -143,6 +143,7 @@ class Case(NamedTuple):
     file: str = ""
     expect: tuple[str, ...] = ()  # words the error line or one repair line must contain
     methods: str = "uwb_only"
+    kind: str | None = "sim"  # --kind; None: the kind meta.json declares
 
 
 def _header(d, new):
@@ -417,6 +418,12 @@ CASES = {
     "meta_lever_arm_wrong_type": Case(lambda d: _meta(d, lever_arm="0.1,0,0"), "error", "meta.json", ("lever_arm",)),
     "meta_units_wrong_type": Case(lambda d: _meta(d, units="g"), "error", "meta.json", ("units",)),
     "meta_not_an_object": Case(lambda d: (d / "meta.json").write_text("[1, 2]"), "error", "meta.json", ("object",)),
+    "meta_sensor_kind_unknown": Case(
+        lambda d: _meta(d, sensor_kind="crazyflie2"), "error", "meta.json", ("sensor_kind", "crazyflie2"), kind=None
+    ),
+    "meta_sensor_kind_wrong_type": Case(
+        lambda d: _meta(d, sensor_kind=["sim"]), "error", "meta.json", ("sensor_kind",), kind=None
+    ),
     "meta_imu_wrong_type": Case(lambda d: _meta(d, imu="yes"), "error", "meta.json", ("imu",)),
     "meta_time_offsets_wrong_type": Case(lambda d: _meta(d, time_offsets=[1]), "error", "meta.json", ("time_offsets",)),
     # ---- truth and height
@@ -444,8 +451,10 @@ CASES = {
 }
 
 
-def _run(d: Path, methods: str, json_mode: bool, capsys) -> tuple[int, str, str]:
-    argv = ["run", str(d), "--methods", methods, "--kind", "sim"] + (["--json"] if json_mode else [])
+def _run(d: Path, methods: str, json_mode: bool, capsys, kind: str | None = "sim") -> tuple[int, str, str]:
+    argv = (
+        ["run", str(d), "--methods", methods] + (["--kind", kind] if kind else []) + (["--json"] if json_mode else [])
+    )
     try:
         code = main(argv)
     except BaseException as exc:  # what would reach the user as a traceback
@@ -495,19 +504,19 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
     d = tmp_path / name
     shutil.copytree(base_dir, d)
     case.break_it(d)
-    code, out, err = _run(d, case.methods, False, capsys)
+    code, out, err = _run(d, case.methods, False, capsys, case.kind)
     if case.outcome == "error":
         assert code == 2, f"exit {code}, stderr: {err[-2000:]}"
         line = _one_line(err)
         assert str(d / case.file) in line, line
         for word in case.expect:
             assert word in line, f"{word!r} not in: {line}"
-        code, out, err_json = _run(d, case.methods, True, capsys)
+        code, out, err_json = _run(d, case.methods, True, capsys, case.kind)
         assert code == 2 and out == "" and _one_line(err_json) == line
         return
     assert code == 0, f"exit {code}, stderr: {err[-2000:]}"
     text_repairs = _repair_lines(err)
-    code, out, err_json = _run(d, case.methods, True, capsys)
+    code, out, err_json = _run(d, case.methods, True, capsys, case.kind)
     assert code == 0, err_json
     obj = json.loads(out)
     assert text_repairs == obj["repairs"]

@@ -71,7 +71,7 @@ def run(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxnav.config import kind_of, preset
+    from jaxnav.config import PRESETS, kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import METHODS, run_methods, summarize
     from jaxnav.report import (
@@ -89,6 +89,16 @@ def run(args) -> int:
     flight = to_flight(
         ds, dtype=jnp.float32 if args.float32 else None, placement=args.placement, positions_sd=args.fuse_positions
     )
+    declared = (ds.meta or {}).get("sensor_kind")
+    if args.kind is None and declared is not None and not (isinstance(declared, str) and declared in PRESETS):
+        from jaxnav.errors import InputError
+
+        raise InputError(
+            f'"sensor_kind" must be one of {", ".join(sorted(PRESETS))} (got {declared!r}); fix it, remove it '
+            '(the kind is then guessed from "source") or pass --kind',
+            Path(args.dir) / "meta.json",
+            "sensor_kind",
+        )
     kind = args.kind or kind_of(ds.meta)
     cfg = preset(kind)
     if args.noise:
