@@ -7,7 +7,8 @@ either
 
 * exit 2 with exactly one line on stderr that names the broken file (and the field and the fix), or
 * exit 0 with the repair reported: one ``repair: ...`` line on stderr in text mode and the same
-  entry in the ``"repairs"`` list of ``--json``, and finite metrics for every method,
+  entry in the ``"repairs"`` list of ``--json``, and finite metrics and trajectories (``--out``
+  TUM files) for every method,
 
 and never let a Python exception escape.  A case that is not broken at all for the reader (a BOM,
 Windows line endings, reordered columns) must run like the clean recording, with no extra repair.
@@ -451,10 +452,11 @@ CASES = {
 }
 
 
-def _run(d: Path, methods: str, json_mode: bool, capsys, kind: str | None = "sim") -> tuple[int, str, str]:
-    argv = (
-        ["run", str(d), "--methods", methods] + (["--kind", kind] if kind else []) + (["--json"] if json_mode else [])
-    )
+def _run(
+    d: Path, methods: str, json_mode: bool, capsys, kind: str | None = "sim", out: Path | None = None
+) -> tuple[int, str, str]:
+    argv = ["run", str(d), "--methods", methods] + (["--kind", kind] if kind else [])
+    argv += (["--json"] if json_mode else []) + (["--out", str(out)] if out is not None else [])
     try:
         code = main(argv)
     except BaseException as exc:  # what would reach the user as a traceback
@@ -516,7 +518,7 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
         return
     assert code == 0, f"exit {code}, stderr: {err[-2000:]}"
     text_repairs = _repair_lines(err)
-    code, out, err_json = _run(d, case.methods, True, capsys, case.kind)
+    code, out, err_json = _run(d, case.methods, True, capsys, case.kind, out=tmp_path / "out")
     assert code == 0, err_json
     obj = json.loads(out)
     assert text_repairs == obj["repairs"]
@@ -525,6 +527,8 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
     for m, s in obj["methods"].items():
         assert s["healthy"] and s["n"] > 0, (m, s)
         assert _finite(s), (m, s)
+        poses = np.loadtxt(tmp_path / "out" / f"{m}.tum", ndmin=2)  # t x y z qx qy qz qw per row
+        assert poses.shape[0] > 0 and np.isfinite(poses).all(), m
     clean = _clean_repairs(base_dir, case.methods, capsys)
     new = [r for r in obj["repairs"] if r not in clean]
     if case.outcome == "clean":
