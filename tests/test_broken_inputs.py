@@ -161,6 +161,12 @@ def _decimal_comma(d):
     _write(d / "imu.csv", header, [[c.replace(".", ",") for c in r] for r in rows], sep=";")
 
 
+def _joined(d):
+    """Two logs concatenated with ``cat``: the second one's header sits among the rows."""
+    lines = (d / "imu.csv").read_text().splitlines(keepends=True)
+    (d / "imu.csv").write_text("".join(lines[:1001] + lines[:1] + lines[1001:]))
+
+
 def _truncate_last(d):
     text = (d / "imu.csv").read_text().rstrip("\n")
     (d / "imu.csv").write_text(text[: text.rfind(",", 0, len(text) - 30)])
@@ -247,6 +253,10 @@ CASES = {
     "imu_header_renamed": Case(
         lambda d: _header(d, "time,ax,ay,az,gx,gy,gz\n"), "error", "imu.csv", ("missing column", "t")
     ),
+    "imu_header_upper_case": Case(
+        lambda d: _header(d, "T,AX,AY,AZ,GX,GY,GZ\n"), "error", "imu.csv", ("missing column", "lower case")
+    ),
+    "imu_two_files_joined": Case(_joined, "error", "imu.csv", ("line 1002", "header line repeats")),
     "imu_extra_column": Case(_extra_column, "repair", "imu.csv", ("ignored", "temp")),
     "imu_columns_reordered": Case(_reorder, "clean", methods="eskf"),
     "ranges_header_duplicated_column": Case(
@@ -323,6 +333,9 @@ CASES = {
     ),
     "time_absolute_epoch": Case(
         lambda d: _map_time(d, lambda t: t + 1.7e9), "repair", "imu.csv", ("1700000000", "absolute")
+    ),
+    "imu_only_first_10ms": Case(
+        lambda d: _edit_rows(d / "imu.csv", lambda h, rows: rows[:2]), "error", "ranges.csv", ("IMU span [0, 0.01]",)
     ),
     "ranges_outside_imu_span": Case(lambda d: _shift_ranges(d, 100.0), "error", "ranges.csv", ("overlap",)),
     "ranges_partly_after_imu_end": Case(lambda d: _shift_ranges(d, 5.0), "repair", "", ("outside the IMU span",)),

@@ -271,7 +271,7 @@ def _read_csv(
     if missing:
         raise InputError(
             f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); the header must contain {spec}"
-            + _delimiter_hint(header),
+            + _delimiter_hint(header, required),
             path,
             f"line {header_line}",
         )
@@ -319,10 +319,17 @@ def _read_csv(
         try:
             cols[name] = np.asarray(cells, dtype=float) if cells else np.zeros(0)
         except (ValueError, OverflowError):
-            for c, ln in zip(cells, lines):
+            for c, ln, row in zip(cells, lines, rows):
                 try:
                     float(c)
                 except (ValueError, OverflowError):
+                    if [v.strip() for v in row[:width]] == header:
+                        raise InputError(
+                            "the header line repeats here (two files joined?); remove this line, or split "
+                            "the file there if the recordings differ",
+                            path,
+                            f"line {ln}",
+                        ) from None
                     raise InputError(
                         f"non-numeric value {c[:40]!r}; write a number (use nan for a missing value)",
                         path,
@@ -332,9 +339,12 @@ def _read_csv(
     return cols, np.asarray(lines, dtype=np.int64), header
 
 
-def _delimiter_hint(header: list) -> str:
-    """Why a header lacks its columns when the file is not comma-separated (e.g. a spreadsheet's
-    export with ``;`` between fields and ``,`` as the decimal mark)."""
+def _delimiter_hint(header: list, required: Sequence[str] = ()) -> str:
+    """Why a header lacks its columns: the file is not comma-separated (e.g. a spreadsheet's
+    export with ``;`` between fields and ``,`` as the decimal mark), or the names differ in case."""
+    lower = [h.lower() for h in header]
+    if required and all(c in lower for c in required):
+        return "; column names are lower case"
     if len(header) != 1:
         return ""
     for sep, name in ((";", "';'"), ("\t", "tab"), ("|", "'|'"), (" ", "space")):
@@ -692,7 +702,9 @@ def _time_base_hint(t: np.ndarray, t_ref: np.ndarray) -> str:
         )
         return f"; {which}: subtract the IMU start time (meta.json time_offsets records it)"
     span, ref_span = float(np.ptp(t)), float(np.ptp(t_ref))
-    if ref_span > 0 and span > 0:
+    steps = np.diff(np.unique(t))
+    # stamps in ms or finer step by more than 0.5 "s"; a short IMU log is no unit problem
+    if ref_span > 0 and span > 0 and steps.size and float(np.median(steps)) > 0.5:
         r = span / ref_span
         for unit, f in (("milliseconds", 1e3), ("microseconds", 1e6), ("nanoseconds", 1e9)):
             if 0.3 * f < r < 3 * f:
@@ -711,7 +723,7 @@ def _check_inside(label: str, src: _Src, t: np.ndarray, t_ref: np.ndarray, what:
         raise InputError(
             f"only {int(inside.sum())} of {t.size} {what} rows lie within the IMU span "
             f"[{t_ref[0]:.6g}, {t_ref[-1]:.6g}] s (first outside: t={float(t[i])!r}){_time_base_hint(t, t_ref)}; "
-            "put all files on one time base (seconds)",
+            "put all files on one time base (seconds), or check that the IMU log covers the flight",
             src.path,
             f"{src.at(i)}, column t",
         )
