@@ -549,3 +549,25 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
         return
     hits = [r for r in new if (not case.file or r.startswith(case.file)) and all(w in r for w in case.expect)]
     assert hits, f"no repair with {case.expect} among {new}"
+
+
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ("t;ax;ay;az;gx;gy;gz\n0;0;0;9.8;0;0;0\n", ("';'", "comma-separated")),
+        ("T,AX,AY,AZ,GX,GY,GZ\n0,0,0,9.8,0,0,0\n", ("lower case",)),
+    ],
+    ids=["semicolon", "upper_case"],
+)
+def test_strict_imu_reader_names_the_header_problem(tmp_path, text, words):
+    """The single-file tools (``jaxnav allan``, ``denoise``) read IMU CSVs with the same header hints."""
+    from jaxnav.errors import InputError
+    from jaxnav.io.imu_csv import read_imu_csv
+
+    p = tmp_path / "imu.csv"
+    p.write_text(text)
+    with pytest.raises(InputError, match="missing column") as exc:
+        read_imu_csv(p)
+    assert str(p) in str(exc.value) and all(w in str(exc.value) for w in words)
+    with pytest.raises(InputError, match="is a directory"):
+        read_imu_csv(tmp_path)

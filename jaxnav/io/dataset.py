@@ -271,7 +271,7 @@ def _read_csv(
     if missing:
         raise InputError(
             f"missing column(s) {','.join(missing)} (header is {','.join(header)!r}); the header must contain {spec}"
-            + _delimiter_hint(header, required),
+            + _imu.header_hint(header, required),
             path,
             f"line {header_line}",
         )
@@ -337,23 +337,6 @@ def _read_csv(
                     ) from None
             raise InputError("non-numeric value", path, f"column {name}") from None  # pragma: no cover
     return cols, np.asarray(lines, dtype=np.int64), header
-
-
-def _delimiter_hint(header: list, required: Sequence[str] = ()) -> str:
-    """Why a header lacks its columns: the file is not comma-separated (e.g. a spreadsheet's
-    export with ``;`` between fields and ``,`` as the decimal mark), or the names differ in case."""
-    lower = [h.lower() for h in header]
-    if required and all(c in lower for c in required):
-        return "; column names are lower case"
-    if len(header) != 1:
-        return ""
-    for sep, name in ((";", "';'"), ("\t", "tab"), ("|", "'|'"), (" ", "space")):
-        if sep in header[0].strip():
-            return (
-                f"; the file separates fields with {name}, but jaxnav reads comma-separated values: "
-                "save it as CSV with ',' between fields and '.' as the decimal mark"
-            )
-    return ""
 
 
 def _norm_id(s: Any) -> str:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import math
 from pathlib import Path
-from typing import NamedTuple, Optional
+from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
@@ -209,6 +209,24 @@ def epoch_note(t0: float) -> str:
 # the strict reader
 
 
+def header_hint(header: list, required: Sequence[str] = ()) -> str:
+    """Why a header lacks its ``required`` columns, as a clause to append to the error: the file
+    is not comma-separated (e.g. a spreadsheet's export with ``;`` between fields and ``,`` as the
+    decimal mark), or the names differ in case.  Empty when neither applies."""
+    lower = [h.lower() for h in header]
+    if required and all(c in lower for c in required):
+        return "; column names are lower case"
+    if len(header) != 1:
+        return ""
+    for sep, name in ((";", "';'"), ("\t", "tab"), ("|", "'|'"), (" ", "space")):
+        if sep in header[0].strip():
+            return (
+                f"; the file separates fields with {name}, but jaxnav reads comma-separated values: "
+                "save it as CSV with ',' between fields and '.' as the decimal mark"
+            )
+    return ""
+
+
 def read_imu_csv(path: str | Path) -> ImuData:
     """Read and validate an IMU CSV strictly (no repairs).
 
@@ -221,6 +239,8 @@ def read_imu_csv(path: str | Path) -> ImuData:
     """
     path = Path(path)
     spec = ",".join(IMU_COLUMNS)
+    if path.is_dir():
+        raise InputError("is a directory, not a file; give the path of a CSV with header " + spec, path)
     if not path.is_file():
         raise InputError("file not found; give the path of a CSV with header " + spec, path)
     rows: list[list[float]] = []
@@ -237,7 +257,9 @@ def read_imu_csv(path: str | Path) -> ImuData:
                     missing = [c for c in IMU_COLUMNS if c not in header]
                     if missing:
                         raise InputError(
-                            f"missing column(s) {','.join(missing)}; the header must contain " + spec,
+                            f"missing column(s) {','.join(missing)}; the header must contain "
+                            + spec
+                            + header_hint(header, IMU_COLUMNS),
                             path,
                             f"line {reader.line_num}, header",
                         )
