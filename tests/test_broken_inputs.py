@@ -19,6 +19,8 @@ break is in the IMU path, which only the INS (``eskf``) reads.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import shutil
@@ -501,20 +503,25 @@ def _repair_lines(err: str) -> list[str]:
     return [ln[len("repair: ") :] for ln in err.splitlines() if ln.startswith("repair: ")]
 
 
-_CLEAN: dict = {}
+@pytest.fixture(scope="module")
+def clean_repairs(base_dir):
+    """Per methods, the repairs a run of the unbroken recording reports (the placement note of its
+    stamps): what a broken case reports beyond these is its own."""
+    found: dict = {}
 
+    def get(methods: str) -> list[str]:
+        if methods not in found:
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(io.StringIO()):
+                assert main(["run", str(base_dir), "--methods", methods, "--kind", "sim", "--json"]) == 0
+            found[methods] = json.loads(buf.getvalue())["repairs"]
+        return found[methods]
 
-def _clean_repairs(base_dir, methods, capsys) -> list[str]:
-    """The repairs a run of the unbroken recording reports (the placement note of its stamps)."""
-    if methods not in _CLEAN:
-        code, out, _ = _run(base_dir, methods, True, capsys)
-        assert code == 0
-        _CLEAN[methods] = json.loads(out)["repairs"]
-    return _CLEAN[methods]
+    return get
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_broken_recording(name, base_dir, tmp_path, capsys):
+def test_broken_recording(name, base_dir, clean_repairs, tmp_path, capsys):
     case = CASES[name]
     d = tmp_path / name
     shutil.copytree(base_dir, d)
@@ -542,7 +549,7 @@ def test_broken_recording(name, base_dir, tmp_path, capsys):
         assert _finite(s), (m, s)
         poses = np.loadtxt(tmp_path / "out" / f"{m}.tum", ndmin=2)  # t x y z qx qy qz qw per row
         assert poses.shape[0] > 0 and np.isfinite(poses).all(), m
-    clean = _clean_repairs(base_dir, case.methods, capsys)
+    clean = clean_repairs(case.methods)
     new = [r for r in obj["repairs"] if r not in clean]
     if case.outcome == "clean":
         assert new == [], new
