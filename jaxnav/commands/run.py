@@ -71,7 +71,7 @@ def run(args) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxnav.config import kind_of, preset
+    from jaxnav.config import PRESETS, kind_of, preset
     from jaxnav.io.dataset import read_dataset, to_flight
     from jaxnav.pipeline import METHODS, run_methods, summarize
     from jaxnav.report import (
@@ -89,6 +89,16 @@ def run(args) -> int:
     flight = to_flight(
         ds, dtype=jnp.float32 if args.float32 else None, placement=args.placement, positions_sd=args.fuse_positions
     )
+    declared = (ds.meta or {}).get("sensor_kind")
+    if args.kind is None and declared is not None and not (isinstance(declared, str) and declared in PRESETS):
+        from jaxnav.errors import InputError
+
+        raise InputError(
+            f'"sensor_kind" must be one of {", ".join(sorted(PRESETS))} (got {declared!r}); fix it, remove it '
+            '(the kind is then guessed from "source") or pass --kind',
+            Path(args.dir) / "meta.json",
+            "sensor_kind",
+        )
     kind = args.kind or kind_of(ds.meta)
     cfg = preset(kind)
     if args.noise:
@@ -116,14 +126,19 @@ def run(args) -> int:
             bar.update(1 if started else 0)  # each stage advances the bar when the next begins
             started.append(name)
 
-    from jaxnav.errors import InputError
+    from jaxnav.errors import InputError, JaxnavError
     from jaxnav.multilateration import mirror_note
 
     try:
         results, info = run_methods(flight, methods, cfg, progress=progress)
-    except InputError as e:  # a check of the preparation that names a canonical file: name its path
-        if e.path is None and e.field and e.field.split(" ")[0] in ("imu.csv", "ranges.csv"):
-            name, _, rest = e.field.partition(" ")
+    except JaxnavError as e:
+        if bar is not None:  # clear the bar's line: the error is the one line left on stderr
+            bar.leave = False
+            bar.close()
+        # a check of the preparation that names a canonical file: name its path
+        first, _, rest = (getattr(e, "field", None) or "").partition(" ")
+        name = {"imu": "imu.csv", "ranges": "ranges.csv"}.get(first, first)
+        if isinstance(e, InputError) and e.path is None and name in ("imu.csv", "ranges.csv"):
             raise InputError(str(e).split("] ", 1)[-1], Path(args.dir) / name, rest or None) from None
         raise
     if bar is not None:
