@@ -157,6 +157,9 @@ def fix_near(fixes, t: np.ndarray, k: int, window_s: float) -> Optional[tuple[np
         return None
     valid = np.asarray(fixes.valid, bool)
     pos = np.asarray(fixes.position, float)
+    t = t[: valid.shape[0]]  # the run's flight may be padded beyond the fixes
+    if k >= t.shape[0]:
+        return None
     near = np.flatnonzero(valid & (np.abs(t - t[k]) <= window_s))
     if near.size == 0:
         return None

@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels, set_cpu_threads
+    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels, set_cpu_threads, use_compilation_cache
 
     threads = args.threads if args.threads is not None else default_threads(args.command)
     if threads < 0:
@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     # both before any sub-command starts JAX
     set_cpu_threads(threads, warn=args.threads is not None)
     set_cpu_loop_kernels(loop_bytes, warn=args.loop_kernels is not None)
+    use_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except JaxnavError as exc:

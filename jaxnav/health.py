@@ -250,6 +250,34 @@ def _pad_slice(flight: Flight, start: int, length: int) -> Flight:
     return flight._replace(t=t, **new)
 
 
+def bucket_length(T: int) -> int:
+    """The length a run of ``T`` steps is padded to: the least of ``2^k · {1, 1.25, 1.5, 1.75}``
+    that holds it (at most 25 % longer), so that flights of similar length share one compiled
+    program (a compilation costs seconds, a padded step microseconds)."""
+    if T <= 16:
+        return T
+    base = 1 << (int(T).bit_length() - 1)
+    for f in (4, 5, 6, 7, 8):
+        if base * f // 4 >= T:
+            return base * f // 4
+    raise AssertionError("unreachable")
+
+
+def pad_to_bucket(flight: Flight) -> Flight:
+    """The flight padded with masked steps to :func:`bucket_length` (unchanged when it is one).
+    The filter is causal and a padded step carries no reading, so the estimates of the real steps
+    are those of the unpadded run, filtered and smoothed (the smoother's gain is zero where the
+    prediction meets no reading); cut them back with :func:`head`."""
+    T = int(flight.t.shape[0])
+    L = bucket_length(T)
+    return flight if L == T else _pad_slice(flight, 0, L)
+
+
+def head(tree, T: int):
+    """Every per-step array of a pytree (Estimates, positions…) cut to its first ``T`` steps."""
+    return jax.tree_util.tree_map(lambda a: a[:T] if getattr(a, "ndim", 0) > 0 else a, tree)
+
+
 def _drop_measurements(flight: Flight, k: int) -> Flight:
     """The flight with every measurement of step ``k`` left out (masks False and values 0: the
     engine multiplies a zero gain by the value, so a NaN must not stay there either)."""

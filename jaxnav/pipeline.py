@@ -344,6 +344,8 @@ def run_methods(
         fl = denoised if use_denoised and denoised is not None else flight
         x0, P0 = initial_state(model, MODELS[model_name].dim, params, cal, cfg, dtype)
         run_params = white_sigma_r(cfg, params)
+        T = int(fl.t.shape[0])
+        fl = _health.pad_to_bucket(fl)  # flights of similar length share their compiled programs
         relock = None
         if cfg.reacquire and name in REACQUIRED:
 
@@ -354,6 +356,8 @@ def run_methods(
         est, pos, bad, hrep, att = _health.run_filter(
             model, run_params, fl, x0, P0, policy=health, name=name, smoothed=smoothed, reacquire=relock
         )
+        est, pos, att = _health.head((est, pos, att), T)
+        hrep["n_steps"] = T
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
         if (not delays or name == "eskf") and est is not None and bad < 0:
             delays = _delay_estimates(model, est, name) or delays

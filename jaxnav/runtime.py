@@ -23,6 +23,12 @@ Loops that hold operations XLA cannot put in such a kernel (dots handed to its Y
 in the vmapped batches; scatters; sorts) run as before.  The ``jaxnav`` command line sets it
 (``--loop-kernels``).
 
+**Compiled programs kept between runs.**  Compiling a filter program takes seconds, running it
+on a flight of a few thousand steps a fraction of one.  :func:`use_compilation_cache` keeps XLA's
+compiled programs on disk (JAX's persistent compilation cache), so that a second run of the same
+configuration on a flight of similar length (the engine pads flights to a few bucket lengths,
+:func:`jaxnav.health.bucket_length`) loads them instead.  The ``jaxnav`` command line turns it on.
+
 Known limitation (jaxlib 0.10.2): a long-lived process that compiles many different filter
 programs has been seen to crash inside XLA's compiler, with this setting on or off; the same
 programs compile in fresh processes.  The cause is not known.
@@ -141,3 +147,40 @@ def set_cpu_loop_kernels(max_bytes: int | None = LOOP_KERNEL_BYTES, warn: bool =
         flags.append(f"--xla_backend_extra_options={opt}")
     os.environ[XLA_ENV] = " ".join(flags)
     return True
+
+
+#: the environment variable naming the folder of jaxnav's compilation cache ("off": none)
+CACHE_ENV = "JAXNAV_CACHE_DIR"
+#: the most the cache keeps on disk [bytes]; the least recently used programs go first
+CACHE_MAX_BYTES = 2 * 2**30
+
+
+def default_cache_dir() -> str:
+    """``$JAXNAV_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxnav/xla`` (``~/.cache/jaxnav/xla``)."""
+    if os.environ.get(CACHE_ENV):
+        return os.environ[CACHE_ENV]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxnav", "xla")
+
+
+def use_compilation_cache(path: str | None = None) -> str | None:
+    """Keep compiled XLA programs on disk in ``path`` (default :func:`default_cache_dir`) for later
+    runs, at most :data:`CACHE_MAX_BYTES`.  A cache chosen already (``JAX_COMPILATION_CACHE_DIR``,
+    or ``jax_compilation_cache_dir`` set in this process) is kept; ``JAXNAV_CACHE_DIR=off`` turns
+    it off.  Returns the folder in use, or None."""
+    import jax
+
+    chosen = getattr(jax.config, "jax_compilation_cache_dir", None) or os.environ.get("JAX_COMPILATION_CACHE_DIR")
+    if chosen:
+        return chosen
+    path = path or default_cache_dir()
+    if path.lower() == "off":
+        return None
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None  # a read-only home: run without the cache
+    jax.config.update("jax_compilation_cache_dir", path)
+    if getattr(jax.config, "jax_compilation_cache_max_size", 0) < 0:
+        jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+    return path

@@ -9,7 +9,8 @@ float32 runs stay sound.
   converters: an InputError or a valid Dataset, never another exception;
 * the health check and its policies (``jaxnav.health``, ``run_methods(..., health=...)``);
 * hypothesis: small valid datasets → read_dataset → to_flight → run_methods never give a silent NaN;
-* a 1 h, 100 Hz flight in float32 against float64 (``slow``).
+* a 1 h, 100 Hz flight in float32 against float64 (``slow``);
+* the bucket lengths flights are padded to, and the padded run against the unpadded one.
 """
 
 from __future__ import annotations
@@ -1031,3 +1032,38 @@ def test_one_hour_float32_flight_stays_sound():
         assert np.abs(np.linalg.norm(q, axis=1) - 1.0).max() < 1e-6, name
         rep = health.check(e32, f32, m, name=name)
         assert rep["healthy"] and rep["min_variance"] >= 0.0, rep
+
+
+# ---------------------------------------------------------------------------------------------
+# bucket lengths: flights padded so that similar lengths share one compiled program
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(17, 10**7))
+def test_bucket_length_holds_the_flight_within_a_quarter(T):
+    L = health.bucket_length(T)
+    assert T <= L <= 1.25 * T
+    base = 1 << (L.bit_length() - 1)
+    assert L * 4 % base == 0 and L * 4 // base in (4, 5, 6, 7)  # 2^k · {1, 1.25, 1.5, 1.75}
+    assert health.bucket_length(L) == L
+
+
+def test_padded_run_equals_the_flight_filtered_and_smoothed():
+    """The padded steps carry no reading: the filter (causal) and the smoother (zero gain where a
+    prediction meets no reading) give the real steps the estimates of the unpadded run."""
+    from jaxnav.models import MODELS
+    from jaxnav.models.base import default_params
+    from jaxnav.sim import SimConfig, simulate
+
+    flight, truth = simulate(jax.random.PRNGKey(3), SimConfig(duration=9.0))
+    T = int(flight.t.shape[0])
+    padded = health.pad_to_bucket(flight)
+    assert padded.t.shape[0] == health.bucket_length(T) > T
+    model, params = MODELS["eskf"], default_params(sigma_r=0.1)
+    x0, P0 = model.init(params, truth.pos[0], truth.vel[0], truth.quat[0])
+    for smoothed in (False, True):
+        a = health.run_filter(model, params, flight, x0, P0, smoothed=smoothed)
+        b = health.head(health.run_filter(model, params, padded, x0, P0, smoothed=smoothed), T)
+        np.testing.assert_allclose(b[1], a[1], rtol=0, atol=1e-9)  # positions
+        np.testing.assert_allclose(b[0].x, a[0].x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b[4], a[4], rtol=0, atol=1e-12)  # attitudes
