@@ -55,15 +55,23 @@ class LockParams(NamedTuple):
     """Settings of lost-lock detection and re-acquisition (see the module docstring).
 
     z_lost : the windowed median of ``|y|/√S`` beyond which lock is lost.
+
     z_ok : the windowed median of a run that still holds lock (about twice that of an exact
         filter, 0.67): the restart is where the last such window before the lost one ended.
+
     n_ranges, span_s : the window of a range: the ranges (all anchors together) of the last
         ``span_s`` seconds, or the last ``n_ranges`` ranges where those span longer.
+
     window_s : [s] the span over which the hypotheses are compared.
+
     n_headings : headings of the bank, evenly spaced over 360°.
+
     fix_window_s : [s] the multilateration fix used lies this close to the restart.
+
     margin : [nats per range] a hypothesis replaces the run only when this much more likely.
+
     max_restarts : re-acquisitions made per run.
+
     max_episodes : episodes of lost lock examined per piece of the run.
     """
 

@@ -83,7 +83,7 @@ MAX_ANCHOR_M = 1.0e4
 #: Anchors whose second principal extent is below this [m] lie on one line (or coincide): an error.
 MIN_ANCHOR_SPREAD_M = 0.01
 #: Ranges of one tag to two anchors within this [s] of each other are compared by the triangle
-#: inequality |r_i - r_j| <= |a_i - a_j| (see _check_range_scale) ...
+#: inequality ``|r_i - r_j| <= |a_i - a_j|`` (see _check_range_scale) ...
 PAIR_DT_S = 0.1
 #: ... in at least this many pairs, and a median excess above this [m] means not metres.
 MIN_RANGE_PAIRS = 20
