@@ -227,8 +227,12 @@ def nll_per_range(est: Estimates, mask, params) -> float:
 def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     """One robot's run; the stored covariances (T·n² floats each) are dropped once used, so a team
     and a κ grid stay in memory.  Returns ``(RobotRun, Track or None)``, the track with ``tags``."""
-    est = run(model, params, flight, x0, P0, full_cov=True, store_predictions=True)
-    sm = rts_smooth(model, est, full_cov=tags is not None)
+    from jaxnav.health import head, pad_to_bucket
+
+    T = int(flight.t.shape[0])
+    # the robots' flights padded to a shared bucket length share one compiled filter and smoother
+    est = run(model, params, pad_to_bucket(flight), x0, P0, full_cov=True, store_predictions=True)
+    est, sm = head((est, rts_smooth(model, est, full_cov=tags is not None)), T)
     track = None if tags is None else track_of(model, flight.t, sm, tags)
     est = est._replace(P=None, x_pred=None, P_pred=None, F=None)
     att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
