@@ -48,7 +48,7 @@ import numpy as np
 from jaxnav import filter as kf
 from jaxnav import rotation as rot
 from jaxnav.calibrate import innovation_nll
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, bucket_length, pad_slice
 
 
 class LockParams(NamedTuple):
@@ -266,11 +266,10 @@ class Reacquirer:
     def _restart(self, est, start: int, n_valid: int, x_start, K: int, mask, note: dict):
         """The most likely restart of the piece ``est`` at step ``K`` (or again from its start):
         ``(K', x, P)``, or None when none beats the run by ``lock.margin``; says why in ``note``."""
-        from jaxnav.health import _pad_slice
-
         lock, t, model = self.lock, self.t, self.model
         W = max(2, int(round(lock.window_s / float(np.median(np.diff(t))))))
-        sub = _pad_slice(self.flight, K, W)
+        sub = pad_slice(self.flight, K, bucket_length(W))  # few distinct lengths: few compilations
+        sub = sub._replace(range_mask=_masked_after(sub.range_mask, W))
         n_r = int(np.asarray(sub.range_mask).sum())
         if n_r == 0:
             note["restart"] = f"not re-acquired: no range in the {lock.window_s:g} s after t = {t[K]:.2f} s"
@@ -291,7 +290,10 @@ class Reacquirer:
         psis = 2 * np.pi * np.arange(lock.n_headings) / lock.n_headings
         hyps = [(label, psi, self.make_state(p, v, turn_heading(q, psi))) for label, p, v in starts for psi in psis]
         P0 = hyps[0][2][1]
-        nll = np.asarray(_bank(model, self.params, sub, jnp.stack([h[2][0] for h in hyps]), P0))
+        n_max = 4 * lock.n_headings  # with a fix or without: one compiled bank (the first start repeated)
+        xs = [h[2][0] for h in hyps]
+        xs += xs[:1] * (n_max - len(xs))
+        nll = np.asarray(_bank(model, self.params, sub, jnp.stack(xs), P0))[: len(hyps)]
         nll = np.where(np.isfinite(nll), nll, np.inf)
         b = int(np.argmin(nll))
         gain = (as_run - nll[b]) / n_r
@@ -305,12 +307,12 @@ class Reacquirer:
         if x_start is not None:
             # a heading wrong at K may have been wrong since the piece began: the piece again
             # from each heading, compared over the same steps with the run re-acquired at K
-            L = 1 << int(np.ceil(np.log2(max(upto, 2))))  # few distinct lengths: few compilations
+            L = bucket_length(upto)
             q0 = model.attitude(x_start)
             p0, v0 = np.asarray(model.position(x_start)), np.asarray(model.velocity(x_start))
             heads = [self.make_state(p0, v0, turn_heading(q0, a)) for a in psis]
-            whole = _pad_slice(self.flight, start, L)
-            whole = whole._replace(range_mask=whole.range_mask.at[upto:].set(False))
+            whole = pad_slice(self.flight, start, L)
+            whole = whole._replace(range_mask=_masked_after(whole.range_mask, upto))
             nll0 = np.asarray(_bank(model, self.params, whole, jnp.stack([h[0] for h in heads]), heads[0][1]))
             nll0 = np.where(np.isfinite(nll0), nll0, np.inf)
             h = int(np.argmin(nll0))
@@ -328,6 +330,13 @@ class Reacquirer:
             f"{len(hyps)} restarts, {gain:.2f} nats per range better than the run over the next {lock.window_s:g} s)"
         )
         return K, x_b, P_b
+
+
+def _masked_after(mask, n: int):
+    """``mask`` (T, M) with the steps from ``n`` on masked out (on the host: no compiled program)."""
+    m = np.asarray(mask).copy()
+    m[n:] = False
+    return jnp.asarray(m)
 
 
 def _deg(psi: float) -> str:

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -351,3 +352,112 @@ def with_dtype(flight: Flight, dtype) -> Flight:
     import jax
 
     return jax.tree_util.tree_map(cast, flight)
+
+
+# ----------------------------------------------------------------------------------------------
+# padding to shared lengths: one compiled program for flights of similar length
+
+#: Flight leaves that are not per step (never sliced).
+_STATIC_LEAVES = ("anchors", "lever_arm")
+#: Per-step value leaves padded by repeating the last sample (the others are padded with zeros).
+_REPEAT_LEAVES = ("accel", "gyro", "truth_pos")
+#: The shortest padded length: runs this short cost microseconds a step, a compilation seconds.
+MIN_BUCKET = 512
+
+
+def bucket_length(T: int) -> int:
+    """The length a run of ``T`` steps is padded to: :data:`MIN_BUCKET` for short runs, else the
+    least of ``2^k · {1, 1.25, 1.5, 1.75}`` that holds it (at most 25 % longer), so that flights
+    of similar length share one compiled program (a compilation costs seconds, a padded step
+    microseconds)."""
+    if T <= MIN_BUCKET:
+        return MIN_BUCKET
+    base = 1 << (int(T).bit_length() - 1)
+    for f in (4, 5, 6, 7, 8):
+        if base * f // 4 >= T:
+            return base * f // 4
+    raise AssertionError("unreachable")
+
+
+def _is_traced(a) -> bool:
+    return isinstance(a, jax.core.Tracer)
+
+
+def pad_steps(a, start: int, length: int, repeat: bool = False):
+    """Rows ``[start, start + length)`` of a per-step array, padded past its end with zeros (or
+    with its last row, ``repeat=True``).  Concrete arrays are cut and padded on the host (NumPy:
+    no compiled program per shape); traced ones with ``jax.numpy``."""
+    stop = min(start + length, a.shape[0])
+    pad = length - (stop - start)
+    if _is_traced(a):
+        a = a[start:stop]
+        if pad <= 0:
+            return a
+        tail = jnp.repeat(a[-1:], pad, axis=0) if repeat else jnp.zeros((pad,) + a.shape[1:], a.dtype)
+        return jnp.concatenate([a, tail], axis=0)
+    a = np.asarray(a)[start:stop]
+    if pad > 0:
+        tail = np.repeat(a[-1:], pad, axis=0) if repeat else np.zeros((pad,) + a.shape[1:], a.dtype)
+        a = np.concatenate([a, tail], axis=0)
+    return jnp.asarray(a)
+
+
+def pad_times(t, start: int, length: int):
+    """Times ``[start, start + length)`` of a grid, continued past its end at the median step."""
+    T = t.shape[0]
+    stop = min(start + length, T)
+    pad = length - (stop - start)
+    xp = jnp if _is_traced(t) else np
+    out = xp.asarray(t)[start:stop]
+    if pad > 0:
+        dt = xp.median(xp.diff(xp.asarray(t))) if T > 1 else xp.asarray(1.0, out.dtype)
+        out = xp.concatenate([out, out[-1] + dt * xp.arange(1, pad + 1, dtype=out.dtype)])
+    return jnp.asarray(out)
+
+
+def pad_slice(flight: Flight, start: int, length: int) -> Flight:
+    """Steps ``[start, start + length)`` of the flight; past its end, padded with masked steps
+    (last IMU sample repeated, time continuing at the median step, masks False, values 0).
+    Every per-step leaf is cut, whatever the Flight holds (ranges, height, truth…)."""
+    T = flight.t.shape[0]
+    new = {}
+    for name in Flight._fields:
+        a = getattr(flight, name)
+        if name == "readings" and a is not None:  # plug-in readings: every leaf is per step
+            new[name] = jax.tree_util.tree_map(lambda v: pad_steps(v, start, length), a)
+            continue
+        if a is None or name in _STATIC_LEAVES or name == "t" or a.ndim == 0 or a.shape[0] != T:
+            continue
+        new[name] = pad_steps(a, start, length, repeat=name in _REPEAT_LEAVES)
+    return flight._replace(t=pad_times(flight.t, start, length), **new)
+
+
+def pad_to_bucket(flight: Flight) -> Flight:
+    """The flight padded with masked steps to :func:`bucket_length` (unchanged when it is one).
+    The filter is causal and a padded step carries no reading, so the estimates of the real steps
+    are those of the unpadded run, filtered and smoothed (the smoother's gain is zero where the
+    prediction meets no reading); cut them back with :func:`head`."""
+    T = int(flight.t.shape[0])
+    L = bucket_length(T)
+    return flight if L == T else pad_slice(flight, 0, L)
+
+
+def _on_host(a) -> bool:
+    """A concrete array in host memory (NumPy, or a JAX array on the CPU)."""
+    if isinstance(a, np.ndarray):
+        return True
+    if _is_traced(a) or not isinstance(a, jax.Array):
+        return False
+    return all(d.platform == "cpu" for d in a.devices())
+
+
+def head(tree, T: int):
+    """Every per-step array of a pytree (Estimates, positions…) cut to its first ``T`` steps
+    (arrays in host memory are cut by NumPy: no compiled program per shape)."""
+
+    def cut(a):
+        if getattr(a, "ndim", 0) == 0:
+            return a
+        return jnp.asarray(np.asarray(a)[:T]) if _on_host(a) else a[:T]
+
+    return jax.tree_util.tree_map(cut, tree)

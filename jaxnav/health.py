@@ -41,7 +41,8 @@ import numpy as np
 
 from jaxnav import filter as kf
 from jaxnav.errors import FilterHealthError, InputError
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, bucket_length, head, pad_to_bucket  # noqa: F401 (re-exported)
+from jaxnav.flight import pad_slice as _pad_slice
 
 POLICIES = ("raise", "report", "repair")
 #: Quaternion norms further than this from 1 are unhealthy (the models renormalise every step).
@@ -208,74 +209,6 @@ def enforce(report: dict, policy: str) -> dict:
 # full covariance check on demand (chunked re-run with full_cov=True)
 
 _predict = jax.jit(kf.predict, static_argnums=0)
-
-
-#: Flight leaves that are not per IMU step (never sliced).
-_STATIC_LEAVES = ("anchors", "lever_arm")
-#: Per-step value leaves padded by repeating the last sample (the others are padded with zeros).
-_REPEAT_LEAVES = ("accel", "gyro", "truth_pos")
-
-
-def _pad_slice(flight: Flight, start: int, length: int) -> Flight:
-    """Steps ``[start, start + length)`` of the flight; past its end, padded with masked steps
-    (last IMU sample repeated, time continuing at the median step, masks False, values 0).
-    Every per-step leaf is cut, whatever the Flight holds (ranges, height, truth…)."""
-    T = flight.t.shape[0]
-    stop = min(start + length, T)
-    pad = length - (stop - start)
-    new = {}
-
-    def cut(a, name):
-        a = a[start:stop]
-        if pad > 0:
-            if name in _REPEAT_LEAVES:
-                tail = jnp.repeat(a[-1:], pad, axis=0)
-            else:
-                tail = jnp.zeros((pad,) + a.shape[1:], a.dtype)
-            a = jnp.concatenate([a, tail], axis=0)
-        return a
-
-    for name in Flight._fields:
-        a = getattr(flight, name)
-        if name == "readings" and a is not None:  # plug-in readings: every leaf is per step
-            new[name] = jax.tree_util.tree_map(lambda v: cut(v, name), a)
-            continue
-        if a is None or name in _STATIC_LEAVES or name == "t" or a.ndim == 0 or a.shape[0] != T:
-            continue
-        new[name] = cut(a, name)
-    t = flight.t[start:stop]
-    if pad > 0:
-        dt = jnp.median(jnp.diff(flight.t)) if T > 1 else jnp.asarray(1.0, flight.t.dtype)
-        t = jnp.concatenate([t, t[-1] + dt * jnp.arange(1, pad + 1, dtype=flight.t.dtype)])
-    return flight._replace(t=t, **new)
-
-
-def bucket_length(T: int) -> int:
-    """The length a run of ``T`` steps is padded to: the least of ``2^k · {1, 1.25, 1.5, 1.75}``
-    that holds it (at most 25 % longer), so that flights of similar length share one compiled
-    program (a compilation costs seconds, a padded step microseconds)."""
-    if T <= 16:
-        return T
-    base = 1 << (int(T).bit_length() - 1)
-    for f in (4, 5, 6, 7, 8):
-        if base * f // 4 >= T:
-            return base * f // 4
-    raise AssertionError("unreachable")
-
-
-def pad_to_bucket(flight: Flight) -> Flight:
-    """The flight padded with masked steps to :func:`bucket_length` (unchanged when it is one).
-    The filter is causal and a padded step carries no reading, so the estimates of the real steps
-    are those of the unpadded run, filtered and smoothed (the smoother's gain is zero where the
-    prediction meets no reading); cut them back with :func:`head`."""
-    T = int(flight.t.shape[0])
-    L = bucket_length(T)
-    return flight if L == T else _pad_slice(flight, 0, L)
-
-
-def head(tree, T: int):
-    """Every per-step array of a pytree (Estimates, positions…) cut to its first ``T`` steps."""
-    return jax.tree_util.tree_map(lambda a: a[:T] if getattr(a, "ndim", 0) > 0 else a, tree)
 
 
 def _drop_measurements(flight: Flight, k: int) -> Flight:

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
-from jaxnav.flight import Flight
+from jaxnav.flight import Flight, bucket_length, head, pad_steps, pad_times
 
 
 class Fixes(NamedTuple):
@@ -65,7 +65,6 @@ def _solve(p, anchors, r, w, iters: int, damping: float, cauchy: float = jnp.inf
     return p, b, rms
 
 
-@partial(jax.jit, static_argnames=("min_anchors", "iters", "common_bias"))
 def multilaterate(
     flight: Flight,
     p_start: Array | None = None,
@@ -91,8 +90,23 @@ def multilaterate(
         centimetres instead of decimetres.
     common_bias : also estimate one range offset shared by all anchors (antenna delay), carried
         from epoch to epoch; needs one more anchor than ``min_anchors`` to be meaningful.
+
+    The scan runs over the flight padded to :func:`jaxnav.flight.bucket_length` with steps that
+    hold no range (no fix is made there, and the fixes of the real steps are causal), so that
+    flights of similar length share one compiled program; the fixes are cut back to ``T``.
     """
-    anchors = flight.anchors
+    T = flight.t.shape[0]
+    L = bucket_length(T)
+    dtype = flight.anchors.dtype
+    steps = (pad_times(flight.t, 0, L), pad_steps(flight.ranges, 0, L), pad_steps(flight.range_mask, 0, L))
+    scalars = tuple(jnp.asarray(v, dtype) for v in (max_age, damping, cauchy))
+    fixes = _multilaterate(flight.anchors, *steps, p_start, *scalars, min_anchors, iters, common_bias)
+    return head(fixes, T)
+
+
+@partial(jax.jit, static_argnames=("min_anchors", "iters", "common_bias"))
+def _multilaterate(anchors, t, ranges, range_mask, p_start, max_age, damping, cauchy, min_anchors, iters, common_bias):
+    """:func:`multilaterate` on the (padded) time grid ``t`` (T,), ``ranges`` and ``range_mask`` (T, M)."""
     dtype = anchors.dtype
     M = anchors.shape[0]
     if p_start is None:
@@ -133,9 +147,7 @@ def multilaterate(
         return (p, b, last_r, last_t), (p, ok, n, jnp.where(ok, rms, 0.0), b)
 
     init = (p_start.astype(dtype), jnp.zeros((), dtype), jnp.zeros(M, dtype), jnp.full(M, -jnp.inf, dtype))
-    _, (pos, ok, n, rms, b) = jax.lax.scan(
-        step, init, (flight.t.astype(dtype), flight.ranges.astype(dtype), flight.range_mask)
-    )
+    _, (pos, ok, n, rms, b) = jax.lax.scan(step, init, (t.astype(dtype), ranges.astype(dtype), range_mask))
     return Fixes(pos, ok, n, rms, b)
 
 

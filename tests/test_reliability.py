@@ -1039,10 +1039,12 @@ def test_one_hour_float32_flight_stays_sound():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(17, 10**7))
+@given(st.integers(1, 10**7))
 def test_bucket_length_holds_the_flight_within_a_quarter(T):
+    from jaxnav.flight import MIN_BUCKET
+
     L = health.bucket_length(T)
-    assert T <= L <= 1.25 * T
+    assert T <= L <= max(1.25 * T, MIN_BUCKET)  # short runs share the one shortest length
     base = 1 << (L.bit_length() - 1)
     assert L * 4 % base == 0 and L * 4 // base in (4, 5, 6, 7)  # 2^k · {1, 1.25, 1.5, 1.75}
     assert health.bucket_length(L) == L
