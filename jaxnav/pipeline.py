@@ -357,6 +357,7 @@ def run_methods(
             model, run_params, fl, x0, P0, policy=health, name=name, smoothed=smoothed, reacquire=relock
         )
         est, pos, att = _health.head((est, pos, att), T)
+        pos, att = np.asarray(pos), None if att is None else np.asarray(att)  # host arrays, as documented
         hrep["n_steps"] = T
         out[name] = MethodResult(pos, np.ones(pos.shape[0], bool), est, time.perf_counter() - t0, bad, hrep, att)
         if (not delays or name == "eskf") and est is not None and bad < 0:

@@ -104,13 +104,14 @@ def time_offset(flight: Flight, results: dict, window: float = 0.3) -> dict:
     out = {}
     for name, r in results.items():
         best, best_e = 0.0, np.inf
+        valid, pos = np.asarray(r.valid)[keep], np.asarray(r.position)[keep]  # host arrays: no compile per shift
         for s in shifts.tolist():
             a = slice(max(0, s), len(t) + min(0, s))
             b = slice(max(0, -s), len(t) + min(0, -s))
-            v = r.valid[keep][b] & tv[a]
+            v = valid[b] & tv[a]
             if v.sum() < 10:
                 continue
-            e = np.linalg.norm(r.position[keep][b][v] - truth[a][v], axis=1).mean()
+            e = np.linalg.norm(pos[b][v] - truth[a][v], axis=1).mean()
             if e < best_e:
                 best, best_e = float(s * dt), float(e)
         out[name] = best
