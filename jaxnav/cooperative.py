@@ -250,14 +250,15 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     ), track
 
 
-def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None):
+def solo(flight: Flight, cfg: RunConfig, model_name: str = "eskf", n_extra: int = 0, sigma_extra=None, prep=None):
     """A robot's prepared flight, model, parameters and start (as :func:`jaxnav.pipeline.run_methods`
     builds them), with room for ``n_extra`` more range columns of 1-σ ``sigma_extra`` [m].
+    ``prep``: the flight's :func:`jaxnav.pipeline.prepare_flight` result, when it was made already.
 
     Returns ``(prepared flight, model, params (white σ_r), x0, P0, calibrated σ_r (M,))``."""
     from jaxnav.pipeline import MODELS, build_model, initial_state, prepare_flight, white_sigma_r
 
-    prep = prepare_flight(flight, cfg)
+    prep = prepare_flight(flight, cfg) if prep is None else prep
     fl, cal, params = prep.flight, prep.calibration, prep.params
     cfg = cfg if prep.config is None else prep.config
     M = int(fl.anchors.shape[0])
@@ -305,11 +306,14 @@ def run_team(
             "(MILUV: the dataset's meta['tags'])",
             field="tags",
         )
-    solo_runs, tracks, scale = {}, {}, {}
+    from jaxnav.pipeline import prepare_flight
+
+    solo_runs, tracks, scale, preps = {}, {}, {}, {}
     for r, f in flights.items():
         if progress is not None:
             progress(f"{r} solo")
-        fl, model, params, x0, P0, sr = solo(f, cfg, model_name)
+        preps[r] = prepare_flight(f, cfg)  # once per robot: both passes start from it
+        fl, model, params, x0, P0, sr = solo(f, cfg, model_name, prep=preps[r])
         solo_runs[r], tr = _filter_and_smooth(model, params, fl, x0, P0, int(fl.anchors.shape[0]), tags[r])
         scale[r] = consistency_scale(solo_runs[r].est, fl.range_mask) if nis_scale else 1.0
         tracks[r] = tr._replace(pos_cov=tr.pos_cov * scale[r])
@@ -317,7 +321,7 @@ def run_team(
     for r, f in flights.items():
         if r in peers:
             others = {q: tr for q, tr in tracks.items() if q != r}
-            fl, model, params, x0, P0, sr = solo(f, cfg, model_name, len(peer_columns(peers[r], others)))
+            fl, model, params, x0, P0, sr = solo(f, cfg, model_name, len(peer_columns(peers[r], others)), prep=preps[r])
             sw = float(np.median(np.asarray(params.sigma_r)[: sr.size]))
             setup[r] = (others, fl, model, params, x0, P0, sr.size, sw)
     best, best_runs, nll = None, None, {}
