@@ -395,11 +395,11 @@ def pad_steps(a, start: int, length: int, repeat: bool = False):
             return a
         tail = jnp.repeat(a[-1:], pad, axis=0) if repeat else jnp.zeros((pad,) + a.shape[1:], a.dtype)
         return jnp.concatenate([a, tail], axis=0)
-    a = np.asarray(a)[start:stop]
+    h = np.asarray(a)[start:stop]
     if pad > 0:
-        tail = np.repeat(a[-1:], pad, axis=0) if repeat else np.zeros((pad,) + a.shape[1:], a.dtype)
-        a = np.concatenate([a, tail], axis=0)
-    return jnp.asarray(a)
+        fill = np.repeat(h[-1:], pad, axis=0) if repeat else np.zeros((pad,) + h.shape[1:], h.dtype)
+        h = np.concatenate([h, fill], axis=0)
+    return jnp.asarray(h)
 
 
 def pad_times(t, start: int, length: int):

@@ -77,6 +77,10 @@ def multilaterate(
 ) -> Fixes:
     """Least-squares fixes over a flight (see module docstring).
 
+    The scan runs over the flight padded to :func:`jaxnav.flight.bucket_length` with steps that
+    hold no range (no fix is made there, and the fixes of the real steps are causal), so that
+    flights of similar length share one compiled program; the fixes are cut back to ``T``.
+
     Parameters
     ----------
     flight : the flight (ranges on the IMU grid).
@@ -90,10 +94,6 @@ def multilaterate(
         centimetres instead of decimetres.
     common_bias : also estimate one range offset shared by all anchors (antenna delay), carried
         from epoch to epoch; needs one more anchor than ``min_anchors`` to be meaningful.
-
-    The scan runs over the flight padded to :func:`jaxnav.flight.bucket_length` with steps that
-    hold no range (no fix is made there, and the fixes of the real steps are causal), so that
-    flights of similar length share one compiled program; the fixes are cut back to ``T``.
     """
     T = flight.t.shape[0]
     L = bucket_length(T)

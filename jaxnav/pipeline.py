@@ -334,8 +334,9 @@ def run_methods(
         t0 = time.perf_counter()
         if name == "uwb_only":
             fx = multilaterate(flight, common_bias=cfg.bias != "none" and M >= 5)
-            valid, hrep = _health.check_positions(fx.position, fx.valid, flight.t, policy=health, name=name)
-            out[name] = MethodResult(np.asarray(fx.position), valid, None, time.perf_counter() - t0, -1, hrep)
+            fpos = np.asarray(fx.position)
+            valid, hrep = _health.check_positions(fpos, np.asarray(fx.valid), flight.t, policy=health, name=name)
+            out[name] = MethodResult(fpos, valid, None, time.perf_counter() - t0, -1, hrep)
             continue
         model_name, use_denoised, smoothed = _FILTER_METHODS[name]
         model = build_model(model_name, cfg, M, heights=True, sigma_r=cal.sigma_r)
