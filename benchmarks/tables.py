@@ -23,61 +23,80 @@ SINGLE = (
     ("numpy", "NumPy loop (the reference)"),
     ("filterpy", "filterpy `ExtendedKalmanFilter` loop"),
     ("dynamax", "dynamax `extended_kalman_filter` (jitted)"),
-    ("dense_jax_f64", "dense `jacfwd` JAX EKF"),
+    ("dense_jax_f64", "dense `jacfwd` JAX EKF, update under `lax.cond`"),
+    ("dense_jax_nocond_f64", "dense `jacfwd` JAX EKF, update at every step"),
     ("jaxnav_f64", "**jaxnav `kf.run`, float64**"),
     ("jaxnav_f64_dots", 'jaxnav, `products="dots"`'),
     ("jaxnav_f32", "jaxnav, float32"),
 )
 
 
-def _spread(times: list[float], steps: int) -> str:
-    """Best, median and worst repeat as steps/s."""
+def _rates(times: list[float], steps: int) -> str:
+    """Median steps/s and the range over the timed rounds."""
     if not times:
-        return ""
+        return "–"
     rates = sorted(steps / t for t in times)
     if len(rates) == 1:
         return f"{rates[0]:,.0f}"
-    return f"{rates[-1]:,.0f} / {statistics.median(rates):,.0f} / {rates[0]:,.0f}"
+    return f"{statistics.median(rates):,.0f} ({rates[0]:,.0f}–{rates[-1]:,.0f})"
+
+
+def _ratio(times_a: list[float], times_b: list[float]) -> str:
+    """Speed of a over speed of b, round by round: median (min–max)."""
+    if not times_a or not times_b:
+        return "–"
+    r = sorted(tb / ta for ta, tb in zip(times_a, times_b))
+    if len(r) == 1:
+        return f"{r[0]:.3g}×"
+    return f"{statistics.median(r):.3g}× ({r[0]:.3g}–{r[-1]:.3g})"
 
 
 def throughput(path: Path) -> str:
     r = json.loads(path.read_text())
     T = r["problem"]["steps"]
+    n = r["problem"]["repeat"]
     times = r.get("timings_s", {})
     single = r["single"]
-    ref = {k: single.get(k) for k in ("filterpy", "dynamax")}
+    ours = times.get("single/jaxnav_f64", [])
     rows = [
-        "| single run, 12 000 steps | steps/s: best / median / worst | × filterpy | × dynamax | max \\|Δp\\| vs NumPy [m] |",
-        "|---|---:|---:|---:|---:|",
+        f"| single run, {T:,} steps | steps/s: median (min–max of {n} rounds) | jaxnav f64 ÷ it, per round "
+        "| max \\|Δp\\| vs NumPy [m] |",
+        "|---|---:|---:|---:|",
     ]
     for key, label in SINGLE:
-        v = single.get(key)
-        if v is None:
+        if single.get(key) is None:
             continue
-        spread = _spread(times.get(f"single/{key}", []), T) or f"{v:,.0f}"
-        fx = f"{v / ref['filterpy']:.3g}×" if ref["filterpy"] else "–"
-        dx = f"{v / ref['dynamax']:.3g}×" if ref["dynamax"] else "–"
+        ts = times.get(f"single/{key}", [])
+        ratio = "1×" if key == "jaxnav_f64" else _ratio(ours, ts)
         d = r["max_position_diff_m"].get(key)
-        rows.append(f"| {label} | {spread} | {fx} | {dx} | {'ref' if key == 'numpy' else f'{d:.1e}'} |")
+        rows.append(f"| {label} | {_rates(ts, T)} | {ratio} | {'ref' if key == 'numpy' else f'{d:.1e}'} |")
     B = r["problem"]["batch_steps"]
     rows += [
         "",
-        f"| B runs of {B} steps, total steps/s (best / median / worst) | B = 1 | B = 16 | B = 128 | B = 1024 |",
-        "|---|---:|---:|---:|---:|",
+        f"| B runs of {B} steps, total steps/s: median (min–max) | B = 1 | B = 16 | B = 128 | B = 1024 "
+        "| jaxnav ÷ dense vmap at B = 1024 |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
-    for name in ("jaxnav_f64", "jaxnav_f32", "dense_vmap_f64", "dense_vmap_f32"):
-        cells = []
-        for b in ("1", "16", "128", "1024"):
-            ts = times.get(f"batch/{name}/{b}", [])
-            cells.append(_spread(ts, int(b) * B) if ts else "–")
-        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    detail = r.get("batch_dense_detail", {})
+    for d in ("f64", "f32"):
+        if f"batch_{d}/jaxnav_B1024" not in times:
+            continue
+        cells = [_rates(times.get(f"batch_{d}/jaxnav_B{b}", []), int(b) * B) for b in ("1", "16", "128", "1024")]
+        best = max(detail[d], key=detail[d].get)
+        ratio = _ratio(times[f"batch_{d}/jaxnav_B1024"], times[f"batch_{d}/{best}"])
+        rows.append(f"| jaxnav {d} | " + " | ".join(cells) + f" | {ratio} |")
+        form = "chunked" if "chunked" in best else "whole"
+        dense = _rates(times[f"batch_{d}/{best}"], 1024 * B)
+        rows.append(f"| dense vmap {d} ({form}, the faster form) | – | – | – | {dense} | |")
     m = r["machine"]
     g = r.get("grad_temp_mb_1h") or {}
+    gs = r.get("grad_over_forward_spread")
+    spread = f" ({gs[0]:.2f}–{gs[1]:.2f} over the rounds)" if gs else ""
     rows += [
         "",
         f"Gradient (`value_and_grad` of the mean position error w.r.t. two noise scales, √T checkpointed): "
-        f"{r['grad_seconds']:.3f} s, {r['grad_over_forward']:.1f}× the forward run; XLA temporaries "
-        f"{r['grad_temp_mb']:.1f} MB"
+        f"{r['grad_seconds']:.3f} s, {r['grad_over_forward']:.2f}× the forward of the same program{spread}; "
+        f"XLA temporaries {r['grad_temp_mb']:.1f} MB"
         + (f", for a 1 h, 100 Hz flight {g['checkpointed']:.0f} MB (unchecked {g['unchecked']:.0f} MB)." if g else "."),
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}, Python {m['python']}, "

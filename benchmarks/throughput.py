@@ -24,7 +24,7 @@ Implementations (every one runs the same model and the same numbers):
   to dynamax as a (T, n, n) array; that preparation is not timed);
 * ``dense_jax``  — the textbook JAX EKF: one jitted ``lax.scan`` of a dense step with ``jax.jacfwd``
   Jacobians of the model's transition, noise input, range function and injection, a batch
-  (4×4 ``S``, ``solve``) masked update in Joseph form;
+  (4×4 ``S``, ``solve``) masked update in Joseph form under a ``lax.cond`` (below);
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
   step, its covariance products fused (``products="fused"``, the default), so that XLA compiles
   the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_dots`` step by step
@@ -38,8 +38,17 @@ Implementations (every one runs the same model and the same numbers):
   compiled function (and, for comparison, of the plain un-checkpointed gradient);
   ``grad_temp_mb_1h`` the same two for a 1 h, 100 Hz flight (compiled, not run).
 
-Timings exclude compilation (each jitted function is run once first) and are the best of
-``--repeat`` runs (the Python loops: one run).  Steps/s of a batch count every run's steps (B·T / seconds).
+Timings exclude compilation (each jitted function is run once first).  Every figure is the
+median of ``--repeat`` interleaved rounds (A B C … A B C …, the Python loops included), so that
+a change of load on the machine hits every implementation alike; ``single_ratio``,
+``batch_ratio`` and ``grad_over_forward_spread`` give the round-by-round ratios' median, minimum
+and maximum.  Steps/s of a batch count every run's steps (B·T / seconds).
+
+``dense_jax`` is timed in two forms: ``dense_jax_f64`` with its update and injection under a
+``lax.cond`` at the steps that have a range (as a JAX user writes it) and ``dense_jax_nocond_f64``
+running them at every step with a zero gain.  Its B = 1024 batch is timed vmapped whole and in
+``lax.map`` chunks of ``INNER_CHUNK`` (jaxnav's own batch layout); ``dense_vmap_*`` reports the
+faster (both in ``batch_dense_detail``).
 
 Usage::
 
@@ -373,8 +382,12 @@ def filterpy_ekf(m: NumpyTwoLevel, flight, x0, P0, sigma_r):
 # JAX peers
 
 
-def dense_run(model, params, flight, x0, P0):
-    """A plain dense EKF step with jax.jacfwd Jacobians, scanned (positions (T, 3))."""
+def dense_run(model, params, flight, x0, P0, skip_empty: bool = True):
+    """A plain dense EKF step with jax.jacfwd Jacobians, scanned (positions (T, 3)).
+
+    ``skip_empty``: the update and the injection run under a ``lax.cond`` only at steps with a
+    range (9 in 10 steps have none), as a JAX user writes it; False runs them at every step with
+    a zero gain (the earlier, unfair form of this peer)."""
     dtype = x0.dtype
     anchors = flight.anchors.astype(dtype)
     n = x0.shape[0]
@@ -387,9 +400,7 @@ def dense_run(model, params, flight, x0, P0):
     fw = lambda w, x, u, dt: model.transition_noise(x, u, w, dt, params)  # noqa: E731
     w0 = jnp.zeros(model.noise_dim, dtype)
 
-    def step(carry, inp):
-        x, P = carry
-        u, dt, z, m = inp
+    def update(x, P, z, m):
         H = jax.jacfwd(hx)(x) * m[:, None]
         y = jnp.where(m, z - hx(x), 0.0)
         S = H @ P @ H.T + R
@@ -397,10 +408,18 @@ def dense_run(model, params, flight, x0, P0):
         x = x + K @ y
         A = eye - K @ H
         P = A @ P @ A.T + K @ R @ K.T
-        anym = jnp.any(m)
         J = jax.jacfwd(inj)(x)
-        x = jnp.where(anym, inj(x), x)
-        P = jnp.where(anym, J @ P @ J.T, P)
+        return inj(x), J @ P @ J.T
+
+    def step(carry, inp):
+        x, P = carry
+        u, dt, z, m = inp
+        anym = jnp.any(m)
+        if skip_empty:
+            x, P = jax.lax.cond(anym, lambda: update(x, P, z, m), lambda: (x, P))
+        else:
+            xu, Pu = update(x, P, z, m)
+            x, P = jnp.where(anym, xu, x), jnp.where(anym, Pu, P)
         pos = model.position(x)
         F = jax.jacfwd(f)(x, u, dt)
         G = jax.jacfwd(fw)(w0, x, u, dt)
@@ -492,17 +511,25 @@ def warm(name, fn):
 TIMES: dict[str, list[float]] = {}
 
 
-def best_time(fn, repeat, key=None):
-    ts = []
-    out = None
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        out = fn()
-        jax.block_until_ready(out)
-        ts.append(time.perf_counter() - t0)
-    if key is not None:
-        TIMES[key] = ts
-    return min(ts), out
+def interleaved(fns: dict, rounds: int, prefix: str) -> dict:
+    """Median seconds per call of each function, timed in interleaved rounds (A B C A B C …) so
+    that a change of load hits every implementation alike; every time goes to ``TIMES``."""
+    ts: dict = {k: [] for k in fns}
+    out: dict = {}
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            out[k] = jax.block_until_ready(fn())
+            ts[k].append(time.perf_counter() - t0)
+    for k, v in ts.items():
+        TIMES[f"{prefix}/{k}"] = v
+    return {k: float(np.median(v)) for k, v in ts.items()}, out
+
+
+def ratio_spread(a: str, b: str, prefix: str) -> dict:
+    """Round-by-round ratio speed(a) / speed(b) = time(b) / time(a): median, min and max."""
+    r = np.asarray(TIMES[f"{prefix}/{b}"]) / np.asarray(TIMES[f"{prefix}/{a}"])
+    return {"median": float(np.median(r)), "min": float(r.min()), "max": float(r.max())}
 
 
 def machine_info():
@@ -548,7 +575,7 @@ def main(argv=None):
         help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)",
     )
     ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
-    ap.add_argument("--repeat", type=int, default=None, help="timing repeats (best of; default 3, quick 1)")
+    ap.add_argument("--repeat", type=int, default=None, help="interleaved timing rounds (medians; default 5, quick 1)")
     ap.add_argument(
         "--threads",
         type=int,
@@ -578,7 +605,7 @@ def main(argv=None):
         jax.config.update("jax_compilation_cache_dir", args.cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     quick = args.quick
-    repeat = args.repeat or (1 if quick else 3)
+    repeat = args.repeat or (1 if quick else 5)
     duration = args.duration or (5.0 if quick else 120.0)
     batch_steps = args.batch_steps or (10 if quick else 1000)
     log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))  # noqa: E731
@@ -607,53 +634,41 @@ def main(argv=None):
     single, pos = {}, {}
 
     npm = NumpyTwoLevel(params.noise, float(params.g0))
-    log(f"numpy loop ({T} steps) ...")
-    t, pos["numpy"] = best_time(lambda: numpy_ekf(npm, flight, x0, P0, sigma_r), 1, key="single/numpy")
-    single["numpy"] = T / t
-    log("filterpy ...")
+    fns: dict = {"numpy": lambda: numpy_ekf(npm, flight, x0, P0, sigma_r)}
     try:
-        t, pos["filterpy"] = best_time(lambda: filterpy_ekf(npm, flight, x0, P0, sigma_r), 1, key="single/filterpy")
-        single["filterpy"] = T / t
-    except ImportError:
-        single["filterpy"] = None
+        import filterpy  # noqa: F401
 
-    log("jaxnav f64 / f32 ...")
-    run64 = lambda: kf.run(model, params, flight, x0, P0).position  # noqa: E731
-    warm("jaxnav_f64", run64)
-    t, pos["jaxnav_f64"] = best_time(run64, repeat, key="single/jaxnav_f64")
-    single["jaxnav_f64"] = T / t
-    dots64 = lambda: kf.run(model, params, flight, x0, P0, products="dots").position  # noqa: E731
-    warm("jaxnav_f64_dots", dots64)
-    t, pos["jaxnav_f64_dots"] = best_time(dots64, repeat, key="single/jaxnav_f64_dots")
-    single["jaxnav_f64_dots"] = T / t
+        fns["filterpy"] = lambda: filterpy_ekf(npm, flight, x0, P0, sigma_r)
+    except ImportError:
+        pass
     f32 = with_dtype(flight, jnp.float32)
     p32 = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
     x32, P32 = x0.astype(jnp.float32), P0.astype(jnp.float32)
-    run32 = lambda: kf.run(model, p32, f32, x32, P32).position  # noqa: E731
-    warm("jaxnav_f32", run32)
-    t, pos["jaxnav_f32"] = best_time(run32, repeat, key="single/jaxnav_f32")
-    single["jaxnav_f32"] = T / t
-
-    log("dense jacfwd EKF ...")
-    dense = jax.jit(dense_run, static_argnums=0)
-    warm("dense_jax_f64", lambda: dense(model, params, flight, x0, P0))
-    t, pos["dense_jax_f64"] = best_time(
-        lambda: dense(model, params, flight, x0, P0), repeat, key="single/dense_jax_f64"
-    )
-    single["dense_jax_f64"] = T / t
-
-    log("dynamax ...")
+    fns["jaxnav_f64"] = lambda: kf.run(model, params, flight, x0, P0).position
+    fns["jaxnav_f64_dots"] = lambda: kf.run(model, params, flight, x0, P0, products="dots").position
+    fns["jaxnav_f32"] = lambda: kf.run(model, p32, f32, x32, P32).position
+    dense = jax.jit(dense_run, static_argnums=(0, 5))
+    fns["dense_jax_f64"] = lambda: dense(model, params, flight, x0, P0, True)
+    fns["dense_jax_nocond_f64"] = lambda: dense(model, params, flight, x0, P0, False)
     try:
         # reference posteriors (after injection) for dynamax's precomputed G Q Gᵀ
         ref_post = kf.run(model, params, flight, x0, P0).x
-        fns, dargs = dynamax_setup(model, params, flight, x0, P0, ref_post)
-        dyn = dynamax_run_fn(fns)
-        warm("dynamax", lambda: dyn(*dargs))
-        t, pos["dynamax"] = best_time(lambda: dyn(*dargs), repeat, key="single/dynamax")
-        single["dynamax"] = T / t
+        fns_d, dargs = dynamax_setup(model, params, flight, x0, P0, ref_post)
+        dyn = dynamax_run_fn(fns_d)
+        fns["dynamax"] = lambda: dyn(*dargs)
     except ImportError:
-        single["dynamax"] = None
+        pass
+    for k, fn in fns.items():
+        if k not in ("numpy", "filterpy"):
+            log(f"compiling {k} ...")
+            warm(k, fn)
+    log(f"single runs ({T} steps), {repeat} interleaved rounds ...")
+    med, pos = interleaved(fns, repeat, "single")
+    single = {k: T / v for k, v in med.items()}
+    single.setdefault("filterpy", None)
+    single.setdefault("dynamax", None)
     res["single"] = single
+    res["single_ratio"] = {f"jaxnav_f64/{k}": ratio_spread("jaxnav_f64", k, "single") for k in fns if k != "jaxnav_f64"}
 
     ref = pos["numpy"]
     res["max_position_diff_m"] = {
@@ -680,9 +695,12 @@ def main(argv=None):
         "dense_vmap_f32": {"1024": None},
     }
     sizes = (1, 1024) if quick else (1, 16, 128, 1024)
+    res["batch_dense_detail"] = {}
+    res["batch_ratio"] = {}
     for dname, dt_ in (("f64", jnp.float64),) if quick else (("f64", jnp.float64), ("f32", jnp.float32)):
         pr = sw.prepare(short, "two_level_raw", dtype=dt_)
         b = sw.make_batch([pr])
+        bfns: dict = {}
         for B in sizes:
             vals = (sigma_r * np.exp(np.linspace(-0.5, 0.5, B)))[:, None].astype(np.dtype(dt_))
 
@@ -699,13 +717,8 @@ def main(argv=None):
                     inner=INNER_CHUNK,
                 )["mean_error_m"]
 
-            warm(f"jaxnav_{dname}_B{B}", fn)
-            t, _ = best_time(
-                fn, repeat, key=f"batch/jaxnav_{dname}/{B}"
-            )  # B = 1024 too: one timing of it is at the mercy of the load
-            batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / t
-            log(f"  jaxnav {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
-        # dense vmap at B = 1024
+            bfns[f"jaxnav_B{B}"] = fn
+        # the dense peer at B = 1024: vmapped whole, and in lax.map chunks of INNER_CHUNK as jaxnav's batch
         fl_d = sw.pad_flight(pr.flight, batch_steps)
         p_d = jax.tree_util.tree_map(lambda a: a[0], b.params)
         xd, Pd = sw.initial(model, model.dim, "none", p_d, pr.start)
@@ -717,10 +730,24 @@ def main(argv=None):
             return jnp.mean(sw.safe_norm(pos_ - fl_d.truth_pos))
 
         dv = jax.jit(jax.vmap(dense_err))
-        warm(f"dense_vmap_{dname}_B{B}", lambda: dv(vals))
-        t, _ = best_time(lambda: dv(vals), repeat, key=f"batch/dense_vmap_{dname}/{B}")
-        batch_total[f"dense_vmap_{dname}"][str(B)] = B * batch_steps / t
-        log(f"  dense vmap {dname} B={B}: {B * batch_steps / t:.3g} steps/s")
+        dvc = jax.jit(lambda v: jax.lax.map(jax.vmap(dense_err), v.reshape(-1, INNER_CHUNK)).reshape(-1))
+        bfns["dense_vmap_B1024"] = lambda dv=dv, vals=vals: dv(vals)
+        bfns["dense_vmap_chunked_B1024"] = lambda dvc=dvc, vals=vals: dvc(vals)
+        for k, fn in bfns.items():
+            log(f"compiling {dname} {k} ...")
+            warm(f"{dname}_{k}", fn)
+        log(f"batches {dname}, {repeat} interleaved rounds ...")
+        bmed, _ = interleaved(bfns, repeat, f"batch_{dname}")
+        for B in sizes:
+            batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / bmed[f"jaxnav_B{B}"]
+        detail = {k: B * batch_steps / bmed[k] for k in ("dense_vmap_B1024", "dense_vmap_chunked_B1024")}
+        res["batch_dense_detail"][dname] = detail
+        best = max(detail, key=detail.get)
+        batch_total[f"dense_vmap_{dname}"]["1024"] = detail[best]
+        res["batch_ratio"][f"jaxnav_{dname}/dense_vmap_{dname} B=1024"] = ratio_spread(
+            "jaxnav_B1024", best, f"batch_{dname}"
+        )
+        log(f"  {dname}: " + ", ".join(f"{k} {B * batch_steps / v:.3g}" for k, v in bmed.items() if k.endswith("1024")))
     res["batch_total"] = batch_total
 
     # gradient vs forward on the full flight
@@ -737,10 +764,23 @@ def main(argv=None):
     vg_c = vg.lower(th, bt.params, bt.flights, bt.starts).compile()
     COMPILE_S["value_and_grad"] = time.perf_counter() - t0
     mem = vg_c.memory_analysis()
-    t_g, _ = best_time(lambda: vg_c(th, bt.params, bt.flights, bt.starts), repeat, key="value_and_grad")
-    # the gradient runs the step-by-step engine, so its forward is the default run
-    res["grad_over_forward"] = t_g * single["jaxnav_f64"] / T
-    res["grad_seconds"] = t_g
+    fwd = jax.jit(
+        lambda th_, p_, fl_, st_: tn.objective(th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_)
+    )
+    warm("objective", lambda: fwd(th, bt.params, bt.flights, bt.starts))
+    gmed, _ = interleaved(
+        {
+            "forward": lambda: fwd(th, bt.params, bt.flights, bt.starts),
+            "value_and_grad": lambda: vg_c(th, bt.params, bt.flights, bt.starts),
+        },
+        repeat,
+        "grad",
+    )
+    # the same program with and without its reverse pass, round by round
+    g = np.asarray(TIMES["grad/value_and_grad"]) / np.asarray(TIMES["grad/forward"])
+    res["grad_over_forward"] = float(np.median(g))
+    res["grad_over_forward_spread"] = [float(g.min()), float(g.max())]
+    res["grad_seconds"] = gmed["value_and_grad"]
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
         vg0 = jax.jit(
