@@ -129,18 +129,26 @@ def _multilaterate(anchors, t, ranges, range_mask, p_start, max_age, damping, ca
         w = fresh.astype(dtype)
         new = jnp.any(m) & (n >= min_anchors)
         b_in = b_prev if common_bias else None
-        p_new, b_new, rms = _solve(p_prev, anchors, last_r, w, iters, damping, cauchy, b_in)
-        # Nearly coplanar anchors leave a mirror ambiguity about their plane: take the side of
-        # the first guess (below ceiling-mounted anchors) by re-solving from the reflection.
-        flip = coplanar & ((p_new[2] - z_plane) * side < 0)
-        p_ref = p_new.at[2].set(2 * z_plane - p_new[2])
-        p_alt, b_alt, rms_alt = _solve(p_ref, anchors, last_r, w, iters, damping, cauchy, b_in)
-        # if the re-solve climbs back over the plane, keep the mirror image itself (for nearly
-        # coplanar anchors it fits the ranges almost as well)
-        alt_ok = (p_alt[2] - z_plane) * side >= 0
-        p_new = jnp.where(flip, jnp.where(alt_ok, p_alt, p_ref), p_new)
-        b_new = jnp.where(flip & alt_ok, b_alt, b_new)
-        rms = jnp.where(flip & alt_ok, rms_alt, rms)
+
+        def solve(_):
+            p_new, b_new, rms = _solve(p_prev, anchors, last_r, w, iters, damping, cauchy, b_in)
+            # Nearly coplanar anchors leave a mirror ambiguity about their plane: take the side of
+            # the first guess (below ceiling-mounted anchors) by re-solving from the reflection.
+            flip = coplanar & ((p_new[2] - z_plane) * side < 0)
+            p_ref = p_new.at[2].set(2 * z_plane - p_new[2])
+
+            def mirror(_):
+                p_alt, b_alt, rms_alt = _solve(p_ref, anchors, last_r, w, iters, damping, cauchy, b_in)
+                # if the re-solve climbs back over the plane, keep the mirror image itself (for
+                # nearly coplanar anchors it fits the ranges almost as well)
+                alt_ok = (p_alt[2] - z_plane) * side >= 0
+                return jnp.where(alt_ok, p_alt, p_ref), jnp.where(alt_ok, b_alt, b_new), jnp.where(alt_ok, rms_alt, rms)
+
+            return jax.lax.cond(flip, mirror, lambda _: (p_new, b_new, rms), None)
+
+        # the solves run only at the steps where a fix is made (a real branch for one flight; a
+        # select of both under a vmap over flights): most IMU steps hold no new range
+        p_new, b_new, rms = jax.lax.cond(new, solve, lambda _: (p_prev, b_prev, jnp.zeros((), dtype)), None)
         ok = new & jnp.all(jnp.isfinite(p_new)) & jnp.isfinite(b_new)
         p = jnp.where(ok, p_new, p_prev)
         b = jnp.where(ok, b_new, b_prev)
