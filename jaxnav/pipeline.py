@@ -19,6 +19,7 @@ sensor kind's :class:`~jaxnav.config.RunConfig` — the comparison differs only 
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import NamedTuple, Optional
 
@@ -129,16 +130,45 @@ def build_model(name: str, cfg: RunConfig, n_cols: int, heights: bool = False, s
     stationary 1-σ ``√frac·σ_r``; the params' white σ_r must then be :func:`white_sigma_r`), then its
     delay states (``cfg.latency_r``, ``cfg.latency_h``).  ``heights=True``: the height noise grows
     with the reading (``cfg.sigma_h_length``); the flight's heights must then be passed through
-    :func:`prepare_heights`."""
+    :func:`prepare_heights`.
+
+    The same arguments give the same :class:`~jaxnav.models.base.Model` object: the model is a
+    static argument of the jitted filters, so a second run (another robot, another method on the
+    same flight) reuses their compiled programs instead of tracing and compiling them again."""
+    gm = cfg.range_gm_tau > 0 and sigma_r is not None
+    gm_sigma = (
+        tuple(float(v) for v in np.broadcast_to(np.sqrt(cfg.range_gm_frac) * np.asarray(sigma_r, float), (n_cols,)))
+        if gm
+        else None
+    )
+
+    def key(v):  # a latency setting, None or (prior mean, prior 1-σ), as hashable floats
+        return None if v is None else tuple(float(a) for a in np.ravel(v))
+
+    return _build_model(
+        name,
+        int(n_cols),
+        cfg.bias,
+        gm_sigma,
+        float(cfg.range_gm_tau),
+        key(cfg.latency_r),
+        key(cfg.latency_h),
+        float(cfg.sigma_h_length) if heights else None,
+    )
+
+
+@functools.lru_cache(maxsize=128)
+def _build_model(name, n_cols, bias, gm_sigma, gm_tau, latency_r, latency_h, sigma_h_length) -> Model:
+    """:func:`build_model` on hashable arguments (memoised)."""
     m = MODELS[name]
-    if cfg.bias != "none":
-        m = with_range_bias(m, n_cols, shared=cfg.bias == "shared", common_only=cfg.bias == "common")
-    if cfg.range_gm_tau > 0 and sigma_r is not None:
-        m = with_range_gm(m, np.sqrt(cfg.range_gm_frac) * np.asarray(sigma_r, float), cfg.range_gm_tau)
-    if cfg.latency_r is not None or cfg.latency_h is not None:
-        m = with_latency(m, cfg.latency_r, cfg.latency_h)
-    if heights:
-        m = with_height_noise_growth(m, cfg.sigma_h_length)
+    if bias != "none":
+        m = with_range_bias(m, n_cols, shared=bias == "shared", common_only=bias == "common")
+    if gm_sigma is not None:
+        m = with_range_gm(m, np.asarray(gm_sigma), gm_tau)
+    if latency_r is not None or latency_h is not None:
+        m = with_latency(m, latency_r, latency_h)
+    if sigma_h_length is not None:
+        m = with_height_noise_growth(m, sigma_h_length)
     return m
 
 
