@@ -108,10 +108,11 @@ class TeamResult(NamedTuple):
 
 
 def track_of(model, t, smoothed: SmoothedEstimates, tags: dict) -> Track:
-    """The :class:`Track` of a smoothed run (``smoothed.P`` needed: ``rts_smooth(..., full_cov=True)``);
-    the model's error state must start with δp (every INS model here)."""
+    """The :class:`Track` of a smoothed run (``smoothed.P`` needed: ``rts_smooth(..., full_cov=True)``,
+    or ``full_cov=(0, 3)``, the position block alone); the model's error state must start with δp
+    (every INS model here)."""
     if smoothed.P is None:
-        raise ValueError("track_of needs the smoothed covariances: rts_smooth(..., full_cov=True)")
+        raise ValueError("track_of needs the smoothed covariances: rts_smooth(..., full_cov=(0, 3))")
     att = np.asarray(jax.vmap(model.attitude)(smoothed.x))
     return Track(
         np.asarray(t, float),
@@ -232,9 +233,9 @@ def _filter_and_smooth(model, params, flight, x0, P0, n_anchor_cols, tags=None):
     T = int(flight.t.shape[0])
     # the robots' flights padded to a shared bucket length share one compiled filter and smoother
     est = run(model, params, pad_to_bucket(flight), x0, P0, full_cov=True, store_predictions=True)
-    est, sm = head((est, rts_smooth(model, est, full_cov=tags is not None)), T)
+    sm = rts_smooth(model, est, full_cov=(0, 3) if tags is not None else False)  # a track needs δp's block
+    est, sm = head((est._replace(P=None, x_pred=None, P_pred=None, F=None), sm), T)
     track = None if tags is None else track_of(model, flight.t, sm, tags)
-    est = est._replace(P=None, x_pred=None, P_pred=None, F=None)
     att = [np.asarray(jax.vmap(model.attitude)(x)) for x in (est.x, sm.x)]
     ok = bool(np.all(np.asarray(est.healthy)) and np.all(np.isfinite(np.asarray(sm.position))))
     anchors_only = jnp.asarray(flight.range_mask) & (jnp.arange(flight.range_mask.shape[1]) < n_anchor_cols)

@@ -44,7 +44,7 @@ class SmoothedEstimates(NamedTuple):
 
     x : (T, n) smoothed state.  P_diag : (T, n_err) diagonal of the smoothed covariance.
     position : (T, 3) [m].  P : (T, n_err, n_err) full smoothed covariance, only with
-    ``full_cov=True``.
+    ``full_cov=True`` (with a ``(start, stop)`` pair, that diagonal block only).
     """
 
     x: Array
@@ -70,7 +70,7 @@ def _gain(P: Array, F: Array, Pp: Array, solver: str, rtol: float) -> Array:
 
 
 def rts_smooth(
-    model: Model, est: Estimates, solver: str = "auto", full_cov: bool = False, pinv_rtol: float = 1e-12
+    model: Model, est: Estimates, solver: str = "auto", full_cov: bool | tuple = False, pinv_rtol: float = 1e-12
 ) -> SmoothedEstimates:
     """RTS smoother of a filter run (see the module docstring for the equations).
 
@@ -83,7 +83,9 @@ def rts_smooth(
         ``jnp.linalg.pinv(hermitian=True)``, for a singular ``P̄``) or ``"auto"``: ``"solve"`` for
         error-state models (their tangent-space P̄ is regular), ``"pinv"`` for additive ones (a
         quaternion in the state makes P̄ singular: basic rank 9 of 10, two-level rank 15 of 26).
-    full_cov : also return the smoothed covariances (T, n_e, n_e).
+    full_cov : also return the smoothed covariances: ``True`` gives (T, n_e, n_e) (memory: T·n_e²
+        floats); a ``(start, stop)`` pair gives only that diagonal block, e.g. ``(0, 3)`` for the
+        position covariance of a track.
     pinv_rtol : relative singular-value cut-off of ``"pinv"``.
 
     Returns
@@ -98,41 +100,58 @@ def rts_smooth(
         raise ValueError(f"unknown solver {solver!r}; use one of {SOLVERS}")
     if solver == "auto":
         solver = "solve" if model.reset_jac is not None else "pinv"
+    if not isinstance(full_cov, bool):
+        full_cov = tuple(int(i) for i in full_cov)
     return _smooth(model, est.x, est.P, est.x_pred, est.P_pred, est.F, solver, full_cov, pinv_rtol)
 
 
 @partial(jax.jit, static_argnames=("model", "solver", "full_cov", "rtol"))
 def _smooth(model, xs, Ps, xps, Pps, Fs, solver, full_cov, rtol):
     has_reset = model.reset_jac is not None
+    T = xs.shape[0]
+
+    def block(P):
+        if full_cov is True:
+            return P
+        a, b = full_cov
+        return P[a:b, a:b]
 
     def back(carry, inp):
-        xs1, Ps1 = carry  # smoothed at k+1
-        x, P, xp, Pp, F = inp  # filter at k, prior at k+1, F_k
-        C = _gain(P, F, Pp, solver, rtol)
-        d = model.minus(xs1, xp)
-        Pn = Ps1
-        if has_reset:  # P^s_{k+1} lives on the tangent at xp ⊞ d: bring it to xp's tangent
-            Rb = model.reset_jac(xp, d)
-            Pn = jnp.linalg.solve(Rb, jnp.linalg.solve(Rb, Ps1).T).T
-        c = C @ d
-        x_s = model.plus(x, c)
-        P_s = _sym(P + C @ (Pn - Pp) @ C.T)
-        if has_reset:
-            R = model.reset_jac(x, c)
-            P_s = _sym(R @ P_s @ R.T)
-        x_s, P_s = model.inject(x_s, P_s)
-        return (x_s, P_s), (x_s, P_s)
+        last, x, P, xp, Pp, F = inp  # filter at k, prior at k+1, F_k
 
-    xl, Pl = model.inject(xs[-1], Ps[-1])
-    seq = (xs[:-1], Ps[:-1], xps[:-1], Pps[:-1], Fs[:-1])
-    _, (xo, Po) = jax.lax.scan(back, (xl, Pl), seq, reverse=True)
-    x_all = jnp.concatenate([xo, xl[None]], 0)
-    P_all = jnp.concatenate([Po, Pl[None]], 0)
+        def final(_):  # the last step: the filter's posterior
+            return model.inject(x, P)
+
+        def smoothed(carry):
+            xs1, Ps1 = carry  # smoothed at k+1
+            C = _gain(P, F, Pp, solver, rtol)
+            d = model.minus(xs1, xp)
+            Pn = Ps1
+            if has_reset:  # P^s_{k+1} lives on the tangent at xp ⊞ d: bring it to xp's tangent
+                lu = jsl.lu_factor(model.reset_jac(xp, d))
+                Pn = jsl.lu_solve(lu, jsl.lu_solve(lu, Ps1).T).T
+            c = C @ d
+            x_s = model.plus(x, c)
+            P_s = _sym(P + C @ (Pn - Pp) @ C.T)
+            if has_reset:
+                R = model.reset_jac(x, c)
+                P_s = _sym(R @ P_s @ R.T)
+            return model.inject(x_s, P_s)
+
+        # every step in one scan over the stored arrays (no sliced copies of them); the last one,
+        # where the smoother starts, under a real branch
+        x_s, P_s = jax.lax.cond(last, final, smoothed, carry)
+        out = (x_s, jnp.diagonal(P_s), block(P_s) if full_cov else None)
+        return (x_s, P_s), out
+
+    init = (xs[-1], Ps[-1])  # replaced at the last step
+    seq = (jnp.arange(T) == T - 1, xs, Ps, xps, Pps, Fs)
+    _, (x_all, P_diag, P_all) = jax.lax.scan(back, init, seq, reverse=True)
     return SmoothedEstimates(
         x=x_all,
-        P_diag=jnp.diagonal(P_all, axis1=-2, axis2=-1),
+        P_diag=P_diag,
         position=jax.vmap(model.position)(x_all),
-        P=P_all if full_cov else None,
+        P=P_all,
     )
 
 
