@@ -349,8 +349,6 @@ def with_dtype(flight: Flight, dtype) -> Flight:
         x = jnp.asarray(x)
         return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x
 
-    import jax
-
     return jax.tree_util.tree_map(cast, flight)
 
 
@@ -385,11 +383,12 @@ def _is_traced(a) -> bool:
 
 def pad_steps(a, start: int, length: int, repeat: bool = False):
     """Rows ``[start, start + length)`` of a per-step array, padded past its end with zeros (or
-    with its last row, ``repeat=True``).  Concrete arrays are cut and padded on the host (NumPy:
-    no compiled program per shape); traced ones with ``jax.numpy``."""
+    with its last row, ``repeat=True``).  Arrays in host memory are cut and padded by NumPy (no
+    compiled program per shape); traced ones, and arrays on an accelerator (no round trip to the
+    host), with ``jax.numpy``."""
     stop = min(start + length, a.shape[0])
     pad = length - (stop - start)
-    if _is_traced(a):
+    if not _on_host(a):
         a = a[start:stop]
         if pad <= 0:
             return a
@@ -403,11 +402,12 @@ def pad_steps(a, start: int, length: int, repeat: bool = False):
 
 
 def pad_times(t, start: int, length: int):
-    """Times ``[start, start + length)`` of a grid, continued past its end at the median step."""
+    """Times ``[start, start + length)`` of a grid, continued past its end at the median step
+    (host arrays by NumPy, others by ``jax.numpy``, as :func:`pad_steps`)."""
     T = t.shape[0]
     stop = min(start + length, T)
     pad = length - (stop - start)
-    xp = jnp if _is_traced(t) else np
+    xp = np if _on_host(t) else jnp
     out = xp.asarray(t)[start:stop]
     if pad > 0:
         dt = xp.median(xp.diff(xp.asarray(t))) if T > 1 else xp.asarray(1.0, out.dtype)
