@@ -89,10 +89,12 @@ if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX
     _pre = argparse.ArgumentParser(add_help=False)
     _pre.add_argument("--threads", type=int, default=1)
     _pre.add_argument("--loop-kernels", type=int, default=LOOP_KERNEL_BYTES)
+    _pre.add_argument("--grid", action="store_true")
     _pa = _pre.parse_known_args()[0]
-    if _pa.threads > 0:
-        os.environ.setdefault("PJRT_NPROC", str(_pa.threads))
-    set_cpu_loop_kernels(_pa.loop_kernels)
+    if not _pa.grid:  # --grid sets them per subprocess
+        if _pa.threads > 0:
+            os.environ.setdefault("PJRT_NPROC", str(_pa.threads))
+        set_cpu_loop_kernels(_pa.loop_kernels)
 
 import jax  # noqa: E402
 
@@ -106,6 +108,7 @@ from jaxnav import sweep as sw  # noqa: E402
 from jaxnav import tune as tn  # noqa: E402
 from jaxnav.flight import with_dtype  # noqa: E402
 from jaxnav.models import MODELS  # noqa: E402
+from jaxnav.runtime import LOOP_KERNEL_BYTES  # noqa: E402
 from jaxnav.sim import SimConfig, simulate  # noqa: E402
 
 # ------------------------------------------------------------------------------------------------
@@ -382,49 +385,136 @@ def filterpy_ekf(m: NumpyTwoLevel, flight, x0, P0, sigma_r):
 # JAX peers
 
 
-def dense_run(model, params, flight, x0, P0, skip_empty: bool = True):
-    """A plain dense EKF step with jax.jacfwd Jacobians, scanned (positions (T, 3)).
+#: the dense JAX peer's update forms (:func:`dense_run`)
+DENSE_UPDATES = ("batch", "seq", "joseph")
+#: the dense JAX peer's Jacobians (:func:`dense_run`)
+DENSE_JACOBIANS = ("jacfwd", "analytic")
 
-    ``skip_empty``: the update and the injection run under a ``lax.cond`` only at steps with a
-    range (9 in 10 steps have none), as a JAX user writes it; False runs them at every step with
-    a zero gain (the earlier, unfair form of this peer)."""
+
+def dense_run(
+    model,
+    params,
+    flight,
+    x0,
+    P0,
+    skip_empty: bool = True,
+    update: str = "batch",
+    jac: str = "jacfwd",
+    products: str = "dots",
+):
+    """A plain dense EKF step, scanned (positions (T, 3)); every covariance product is an n × n one.
+
+    skip_empty : the update and the injection run under a ``lax.cond`` only at steps with a range
+        (9 in 10 steps have none), as a JAX user writes it; False runs them at every step, their
+        result discarded by a select where no range is present.
+    update : ``"batch"``, all present ranges at once (H (M, n), ``S = H P Hᵀ + R`` (M, M),
+        ``K = (S⁻¹ H P)ᵀ`` by ``solve``, absent rows zeroed, ``P ← A P Aᵀ + K R Kᵀ`` with
+        ``A = I − K H``: linearised once per step, so its positions differ from the sequential
+        reference's by the re-linearisation, ~1e-2 m); ``"seq"``, one scalar update per present
+        range re-linearised after each (the NumPy reference's order), in the dense Joseph form
+        ``P ← A P Aᵀ + σ² K Kᵀ`` (two n × n × n products per range); ``"joseph"``, the same
+        sequential updates in the O(n²) Joseph form ``P ← P − K bᵀ − b Kᵀ + S K Kᵀ`` with
+        ``b = P hᵀ``, ``S = hᵀ b + σ²``, ``K = b/S`` (no n × n × n product in the update).
+    jac : ``"jacfwd"``, every Jacobian by ``jax.jacfwd`` (F, G of the transition and its noise
+        input, H of the ranges, J of the injection); ``"analytic"``, the model's own: ``(F, G) =
+        model.jacobians(x, u, dt, params)``, ``J = model.inject_jac(x)``, ``H_j = (d_j/|d_j|)ᵀ Jp``
+        with ``d_j = p − a_j`` and ``Jp = model.nav_jac(x)[0]``.
+    products : ``"dots"``, the covariance products as ``@``; ``"fused"``, the products of the
+        sequential update, the injection and the prediction as multiply-reduces (jaxnav's
+        ``products="fused"``), which XLA can fuse into a loop kernel (not with ``update="batch"``,
+        whose ``solve`` stays a library call, nor ``jac="analytic"``, whose model Jacobians hold
+        dots).
+
+    The injection (where a range was used) is ``x ← inject(x)``, ``P ← J P Jᵀ``, the prediction
+    ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised, in every form."""
+    if update not in DENSE_UPDATES or jac not in DENSE_JACOBIANS or products not in kf.PRODUCTS:
+        raise ValueError(f"update: one of {DENSE_UPDATES}, jac: one of {DENSE_JACOBIANS}, products: {kf.PRODUCTS}")
+    if products == "fused":
+
+        def mm(A, B):
+            return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+        def mv(A, v):
+            return jnp.sum(A * v[None, :], axis=1)
+
+    else:
+        mm, mv = jnp.matmul, jnp.matmul
     dtype = x0.dtype
     anchors = flight.anchors.astype(dtype)
+    M = anchors.shape[0]
     n = x0.shape[0]
     eye = jnp.eye(n, dtype=dtype)
-    sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (anchors.shape[0],))
+    sig = jnp.broadcast_to(jnp.asarray(params.sigma_r, dtype), (M,))
     R = jnp.diag(sig**2)
     hx = lambda x: jax.vmap(lambda a: jnp.linalg.norm(model.position(x) - a))(anchors)  # noqa: E731
-    inj = lambda x: model.inject(x, eye)[0]  # noqa: E731
+    inj = lambda x: model.inject(x, eye)[0]  # noqa: E731  (its P output is dead code)
     f = lambda x, u, dt: model.transition(x, u, dt, params)  # noqa: E731
     fw = lambda w, x, u, dt: model.transition_noise(x, u, w, dt, params)  # noqa: E731
     w0 = jnp.zeros(model.noise_dim, dtype)
 
-    def update(x, P, z, m):
-        H = jax.jacfwd(hx)(x) * m[:, None]
+    if jac == "jacfwd":
+        range_jac = jax.jacfwd(hx)  # (M, n)
+        inject_jac = jax.jacfwd(inj)
+
+        def trans_jac(x, u, dt):
+            return jax.jacfwd(f)(x, u, dt), jax.jacfwd(fw)(w0, x, u, dt)
+
+    else:
+
+        def range_jac(x):
+            d = model.position(x)[None, :] - anchors
+            return (d / jnp.linalg.norm(d, axis=1, keepdims=True)) @ model.nav_jac(x)[0]
+
+        inject_jac = model.inject_jac
+
+        def trans_jac(x, u, dt):
+            return model.jacobians(x, u, dt, params)
+
+    def inject(x, P):
+        J = inject_jac(x)
+        return inj(x), mm(mm(J, P), J.T)
+
+    def batch_update(x, P, z, m):
+        H = range_jac(x) * m[:, None]
         y = jnp.where(m, z - hx(x), 0.0)
         S = H @ P @ H.T + R
         K = jnp.linalg.solve(S, H @ P).T
         x = x + K @ y
         A = eye - K @ H
-        P = A @ P @ A.T + K @ R @ K.T
-        J = jax.jacfwd(inj)(x)
-        return inj(x), J @ P @ J.T
+        return x, A @ P @ A.T + K @ R @ K.T
+
+    def seq_update(x, P, z, m):
+        for j in range(M):  # static: one scalar update per anchor column, re-linearised after each
+            h, H = hx(x)[j], range_jac(x)[j]
+            b = mv(P, H)
+            S = jnp.sum(H * b) + sig[j] ** 2
+            K = jnp.where(m[j], b / S, 0.0)
+            x = x + K * jnp.where(m[j], z[j] - h, 0.0)
+            if update == "seq":
+                A = eye - jnp.outer(K, H)
+                P = mm(mm(A, P), A.T) + sig[j] ** 2 * jnp.outer(K, K)
+            else:
+                P = P - jnp.outer(K, b) - jnp.outer(b, K) + S * jnp.outer(K, K)
+            P = 0.5 * (P + P.T)
+        return x, P
+
+    def correct(x, P, z, m):
+        x, P = (batch_update if update == "batch" else seq_update)(x, P, z, m)
+        return inject(x, P)
 
     def step(carry, inp):
         x, P = carry
         u, dt, z, m = inp
         anym = jnp.any(m)
         if skip_empty:
-            x, P = jax.lax.cond(anym, lambda: update(x, P, z, m), lambda: (x, P))
+            x, P = jax.lax.cond(anym, lambda: correct(x, P, z, m), lambda: (x, P))
         else:
-            xu, Pu = update(x, P, z, m)
+            xu, Pu = correct(x, P, z, m)
             x, P = jnp.where(anym, xu, x), jnp.where(anym, Pu, P)
         pos = model.position(x)
-        F = jax.jacfwd(f)(x, u, dt)
-        G = jax.jacfwd(fw)(w0, x, u, dt)
+        F, G = trans_jac(x, u, dt)
         x = f(x, u, dt)
-        P = F @ P @ F.T + G @ model.process_cov(params, dt) @ G.T
+        P = mm(mm(F, P), F.T) + mm(mm(G, model.process_cov(params, dt)), G.T)
         return (x, 0.5 * (P + P.T)), pos
 
     t = flight.t
@@ -432,6 +522,97 @@ def dense_run(model, params, flight, x0, P0, skip_empty: bool = True):
     u = jnp.concatenate([flight.accel, flight.gyro], axis=-1).astype(dtype)
     _, pos = jax.lax.scan(step, (x0, P0), (u, dt, flight.ranges.astype(dtype), flight.range_mask))
     return pos
+
+
+#: the dense peer's single-run forms, key → (skip_empty, update, jac[, products]) of :func:`dense_run`
+DENSE_SINGLE = {
+    "dense_jax_nocond_f64": (False, "batch", "jacfwd"),
+    "dense_jax_cond_f64": (True, "batch", "jacfwd"),
+    "dense_jax_seq_f64": (True, "seq", "jacfwd"),
+    "dense_jax_joseph_f64": (True, "joseph", "jacfwd"),
+    "dense_jax_analytic_f64": (True, "batch", "analytic"),
+    "dense_jax_seq_analytic_f64": (True, "seq", "analytic"),
+    "dense_jax_joseph_analytic_f64": (True, "joseph", "analytic"),
+    "dense_jax_joseph_fused_f64": (True, "joseph", "jacfwd", "fused"),
+}
+#: the dense peer's forms timed in the B = 1024 batch, name → (skip_empty, update, jac)
+DENSE_BATCH = {
+    "cond": (True, "batch", "jacfwd"),
+    "analytic": (True, "batch", "analytic"),
+    "seq_analytic": (True, "seq", "analytic"),
+    "joseph_analytic": (True, "joseph", "analytic"),
+}
+
+#: the feature ladder from a plain dense JAX EKF to jaxnav's engine: (single-run key, rung, what
+#: it changes with respect to the rung above); every rung runs the same model on the same flight
+ABLATION = (
+    (
+        "dense_jax_nocond_f64",
+        "plain dense JAX EKF",
+        "jacfwd Jacobians; batch update of all ranges (M × M solve, Joseph form A P Aᵀ + K R Kᵀ) "
+        "and injection J P Jᵀ at every step, discarded by a select where no range is present",
+    ),
+    (
+        "dense_jax_cond_f64",
+        "+ skip reading-free steps",
+        "the update and the injection under a lax.cond, run only at the 1 in 10 steps with a range",
+    ),
+    (
+        "dense_jax_seq_f64",
+        "+ sequential scalar updates",
+        "one scalar update per range, re-linearised after each (the reference's order), still the "
+        "dense Joseph form (two n × n × n products per range)",
+    ),
+    (
+        "dense_jax_joseph_f64",
+        "+ O(n²) scalar Joseph",
+        "P − K bᵀ − b Kᵀ + S K Kᵀ with b = P hᵀ: no n × n × n product in the update",
+    ),
+    (
+        "dense_jax_joseph_analytic_f64",
+        "+ analytic Jacobians",
+        "F, G from model.jacobians, J from model.inject_jac, H from nav_jac instead of jax.jacfwd",
+    ),
+    (
+        "jaxnav_dense_f64",
+        "jaxnav engine, no structure",
+        "jaxnav.filter.run on the model with structure=None: dense F P Fᵀ + G Q Gᵀ from "
+        "model.jacobians, the model's O(n²) injection, the range updates as a scan over the anchor "
+        "columns, the engine's gate and outputs",
+    ),
+    (
+        "jaxnav_fullcov_f64",
+        "+ structured prediction",
+        "the model's Structure without its reduced block: the prediction from the block structure "
+        "of F and G on the full 26 × 26 P",
+    ),
+    (
+        "jaxnav_f64_dots",
+        "+ reduced covariance",
+        "the (16, 16) block that is non-zero after a reset carried alone; products as dots",
+    ),
+    ("jaxnav_f64", "+ fused products", "the prediction's products as multiply-reduces (products='fused')"),
+)
+
+
+def ablation(single: dict, diffs: dict, prefix: str = "single") -> list:
+    """The rungs of :data:`ABLATION` with their steps/s, round-by-round speed ratios to jaxnav
+    (``jaxnav_f64 ÷ it``) and to the rung above (``it ÷ above``), and position differences."""
+    out, above = [], None
+    for key, rung, change in ABLATION:
+        out.append(
+            {
+                "key": key,
+                "rung": rung,
+                "change": change,
+                "steps_per_s": single[key],
+                "jaxnav_over_it": ratio_spread("jaxnav_f64", key, prefix),
+                "it_over_above": None if above is None else ratio_spread(key, above, prefix),
+                "max_position_diff_m": diffs[key],
+            }
+        )
+        above = key
+    return out
 
 
 def dynamax_setup(model, params, flight, x0, P0, ref_post):
@@ -566,6 +747,200 @@ def machine_info():
     }
 
 
+#: the XLA settings of ``--grid``: (name, threads, loop-kernel bytes); threads 0 is XLA's default
+#: pool of one thread per core, loop kernels 0 XLA's default 1 kB threshold
+GRID = (
+    ("threads=1,loop_kernels=on", 1, LOOP_KERNEL_BYTES),
+    ("threads=1,loop_kernels=off", 1, 0),
+    ("threads=per_core,loop_kernels=on", 0, LOOP_KERNEL_BYTES),
+    ("threads=per_core,loop_kernels=off", 0, 0),
+)
+
+
+def _clean_env(threads: int, loop_bytes: int) -> dict:
+    """The environment of one grid subprocess: this process's, with the pool size and the
+    loop-kernel threshold replaced by the setting's."""
+    from jaxnav.runtime import ENV, LOOP_OPTION, XLA_ENV
+
+    env = dict(os.environ)
+    env.pop(ENV, None)
+    if threads > 0:
+        env[ENV] = str(threads)
+    flags = []
+    for f in env.get(XLA_ENV, "").split():
+        if f.startswith("--xla_backend_extra_options="):
+            opts = [o for o in f.split("=", 1)[1].split(",") if o and not o.startswith(LOOP_OPTION + "=")]
+            if not opts:
+                continue
+            f = "--xla_backend_extra_options=" + ",".join(opts)
+        flags.append(f)
+    env[XLA_ENV] = " ".join(flags)
+    return env
+
+
+def _spread(ta: list, tb: list) -> dict:
+    """Speed of a over b from two timing lists [s]: the ratio of their medians, and as min / max
+    the ratios of the extremes (slowest a over fastest b, fastest a over slowest b), for timings
+    from different processes, whose rounds are not paired."""
+    return {
+        "median": float(np.median(tb) / np.median(ta)),
+        "min": float(min(tb) / max(ta)),
+        "max": float(max(tb) / min(ta)),
+        "paired": False,
+    }
+
+
+def run_grid(args) -> int:
+    """``--grid``: the benchmark once per setting of :data:`GRID`, each in a fresh process (XLA
+    reads the settings when it starts); one JSON whose headline figures (``single``,
+    ``batch_total``, the dense peer's best form, the gradient) take each implementation's best
+    setting (``best_setting``), every setting's whole result under ``grid``."""
+    import subprocess
+    import tempfile
+
+    log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))  # noqa: E731
+    t_start = time.perf_counter()
+    runs: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, threads, lk in GRID:
+            out = Path(tmp) / f"{name}.json"
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(threads), "--loop-kernels", str(lk)]
+            cmd += ["--out", str(out), "--json"]
+            for flag, v in (
+                ("--repeat", args.repeat),
+                ("--duration", args.duration),
+                ("--batch-steps", args.batch_steps),
+            ):
+                if v is not None:
+                    cmd += [flag, str(v)]
+            if args.quick:
+                cmd.append("--quick")
+            if args.cache:
+                cmd += ["--cache", args.cache]
+            log(f"grid: {name} ...")
+            t0 = time.perf_counter()
+            p = subprocess.run(cmd, env=_clean_env(threads, lk), stdout=subprocess.DEVNULL)
+            if p.returncode != 0:
+                print(f"throughput.py --grid: the run under {name} failed (exit {p.returncode})", file=sys.stderr)
+                return 1
+            runs[name] = json.loads(out.read_text())
+            log(f"grid: {name} done in {time.perf_counter() - t0:.0f} s")
+    res = combine_grid(runs)
+    res["command"] = "python benchmarks/throughput.py " + " ".join(sys.argv[1:])
+    res["seconds_total"] = time.perf_counter() - t_start
+    if args.out != "-":
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print_summary(res)
+    return 0
+
+
+def combine_grid(runs: dict) -> dict:
+    """One result from the per-setting results ``runs`` (name → the JSON of one run): each
+    implementation's figures from its fastest setting; ratios between implementations whose best
+    settings differ are :func:`_spread` of their timings (unpaired)."""
+    import copy
+
+    base_name = GRID[0][0]
+    res = copy.deepcopy(runs[base_name])
+    names = list(runs)
+    best: dict = {"single": {}, "batch_total": {}}
+    times: dict = {}
+
+    def pick(rate_of):
+        """The setting with the highest rate (None where no setting has one)."""
+        got = {n: rate_of(runs[n]) for n in names}
+        got = {n: v for n, v in got.items() if v is not None}
+        return max(got, key=got.get) if got else None
+
+    # single runs: each implementation and each dense form in its best setting
+    for k in runs[base_name]["single"]:
+        if k == "dense_jax_f64":
+            continue
+        n = pick(lambda r, k=k: r["single"].get(k))
+        if n is None:
+            continue
+        best["single"][k] = n
+        res["single"][k] = runs[n]["single"][k]
+        times[f"single/{k}"] = runs[n]["timings_s"][f"single/{k}"]
+        res["max_position_diff_m"][k] = runs[n]["max_position_diff_m"].get(k)
+    dense = max(DENSE_SINGLE, key=lambda k: res["single"][k])
+    res["dense_best"] = {"single_f64": dense}
+    res["single"]["dense_jax_f64"] = res["single"][dense]
+    best["single"]["dense_jax_f64"] = best["single"][dense]
+    res["max_position_diff_m"]["dense_jax_f64"] = res["max_position_diff_m"][dense]
+
+    def ratio(prefix: str, ka: str, kb: str, sa: str, sb: str) -> dict:
+        """Speed of ``ka`` under setting ``sa`` over ``kb`` under ``sb`` (paired rounds if the same)."""
+        ta, tb = runs[sa]["timings_s"][f"{prefix}/{ka}"], runs[sb]["timings_s"][f"{prefix}/{kb}"]
+        if sa == sb:
+            r = np.asarray(tb) / np.asarray(ta)
+            return {"median": float(np.median(r)), "min": float(r.min()), "max": float(r.max()), "paired": True}
+        return _spread(ta, tb)
+
+    sj = best["single"]["jaxnav_f64"]
+    res["single_ratio"] = {}
+    for k in res["single"]:
+        if k == "jaxnav_f64" or res["single"][k] is None:
+            continue
+        kk = dense if k == "dense_jax_f64" else k
+        res["single_ratio"][f"jaxnav_f64/{k}"] = ratio("single", "jaxnav_f64", kk, sj, best["single"][kk])
+
+    # batches: jaxnav per B, the dense peer over its forms × layouts, each in its best setting
+    res["batch_dense_detail"], res["dense_best"]["batch_setting"] = {}, {}
+    for d in ("f64", "f32"):
+        if runs[base_name]["batch_total"][f"jaxnav_{d}"]["1024"] is None:
+            continue
+        for B in res["batch_total"][f"jaxnav_{d}"]:
+            n = pick(lambda r, d=d, B=B: r["batch_total"][f"jaxnav_{d}"][B])
+            if n is None:
+                continue
+            res["batch_total"][f"jaxnav_{d}"][B] = runs[n]["batch_total"][f"jaxnav_{d}"][B]
+            best["batch_total"][f"jaxnav_{d}/{B}"] = n
+            times[f"batch_{d}/jaxnav_B{B}"] = runs[n]["timings_s"][f"batch_{d}/jaxnav_B{B}"]
+        detail = {}
+        for form in runs[base_name]["batch_dense_detail"][d]:
+            n = pick(lambda r, d=d, form=form: r["batch_dense_detail"][d][form])
+            detail[form] = (runs[n]["batch_dense_detail"][d][form], n)
+        form = max(detail, key=lambda f: detail[f][0])
+        n = detail[form][1]
+        res["batch_dense_detail"][d] = {f: v for f, (v, _) in detail.items()}
+        res["dense_best"][f"batch_{d}"] = form
+        res["dense_best"]["batch_setting"][d] = {f: s for f, (_, s) in detail.items()}
+        res["batch_total"][f"dense_vmap_{d}"]["1024"] = detail[form][0]
+        best["batch_total"][f"dense_vmap_{d}/1024"] = n
+        lab = "dense_" + form.replace("/", "_") + "_B1024"
+        times[f"batch_{d}/{lab}"] = runs[n]["timings_s"][f"batch_{d}/{lab}"]
+        res["batch_ratio"][f"jaxnav_{d}/dense_vmap_{d} B=1024"] = ratio(
+            f"batch_{d}", "jaxnav_B1024", lab, best["batch_total"][f"jaxnav_{d}/1024"], n
+        )
+
+    # the gradient: the setting where value_and_grad is fastest
+    n = min(names, key=lambda n: runs[n]["grad_seconds"])
+    best["grad"] = n
+    for k in ("grad_over_forward", "grad_over_forward_spread", "grad_seconds", "grad_temp_mb"):
+        res[k] = runs[n].get(k)
+    for k in ("grad/forward", "grad/value_and_grad"):
+        times[k] = runs[n]["timings_s"][k]
+
+    # the ablation stays within one setting (its rounds are paired); each rung's best setting is
+    # added to it
+    for rung in res["ablation"]:
+        n = best["single"][rung["key"]]
+        rung["best_setting"] = {"setting": n, "steps_per_s": res["single"][rung["key"]]}
+    res["ablation_setting"] = base_name
+    res["best_setting"] = best
+    res["timings_s"] = times
+    res["grid"] = runs
+    res["machine"]["load_avg_1_5_15min"] = runs[names[-1]]["machine"]["load_avg_1_5_15min"]
+    res["machine"]["xla_cpu_threads"] = "grid (best_setting)"
+    res["machine"]["xla_flags"] = "grid (best_setting)"
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -600,7 +975,15 @@ def main(argv=None):
         help="persistent XLA compilation cache directory (default $JAX_COMPILATION_CACHE_DIR; "
         "timings never include compilation, the cache only shortens the wall time)",
     )
+    ap.add_argument(
+        "--grid",
+        action="store_true",
+        help="run the whole benchmark under each XLA setting (threads 1 / one per core × loop kernels "
+        "on / off) in subprocesses; the headline figures take each implementation's best setting",
+    )
     args = ap.parse_args(argv)
+    if args.grid:
+        return run_grid(args)
     if args.cache:
         jax.config.update("jax_compilation_cache_dir", args.cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
@@ -647,9 +1030,15 @@ def main(argv=None):
     fns["jaxnav_f64"] = lambda: kf.run(model, params, flight, x0, P0).position
     fns["jaxnav_f64_dots"] = lambda: kf.run(model, params, flight, x0, P0, products="dots").position
     fns["jaxnav_f32"] = lambda: kf.run(model, p32, f32, x32, P32).position
-    dense = jax.jit(dense_run, static_argnums=(0, 5))
-    fns["dense_jax_f64"] = lambda: dense(model, params, flight, x0, P0, True)
-    fns["dense_jax_nocond_f64"] = lambda: dense(model, params, flight, x0, P0, False)
+    # the engine without its speed hooks: the same model with no Structure (dense prediction), and
+    # with its Structure but not the reduced block (structured prediction on the full 26 × 26 P)
+    m_dense = model._replace(structure=None)
+    m_full = model._replace(structure=model.structure._replace(reduced=None))
+    fns["jaxnav_dense_f64"] = lambda: kf.run(m_dense, params, flight, x0, P0).position
+    fns["jaxnav_fullcov_f64"] = lambda: kf.run(m_full, params, flight, x0, P0).position
+    dense = jax.jit(dense_run, static_argnums=(0, 5, 6, 7, 8))
+    for key, form in DENSE_SINGLE.items():
+        fns[key] = lambda form=form: dense(model, params, flight, x0, P0, *form)
     try:
         # reference posteriors (after injection) for dynamax's precomputed G Q Gᵀ
         ref_post = kf.run(model, params, flight, x0, P0).x
@@ -674,6 +1063,13 @@ def main(argv=None):
     res["max_position_diff_m"] = {
         k: float(np.max(np.abs(np.asarray(v, float) - ref))) for k, v in pos.items() if k != "numpy"
     }
+    # the headline dense peer: the fastest of its forms (a skeptic's choice)
+    best = max(DENSE_SINGLE, key=single.get)
+    res["dense_best"] = {"single_f64": best}
+    single["dense_jax_f64"] = single[best]
+    res["single_ratio"]["jaxnav_f64/dense_jax_f64"] = res["single_ratio"][f"jaxnav_f64/{best}"]
+    res["max_position_diff_m"]["dense_jax_f64"] = res["max_position_diff_m"][best]
+    res["ablation"] = ablation(single, res["max_position_diff_m"])
     late = np.asarray(flight.t) >= 5.0  # after the start-up transient
     if late.any():
         res["max_position_diff_after_5s_m"] = {
@@ -696,6 +1092,7 @@ def main(argv=None):
     }
     sizes = (1, 1024) if quick else (1, 16, 128, 1024)
     res["batch_dense_detail"] = {}
+    res["batch_mean_error_diff_m"] = {}
     res["batch_ratio"] = {}
     for dname, dt_ in (("f64", jnp.float64),) if quick else (("f64", jnp.float64), ("f32", jnp.float32)):
         pr = sw.prepare(short, "two_level_raw", dtype=dt_)
@@ -718,36 +1115,50 @@ def main(argv=None):
                 )["mean_error_m"]
 
             bfns[f"jaxnav_B{B}"] = fn
-        # the dense peer at B = 1024: vmapped whole, and in lax.map chunks of INNER_CHUNK as jaxnav's batch
+        # the dense peer at B = 1024 in each of its DENSE_BATCH forms: vmapped whole, and in lax.map
+        # chunks of INNER_CHUNK as jaxnav's batch
         fl_d = sw.pad_flight(pr.flight, batch_steps)
         p_d = jax.tree_util.tree_map(lambda a: a[0], b.params)
         xd, Pd = sw.initial(model, model.dim, "none", p_d, pr.start)
         B = 1024
         vals = jnp.asarray((sigma_r * np.exp(np.linspace(-0.5, 0.5, B))).astype(np.dtype(dt_)))
+        dkeys = {}
+        for form, args_ in DENSE_BATCH.items():
 
-        def dense_err(s, fl_d=fl_d, p_d=p_d, xd=xd, Pd=Pd):
-            pos_ = dense_run(model, p_d._replace(sigma_r=s), fl_d, xd, Pd)
-            return jnp.mean(sw.safe_norm(pos_ - fl_d.truth_pos))
+            def dense_err(s, fl_d=fl_d, p_d=p_d, xd=xd, Pd=Pd, args_=args_):
+                pos_ = dense_run(model, p_d._replace(sigma_r=s), fl_d, xd, Pd, *args_)
+                return jnp.mean(sw.safe_norm(pos_ - fl_d.truth_pos))
 
-        dv = jax.jit(jax.vmap(dense_err))
-        dvc = jax.jit(lambda v: jax.lax.map(jax.vmap(dense_err), v.reshape(-1, INNER_CHUNK)).reshape(-1))
-        bfns["dense_vmap_B1024"] = lambda dv=dv, vals=vals: dv(vals)
-        bfns["dense_vmap_chunked_B1024"] = lambda dvc=dvc, vals=vals: dvc(vals)
+            dv = jax.jit(jax.vmap(dense_err))
+            dvc = jax.jit(lambda v, e=dense_err: jax.lax.map(jax.vmap(e), v.reshape(-1, INNER_CHUNK)).reshape(-1))
+            for layout, fn_ in (("whole", dv), ("chunked", dvc)):
+                dkeys[f"{form}/{layout}"] = f"dense_{form}_{layout}_B1024"
+                bfns[f"dense_{form}_{layout}_B1024"] = lambda fn_=fn_, vals=vals: fn_(vals)
         for k, fn in bfns.items():
             log(f"compiling {dname} {k} ...")
             warm(f"{dname}_{k}", fn)
         log(f"batches {dname}, {repeat} interleaved rounds ...")
-        bmed, _ = interleaved(bfns, repeat, f"batch_{dname}")
+        bmed, bout = interleaved(bfns, repeat, f"batch_{dname}")
+        # the same mean position errors: every dense form against jaxnav's batch, point by point
+        ours = np.asarray(bout["jaxnav_B1024"], float).ravel()
+        res["batch_mean_error_diff_m"][dname] = {
+            k: float(np.max(np.abs(np.asarray(bout[t], float).ravel() - ours))) for k, t in dkeys.items()
+        }
         for B in sizes:
             batch_total[f"jaxnav_{dname}"][str(B)] = B * batch_steps / bmed[f"jaxnav_B{B}"]
-        detail = {k: B * batch_steps / bmed[k] for k in ("dense_vmap_B1024", "dense_vmap_chunked_B1024")}
+        # every form in both layouts; the headline dense_vmap is the fastest of them
+        detail = {k: 1024 * batch_steps / bmed[t] for k, t in dkeys.items()}
         res["batch_dense_detail"][dname] = detail
         best = max(detail, key=detail.get)
+        res["dense_best"][f"batch_{dname}"] = best
         batch_total[f"dense_vmap_{dname}"]["1024"] = detail[best]
         res["batch_ratio"][f"jaxnav_{dname}/dense_vmap_{dname} B=1024"] = ratio_spread(
-            "jaxnav_B1024", best, f"batch_{dname}"
+            "jaxnav_B1024", dkeys[best], f"batch_{dname}"
         )
-        log(f"  {dname}: " + ", ".join(f"{k} {B * batch_steps / v:.3g}" for k, v in bmed.items() if k.endswith("1024")))
+        log(
+            f"  {dname}: "
+            + ", ".join(f"{k} {1024 * batch_steps / v:.3g}" for k, v in bmed.items() if k.endswith("1024"))
+        )
     res["batch_total"] = batch_total
 
     # gradient vs forward on the full flight
@@ -819,14 +1230,31 @@ def main(argv=None):
     if args.json:
         print(json.dumps(res))
         return 0
+    print_summary(res)
+    return 0
+
+
+def print_summary(res: dict) -> None:
+    """The figures of a result, as plain text on stdout."""
+    T, duration, batch_steps = res["problem"]["steps"], res["problem"]["duration_s"], res["problem"]["batch_steps"]
+    single, batch_total = res["single"], res["batch_total"]
     print(
         f"problem: {T} steps ({duration:g} s, 100 Hz IMU, 4 anchors at 10 Hz), two_level 26 states; "
         f"batches of {batch_steps}-step runs"
     )
-    print(f"{'single run':<16}{'steps/s':>12}{'max |Δp| vs numpy [m]':>26}")
+    w = max(len(k) for k in single) + 2
+    print(f"{'single run':<{w}}{'steps/s':>12}{'max |Δp| vs numpy [m]':>26}")
     for k, v in single.items():
         d = res["max_position_diff_m"].get(k)
-        print(f"{k:<16}{'n/a' if v is None else f'{v:12.4g}':>12}{'ref' if k == 'numpy' else f'{d:.2e}':>26}")
+        print(f"{k:<{w}}{'n/a' if v is None else f'{v:12.4g}':>12}{'ref' if k == 'numpy' else f'{d:.2e}':>26}")
+    print(f"dense peer's fastest forms: {res['dense_best']}")
+    print("ablation (single run, f64):")
+    for r in res["ablation"]:
+        up = r["it_over_above"]
+        print(
+            f"  {r['rung']:<30}{r['steps_per_s']:12.4g} steps/s   jaxnav ÷ it {r['jaxnav_over_it']['median']:6.3g}"
+            + ("" if up is None else f"   it ÷ above {up['median']:.3g}")
+        )
     print("batched (total steps/s):")
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
@@ -836,8 +1264,9 @@ def main(argv=None):
     )
     if "grad_temp_mb_1h" in res:
         print("grad temp, 1 h flight: " + ", ".join(f"{k} {v:.1f} MB" for k, v in res["grad_temp_mb_1h"].items()))
+    if "best_setting" in res:
+        print(f"best XLA settings: {res['best_setting']}")
     print(f"total {res['seconds_total']:.1f} s on {res['machine']['cpu']} ({res['machine']['cores']} cores)")
-    return 0
 
 
 if __name__ == "__main__":
