@@ -3,6 +3,7 @@
 Usage::
 
     python benchmarks/tables.py throughput [benchmarks/results/throughput.json]
+    python benchmarks/tables.py ablation [benchmarks/results/throughput.json]
     python benchmarks/tables.py accuracy [benchmarks/results/accuracy.json]
     python benchmarks/tables.py generic [benchmarks/results/accuracy_generic.json]
 
@@ -23,12 +24,32 @@ SINGLE = (
     ("numpy", "NumPy loop (the reference)"),
     ("filterpy", "filterpy `ExtendedKalmanFilter` loop"),
     ("dynamax", "dynamax `extended_kalman_filter` (jitted)"),
-    ("dense_jax_f64", "dense `jacfwd` JAX EKF, update under `lax.cond`"),
-    ("dense_jax_nocond_f64", "dense `jacfwd` JAX EKF, update at every step"),
+    ("dense_jax_f64", "dense JAX EKF, its fastest form ({form})"),
     ("jaxnav_f64", "**jaxnav `kf.run`, float64**"),
     ("jaxnav_f64_dots", 'jaxnav, `products="dots"`'),
     ("jaxnav_f32", "jaxnav, float32"),
 )
+
+#: the dense JAX peer's forms (benchmarks/throughput.py, DENSE_SINGLE), each a jitted lax.scan
+DENSE = (
+    ("dense_jax_nocond_f64", "`jacfwd`, batch update at every step"),
+    ("dense_jax_cond_f64", "`jacfwd`, batch update under `lax.cond`"),
+    ("dense_jax_seq_f64", "`jacfwd`, sequential scalar updates, dense Joseph"),
+    ("dense_jax_joseph_f64", "`jacfwd`, sequential scalar updates, O(n²) Joseph"),
+    ("dense_jax_joseph_fused_f64", "`jacfwd`, O(n²) Joseph, products as multiply-reduces"),
+    ("dense_jax_analytic_f64", "analytic Jacobians, batch update"),
+    ("dense_jax_seq_analytic_f64", "analytic Jacobians, sequential scalar updates, dense Joseph"),
+    ("dense_jax_joseph_analytic_f64", "analytic Jacobians, sequential scalar updates, O(n²) Joseph"),
+)
+_DENSE_LABEL = dict(DENSE)
+
+#: the dense peer's batch forms (DENSE_BATCH) and layouts
+DENSE_BATCH = {
+    "cond": "`jacfwd`, batch update",
+    "analytic": "analytic, batch update",
+    "seq_analytic": "analytic, sequential, dense Joseph",
+    "joseph_analytic": "analytic, sequential, O(n²) Joseph",
+}
 
 
 def _rates(times: list[float], steps: int) -> str:
@@ -51,25 +72,57 @@ def _ratio(times_a: list[float], times_b: list[float]) -> str:
     return f"{statistics.median(r):.3g}× ({r[0]:.3g}–{r[-1]:.3g})"
 
 
+def _spread(sp: dict | None) -> str:
+    """A ratio of the JSON (median, min, max; ``paired: False`` marks timings of different
+    processes, ``--grid``: ratio of medians, the range from the extremes)."""
+    if not sp:
+        return "–"
+    mark = "" if sp.get("paired", True) else "†"
+    if sp["min"] == sp["max"]:
+        return f"{sp['median']:.3g}×{mark}"
+    return f"{sp['median']:.3g}×{mark} ({sp['min']:.3g}–{sp['max']:.3g})"
+
+
+def _setting(r: dict, key: str) -> str:
+    """`` [setting]`` where the result is a ``--grid`` one, else empty."""
+    n = r.get("best_setting", {}).get("single", {}).get(key)
+    return f" [{n}]" if n else ""
+
+
 def throughput(path: Path) -> str:
     r = json.loads(path.read_text())
     T = r["problem"]["steps"]
     n = r["problem"]["repeat"]
     times = r.get("timings_s", {})
     single = r["single"]
-    ours = times.get("single/jaxnav_f64", [])
-    rows = [
+    best = r.get("dense_best", {})
+    grid = "grid" in r
+
+    def key_of(k: str) -> str:  # the headline dense row is its fastest form
+        return best.get("single_f64", k) if k == "dense_jax_f64" else k
+
+    head = (
         f"| single run, {T:,} steps | steps/s: median (min–max of {n} rounds) | jaxnav f64 ÷ it, per round "
-        "| max \\|Δp\\| vs NumPy [m] |",
-        "|---|---:|---:|---:|",
-    ]
+        "| max \\|Δp\\| vs NumPy [m] |"
+    )
+    rows = [head, "|---|---:|---:|---:|"]
+
+    def row(key: str, label: str) -> str:
+        ts = times.get(f"single/{key_of(key)}", [])
+        ratio = "1×" if key == "jaxnav_f64" else _spread(r["single_ratio"].get(f"jaxnav_f64/{key}"))
+        d = r["max_position_diff_m"].get(key)
+        diff = "ref" if key == "numpy" else f"{d:.1e}"
+        return f"| {label}{_setting(r, key)} | {_rates(ts, T)} | {ratio} | {diff} |"
+
     for key, label in SINGLE:
         if single.get(key) is None:
             continue
-        ts = times.get(f"single/{key}", [])
-        ratio = "1×" if key == "jaxnav_f64" else _ratio(ours, ts)
-        d = r["max_position_diff_m"].get(key)
-        rows.append(f"| {label} | {_rates(ts, T)} | {ratio} | {'ref' if key == 'numpy' else f'{d:.1e}'} |")
+        form = _DENSE_LABEL.get(best.get("single_f64", ""))
+        rows.append(row(key, label.format(form=form) if form else label.split(",")[0]))
+    forms = [(k, lab) for k, lab in DENSE if single.get(k) is not None]
+    if forms:
+        rows += ["", head.replace("single run", "dense JAX EKF form, single run"), "|---|---:|---:|---:|"]
+        rows += [row(k, lab) for k, lab in forms]
     B = r["problem"]["batch_steps"]
     rows += [
         "",
@@ -82,12 +135,17 @@ def throughput(path: Path) -> str:
         if f"batch_{d}/jaxnav_B1024" not in times:
             continue
         cells = [_rates(times.get(f"batch_{d}/jaxnav_B{b}", []), int(b) * B) for b in ("1", "16", "128", "1024")]
-        best = max(detail[d], key=detail[d].get)
-        ratio = _ratio(times[f"batch_{d}/jaxnav_B1024"], times[f"batch_{d}/{best}"])
+        ratio = _spread(r["batch_ratio"].get(f"jaxnav_{d}/dense_vmap_{d} B=1024"))
         rows.append(f"| jaxnav {d} | " + " | ".join(cells) + f" | {ratio} |")
-        form = "chunked" if "chunked" in best else "whole"
-        dense = _rates(times[f"batch_{d}/{best}"], 1024 * B)
-        rows.append(f"| dense vmap {d} ({form}, the faster form) | – | – | – | {dense} | |")
+        fastest = best.get(f"batch_{d}") or max(detail[d], key=detail[d].get)
+        if "/" in fastest:  # form/layout
+            form, layout = fastest.split("/")
+            dense = _rates(times[f"batch_{d}/dense_{form}_{layout}_B1024"], 1024 * B)
+            what = f"fastest of {len(detail[d])} forms × layouts ({DENSE_BATCH.get(form, form)}, {layout})"
+        else:  # a result with one dense form, timed whole and chunked
+            dense = _rates(times[f"batch_{d}/{fastest}"], 1024 * B)
+            what = "chunked" if "chunked" in fastest else "whole"
+        rows.append(f"| dense vmap {d}, {what} | – | – | – | {dense} | |")
     m = r["machine"]
     g = r.get("grad_temp_mb_1h") or {}
     gs = r.get("grad_over_forward_spread")
@@ -104,6 +162,46 @@ def throughput(path: Path) -> str:
         + f"; XLA CPU threads {m['xla_cpu_threads']}; load average (1, 5, 15 min) at the end "
         f"{', '.join(str(x) for x in m['load_avg_1_5_15min'])}.",
     ]
+    if grid:
+        rows += [
+            "",
+            "`--grid`: each figure is its implementation's best of the XLA settings in brackets "
+            "(threads 1 or one per core × loop kernels on or off, one process each); † a ratio of "
+            "two settings' medians (their rounds are not paired), its range from the extremes.",
+        ]
+    return "\n".join(rows)
+
+
+def ablation(path: Path) -> str:
+    """The feature ladder from a plain dense JAX EKF to jaxnav's engine (``ablation`` of the
+    throughput JSON): one row per rung, timed in the same interleaved rounds, then what each rung
+    changes."""
+    r = json.loads(path.read_text())
+    if "ablation" not in r:
+        raise SystemExit(f"{path}: no 'ablation' (an older result: rerun benchmarks/throughput.py)")
+    T, n = r["problem"]["steps"], r["problem"]["repeat"]
+    grid = "grid" in r
+    times = r["grid"][r["ablation_setting"]]["timings_s"] if grid else r.get("timings_s", {})
+    rows = [
+        f"| rung (single run, {T:,} steps, f64) | steps/s: median (min–max of {n} rounds) "
+        "| jaxnav ÷ it, per round | it ÷ the rung above, per round | max \\|Δp\\| vs NumPy [m] |"
+        + (" its best XLA setting: steps/s |" if grid else ""),
+        "|---|---:|---:|---:|---:|" + ("---:|" if grid else ""),
+    ]
+    for i, rung in enumerate(r["ablation"], 1):
+        k = rung["key"]
+        ratio = "1×" if k == "jaxnav_f64" else _spread(rung["jaxnav_over_it"])
+        up = "–" if rung["it_over_above"] is None else _spread(rung["it_over_above"])
+        cell = f"| {i}. {rung['rung']} | {_rates(times.get(f'single/{k}', []), T)} | {ratio} | {up} "
+        cell += f"| {rung['max_position_diff_m']:.1e} |"
+        if grid:
+            bs = rung["best_setting"]
+            cell += f" {bs['steps_per_s']:,.0f} [{bs['setting']}] |"
+        rows.append(cell)
+    rows += ["", "What each rung changes with respect to the one above:", ""]
+    rows += [f"{i}. **{g['rung']}** (`{g['key']}`): {g['change']}." for i, g in enumerate(r["ablation"], 1)]
+    if grid:
+        rows += ["", f"Timed under {r['ablation_setting']} (the rounds of one process are paired)."]
     return "\n".join(rows)
 
 
@@ -153,12 +251,13 @@ def generic(path: Path, own: Path = RESULTS / "accuracy.json") -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if not argv or argv[0] not in ("throughput", "accuracy", "generic"):
+    kinds = {"throughput": throughput, "ablation": ablation, "accuracy": accuracy, "generic": generic}
+    if not argv or argv[0] not in kinds:
         print(__doc__, file=sys.stderr)
         return 2
-    name = "accuracy_generic" if argv[0] == "generic" else argv[0]
+    name = {"generic": "accuracy_generic", "ablation": "throughput"}.get(argv[0], argv[0])
     path = Path(argv[1]) if len(argv) > 1 else RESULTS / f"{name}.json"
-    print({"throughput": throughput, "accuracy": accuracy, "generic": generic}[argv[0]](path))
+    print(kinds[argv[0]](path))
     return 0
 
 

@@ -22,13 +22,25 @@ Implementations (every one runs the same model and the same numbers):
   update is dynamax's batch update of all 4 ranges at once (not sequential), and the
   state-dependent ``G Q Gᵀ`` is precomputed per step along the NumPy reference trajectory (given
   to dynamax as a (T, n, n) array; that preparation is not timed);
-* ``dense_jax``  — the textbook JAX EKF: one jitted ``lax.scan`` of a dense step with ``jax.jacfwd``
-  Jacobians of the model's transition, noise input, range function and injection, a batch
-  (4×4 ``S``, ``solve``) masked update in Joseph form under a ``lax.cond`` (below);
+* ``dense_jax``  — a plain dense JAX EKF written for this model without jaxnav's engine: one
+  jitted ``lax.scan`` of :func:`dense_run`, every covariance an (n, n) matrix, in each of the
+  forms a JAX user would try (``DENSE_SINGLE``): its update of all ranges at once (``batch``: H
+  (4, n), a 4 × 4 ``solve``, Joseph form; linearised once per step, so its positions differ from
+  the sequential reference's by ~1e-2 m) or sequential scalar updates re-linearised after each
+  (``seq``: the dense Joseph form ``A P Aᵀ + σ² K Kᵀ``; ``joseph``: its O(n²) form
+  ``P − K bᵀ − b Kᵀ + S K Kᵀ``, the positions of the reference to rounding), ``jax.jacfwd``
+  Jacobians or the model's analytic ones (``model.jacobians``, ``model.inject_jac``,
+  ``nav_jac``), the update under a ``lax.cond`` at the steps with a range or at every step
+  (``dense_jax_nocond_f64``), the products as dots or as multiply-reduces
+  (``dense_jax_joseph_fused_f64``).  ``dense_jax_f64`` (the headline, in ``single``,
+  ``single_ratio`` and ``max_position_diff_m``) is the fastest of them, named in
+  ``dense_best["single_f64"]``;
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
   step, its covariance products fused (``products="fused"``, the default), so that XLA compiles
   the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_dots`` step by step
-  with ``products="dots"`` (the form the batches run);
+  with ``products="dots"`` (the form the batches run); ``jaxnav_dense_f64`` the same engine on the
+  model with ``structure=None`` (its dense prediction), ``jaxnav_fullcov_f64`` on the model's
+  ``Structure`` without its reduced block (structured prediction on the full 26 × 26 P);
   and batched through :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around
   0.1 m; B > 128 as a ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
@@ -44,16 +56,32 @@ a change of load on the machine hits every implementation alike; ``single_ratio`
 ``batch_ratio`` and ``grad_over_forward_spread`` give the round-by-round ratios' median, minimum
 and maximum.  Steps/s of a batch count every run's steps (B·T / seconds).
 
-``dense_jax`` is timed in two forms: ``dense_jax_f64`` with its update and injection under a
-``lax.cond`` at the steps that have a range (as a JAX user writes it) and ``dense_jax_nocond_f64``
-running them at every step with a zero gain.  Its B = 1024 batch is timed vmapped whole and in
-``lax.map`` chunks of ``INNER_CHUNK`` (jaxnav's own batch layout); ``dense_vmap_*`` reports the
-faster (both in ``batch_dense_detail``).
+The dense peer's B = 1024 batch (σ_r values as jaxnav's) is timed in each form of
+``DENSE_BATCH``, vmapped whole and in ``lax.map`` chunks of ``INNER_CHUNK`` (jaxnav's own batch
+layout); ``dense_vmap_*`` reports the fastest form in its fastest layout (named in
+``dense_best["batch_f64"]``, every one in ``batch_dense_detail``; ``batch_mean_error_diff_m``
+compares each one's mean position errors with jaxnav's, point by point).
+
+**Where the speed comes from** (``ablation``, :data:`ABLATION`): a ladder of single runs, timed
+in the same interleaved rounds, from the plain dense EKF (``jacfwd``, batch update at every step)
+through the dense peer's improvements (``lax.cond``; sequential scalar updates; their O(n²)
+Joseph form; analytic Jacobians) to jaxnav's engine without its structure, with its structured
+prediction on the full P, with the reduced (16, 16) covariance and with fused products; each
+rung with its steps/s, ``jaxnav_f64 ÷ it`` and ``it ÷ the rung above`` (round by round) and
+its position difference from the NumPy reference.  What each rung changes is in
+:data:`ABLATION`.
+
+``--grid`` runs the whole benchmark once per XLA setting of :data:`GRID` (threads 1 or one per
+core × loop kernels on (``LOOP_KERNEL_BYTES``) or off (XLA's 1 kB)), each in a fresh process
+(4× the run time), and writes one JSON whose headline figures take each implementation's best
+setting (``best_setting``); every setting's whole result is under ``grid``.  Ratios between two
+implementations whose best settings differ are the ratio of their medians (``paired: false``,
+the range from the extremes), the ablation stays in the default setting (its rounds paired).
 
 Usage::
 
     python benchmarks/throughput.py [--json] [--out FILE.json] [--quick] [--repeat 3] [--threads 1]
-                                    [--loop-kernels 1000000]
+                                    [--loop-kernels 1000000] [--grid]
 
 The JSON object (every timing, all repeats under ``timings_s``, the machine and its load average)
 is written to ``--out``, by default ``benchmarks/results/throughput.json``, the file BENCHMARKS.md
