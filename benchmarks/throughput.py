@@ -833,7 +833,7 @@ def run_grid(args) -> int:
         for name, threads, lk in GRID:
             out = Path(tmp) / f"{name}.json"
             cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(threads), "--loop-kernels", str(lk)]
-            cmd += ["--out", str(out), "--json"]
+            cmd += ["--out", str(out)]
             for flag, v in (
                 ("--repeat", args.repeat),
                 ("--duration", args.duration),
