@@ -119,6 +119,11 @@ def throughput(path: Path) -> str:
             continue
         form = _DENSE_LABEL.get(best.get("single_f64", ""))
         rows.append(row(key, label.format(form=form) if form else label.split(",")[0]))
+        same = best.get("single_f64_same_positions")
+        if key == "dense_jax_f64" and same and same != best.get("single_f64"):
+            rows.append(
+                row(same, f"dense JAX EKF, its fastest form with the reference's positions ({_DENSE_LABEL[same]})")
+            )
     forms = [(k, lab) for k, lab in DENSE if single.get(k) is not None]
     if forms:
         rows += ["", head.replace("single run", "dense JAX EKF form, single run"), "|---|---:|---:|---:|"]

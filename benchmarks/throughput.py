@@ -34,7 +34,9 @@ Implementations (every one runs the same model and the same numbers):
   (``dense_jax_nocond_f64``), the products as dots or as multiply-reduces
   (``dense_jax_joseph_fused_f64``).  ``dense_jax_f64`` (the headline, in ``single``,
   ``single_ratio`` and ``max_position_diff_m``) is the fastest of them, named in
-  ``dense_best["single_f64"]``;
+  ``dense_best["single_f64"]``, even where it is a batch form; ``dense_best
+  ["single_f64_same_positions"]`` names the fastest form with the reference's positions (within
+  ``SAME_POSITIONS_M``);
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
   step, its covariance products fused (``products="fused"``, the default), so that XLA compiles
   the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_dots`` step by step
@@ -623,6 +625,17 @@ ABLATION = (
 )
 
 
+#: [m] the dense forms whose positions are within this of the NumPy reference's (f64) compute
+#: the reference's estimate; the batch-update forms differ by their one linearisation per step
+SAME_POSITIONS_M = 1e-6
+
+
+def fastest_matching(single: dict, res: dict) -> str | None:
+    """The fastest dense form whose positions are within :data:`SAME_POSITIONS_M` of the reference's."""
+    ok = [k for k in DENSE_SINGLE if (res["max_position_diff_m"].get(k) or np.inf) <= SAME_POSITIONS_M]
+    return max(ok, key=single.get) if ok else None
+
+
 def ablation(single: dict, diffs: dict, prefix: str = "single") -> list:
     """The rungs of :data:`ABLATION` with their steps/s, round-by-round speed ratios to jaxnav
     (``jaxnav_f64 ÷ it``) and to the rung above (``it ÷ above``), and position differences."""
@@ -896,7 +909,7 @@ def combine_grid(runs: dict) -> dict:
         times[f"single/{k}"] = runs[n]["timings_s"][f"single/{k}"]
         res["max_position_diff_m"][k] = runs[n]["max_position_diff_m"].get(k)
     dense = max(DENSE_SINGLE, key=lambda k: res["single"][k])
-    res["dense_best"] = {"single_f64": dense}
+    res["dense_best"] = {"single_f64": dense, "single_f64_same_positions": fastest_matching(res["single"], res)}
     res["single"]["dense_jax_f64"] = res["single"][dense]
     best["single"]["dense_jax_f64"] = best["single"][dense]
     res["max_position_diff_m"]["dense_jax_f64"] = res["max_position_diff_m"][dense]
@@ -1091,9 +1104,10 @@ def main(argv=None):
     res["max_position_diff_m"] = {
         k: float(np.max(np.abs(np.asarray(v, float) - ref))) for k, v in pos.items() if k != "numpy"
     }
-    # the headline dense peer: the fastest of its forms (a skeptic's choice)
+    # the headline dense peer: the fastest of its forms (a skeptic's choice), even one whose batch
+    # update gives other positions; the fastest that gives the reference's is named as well
     best = max(DENSE_SINGLE, key=single.get)
-    res["dense_best"] = {"single_f64": best}
+    res["dense_best"] = {"single_f64": best, "single_f64_same_positions": fastest_matching(single, res)}
     single["dense_jax_f64"] = single[best]
     res["single_ratio"]["jaxnav_f64/dense_jax_f64"] = res["single_ratio"][f"jaxnav_f64/{best}"]
     res["max_position_diff_m"]["dense_jax_f64"] = res["max_position_diff_m"][best]
