@@ -34,9 +34,9 @@ Implementations (every one runs the same model and the same numbers):
   (``dense_jax_nocond_f64``), the products as dots or as multiply-reduces
   (``dense_jax_joseph_fused_f64``).  ``dense_jax_f64`` (the headline, in ``single``,
   ``single_ratio`` and ``max_position_diff_m``) is the fastest of them, named in
-  ``dense_best["single_f64"]``, even where it is a batch form; ``dense_best
-  ["single_f64_same_positions"]`` names the fastest form with the reference's positions (within
-  ``SAME_POSITIONS_M``);
+  ``dense_best["single_f64"]``, even where it is a batch form;
+  ``dense_best["single_f64_same_positions"]`` names the fastest form with the reference's
+  positions (within ``SAME_POSITIONS_M``);
 * ``jaxnav``     — :func:`jaxnav.filter.run` (float64 and float32) as a user calls it: step by
   step, its covariance products fused (``products="fused"``, the default), so that XLA compiles
   the step loop into one kernel (the loop-kernel setting below); ``jaxnav_f64_dots`` step by step
@@ -990,7 +990,9 @@ def main(argv=None):
         default=str(Path(__file__).resolve().parent / "results" / "throughput.json"),
         help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)",
     )
-    ap.add_argument("--quick", action="store_true", help="short problem sizes (< 60 s in all)")
+    ap.add_argument(
+        "--quick", action="store_true", help="short problem sizes (a smoke run: its time is mostly compilation)"
+    )
     ap.add_argument("--repeat", type=int, default=None, help="interleaved timing rounds (medians; default 5, quick 1)")
     ap.add_argument(
         "--threads",
@@ -1006,9 +1008,9 @@ def main(argv=None):
         help="XLA's loop-kernel threshold for every JAX implementation (jaxnav.runtime."
         "set_cpu_loop_kernels; 0: XLA's default of 1 kB; default 1000000)",
     )
-    ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 10)")
+    ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 5)")
     ap.add_argument(
-        "--batch-steps", type=int, default=None, help="steps per run in the batched timings (default 1000, quick 100)"
+        "--batch-steps", type=int, default=None, help="steps per run in the batched timings (default 1000, quick 10)"
     )
     ap.add_argument(
         "--cache",
