@@ -276,7 +276,8 @@ def test_smoother_beats_filter_and_the_other_models():
             ok = jnp.all(sm.P_diag[:, :k_all] <= Pf[:, :k_all] * (1 + 1e-9) + 1e-15)
             return est.position, sm.position, ok, g
 
-        pf, ps, shrink, g = jax.jit(jax.vmap(one))(keys, flights, truth)
+        # two flights at a time: the stored covariances of all 8 at once took the worker past 2 GB
+        pf, ps, shrink, g = jax.jit(lambda *a: jax.lax.map(lambda b: one(*b), a, batch_size=2))(keys, flights, truth)
         ef = np.linalg.norm(np.asarray(pf) - truth.pos, axis=-1).mean()
         es = np.linalg.norm(np.asarray(ps) - truth.pos, axis=-1).mean()
         res[name], grow[name] = (ef, es), float(np.max(g))
@@ -298,7 +299,7 @@ def test_smoother_beats_filter_and_the_other_models():
 
 
 def test_smoother_is_consistent():
-    """Smoothed NEES (p, v joint and attitude) over 40 vmapped 20 s flights, in the 95 % band."""
+    """Smoothed NEES (p, v joint and attitude) over 40 simulated 20 s flights, in the 95 % band."""
     runs, cfg = 40, SimConfig(duration=20.0)
     flights, truth = _flights(runs, 31, SIM, cfg)
     idx = np.arange(100, 2000, 95)  # 20 times
@@ -308,7 +309,9 @@ def test_smoother_is_consistent():
         _, sm = run_and_smooth(M, PARAMS, fl, x0, P0, full_cov=True)
         return sm.x[idx], sm.P[idx][:, :9, :9]
 
-    xs, Ps = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(32), runs), flights, truth)
+    keys = jax.random.split(jax.random.PRNGKey(32), runs)
+    # in chunks of 8 flights: the stored covariances of all 40 at once take a worker near 2 GB
+    xs, Ps = jax.jit(lambda *a: jax.lax.map(lambda b: one(*b), a, batch_size=8))(keys, flights, truth)
     xs, Ps = np.asarray(xs), np.asarray(Ps)
     e_pv = xs[..., 0:6] - np.concatenate([truth.pos, truth.vel], -1)[:, idx]
     e_th = np.asarray(eskf.attitude_error(jnp.asarray(xs[..., 6:10]), truth.quat[:, idx]))
