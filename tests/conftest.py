@@ -116,6 +116,15 @@ def _bound_memory():
         _release_memory()
 
 
+@pytest.fixture
+def fresh_memory():
+    """Drop the worker's compiled programs *before* the test: for the few tests that alone take a
+    worker up by more than a gigabyte (a three-robot team run on 16 000-step flights), so that
+    what earlier tests left loaded does not add to their peak."""
+    _release_memory()
+    yield
+
+
 def data_root() -> Path:
     """``$JAXNAV_DATA`` or ``../shared/data`` beside the repository."""
     env = os.environ.get("JAXNAV_DATA")
