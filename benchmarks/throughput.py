@@ -869,14 +869,7 @@ def run_grid(args) -> int:
     res = combine_grid(runs)
     res["command"] = "python benchmarks/throughput.py " + " ".join(sys.argv[1:])
     res["seconds_total"] = time.perf_counter() - t_start
-    if args.out != "-":
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-    if args.json:
-        print(json.dumps(res))
-    else:
-        print_summary(res)
-    return 0
+    return emit(res, args)
 
 
 def combine_grid(runs: dict) -> dict:
@@ -1267,14 +1260,19 @@ def main(argv=None):
     res["command"] = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
     res["machine"] = machine_info()
     res["seconds_total"] = time.perf_counter() - t_start
+    return emit(res, args)
+
+
+def emit(res: dict, args) -> int:
+    """Write the result to ``--out`` (unless ``-``) and print it: one JSON object with ``--json``,
+    else the summary."""
     if args.out != "-":
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
-
     if args.json:
         print(json.dumps(res))
-        return 0
-    print_summary(res)
+    else:
+        print_summary(res)
     return 0
 
 
