@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 _RUN = """
 import json, os, sys
@@ -133,22 +134,29 @@ print("ok")
     assert _python(code).strip().endswith("ok")
 
 
-def test_loop_kernels_take_effect_and_give_the_same_estimates():
+@pytest.fixture(scope="module")
+def plain():
+    """The loop and the filter run in a fresh interpreter without any setting: (loop, run)."""
+    out = _python(_LOOP + _RUN).strip().splitlines()
+    return out[0], json.loads(out[-1])
+
+
+def test_loop_kernels_take_effect_and_give_the_same_estimates(plain):
     """With the setting a 32 kB loop compiles into one kernel (without it, into thunks), and a
     filter run gives the same estimates to rounding."""
     setting = "from jaxnav import runtime; assert runtime.set_cpu_loop_kernels(10**6)\n"
-    assert _python(_LOOP).strip() == "thunks"
-    assert _python(setting + _LOOP).strip() == "one kernel"
+    assert plain[0] == "thunks"
+    out = _python(setting + _LOOP + _RUN).strip().splitlines()
+    assert out[0] == "one kernel"
     assert (
         _python(
             _LOOP, {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000"}
         ).strip()
         == "one kernel"
     )
-    fused = json.loads(_python(setting + _RUN).strip().splitlines()[-1])
-    plain = json.loads(_python(_RUN).strip().splitlines()[-1])
-    np.testing.assert_allclose(fused["pos"], plain["pos"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(fused["P"], plain["P"], rtol=1e-10, atol=0)
+    fused = json.loads(out[-1])
+    np.testing.assert_allclose(fused["pos"], plain[1]["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fused["P"], plain[1]["P"], rtol=1e-10, atol=0)
 
 
 def test_command_line_sets_loop_kernels():
@@ -173,9 +181,9 @@ cli.main(sys.argv[1:])
     assert flags_seen("check-jacobians", extra={"XLA_FLAGS": opt + "77"}) == opt + "77"
 
 
-def test_one_thread_gives_the_same_estimates():
+def test_one_thread_gives_the_same_estimates(plain):
     one = json.loads(_python(_RUN, {"PJRT_NPROC": "1"}).strip().splitlines()[-1])
-    pool = json.loads(_python(_RUN).strip().splitlines()[-1])
+    pool = plain[1]
     assert one["env"] == "1" and pool["env"] is None
     np.testing.assert_allclose(one["pos"], pool["pos"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one["P"], pool["P"], rtol=1e-12, atol=0)
