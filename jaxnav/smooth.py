@@ -102,6 +102,11 @@ def rts_smooth(
         solver = "solve" if model.reset_jac is not None else "pinv"
     if not isinstance(full_cov, bool):
         full_cov = tuple(int(i) for i in full_cov)
+        if len(full_cov) != 2 or not 0 <= full_cov[0] < full_cov[1] <= model.n_err:
+            raise ValueError(
+                f"full_cov must be True, False or a (start, stop) pair with 0 <= start < stop <= {model.n_err}, "
+                f"got {full_cov}"
+            )
     return _smooth(model, est.x, est.P, est.x_pred, est.P_pred, est.F, solver, full_cov, pinv_rtol)
 
 

@@ -234,6 +234,12 @@ def test_smoother_on_linear_model_equals_numpy_rts(solver):
     np.testing.assert_allclose(sm.P, Pr, rtol=0, atol=1e-10)
     np.testing.assert_allclose(sm.P_diag, np.diagonal(Pr, axis1=1, axis2=2), rtol=0, atol=1e-10)
     np.testing.assert_allclose(sm.x[-1], est.x[-1], rtol=0, atol=0)
+    # one diagonal block of the smoothed covariance: that block of the NumPy reference
+    blk = rts_smooth(model, est, solver=solver, full_cov=(1, 4))
+    np.testing.assert_allclose(blk.P, Pr[:, 1:4, 1:4], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(blk.x, xr, rtol=0, atol=1e-10)
+    with pytest.raises(ValueError, match="full_cov"):
+        rts_smooth(model, est, full_cov=(2, n + 1))
 
 
 def test_smoother_needs_stored_predictions():
