@@ -28,9 +28,10 @@ Per step ``k`` of the flight's grid (times ``t_k``), with the carry holding the 
    ``predict_cov`` where it has one (same matrix, fewer flops), else densely (:func:`predict`).
 
 Models with a ``reduced`` hook (the reset two-level models: after any prediction P is zero outside
-16 of its 26 rows and columns) carry only that (16, 16) block from the second step on; the first
-step runs on the full P0, the outputs are expanded back to 26 states (exact, see
-:class:`~jaxnav.models.base.ReducedCov`).
+16 of its 26 rows and columns) carry only that (16, 16) block, the outputs expanded back to 26
+states (exact, see :class:`~jaxnav.models.base.ReducedCov`).  A P0 that is already in that form (as
+``model.init`` gives it, or the carry of a previous run) is carried reduced from the first step;
+any other P0 gets its first step on the full matrix (``p0_reduced`` of :func:`run`).
 
 Everything is a pure function of ``(model, params, flight)``; ``jax.vmap`` over params or flights
 and ``jax.grad`` through :func:`run` work unchanged.
@@ -323,6 +324,7 @@ def run(
     return_carry: bool = False,
     unroll: int = 1,
     products: str = "fused",
+    p0_reduced: bool | None = None,
 ):
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
 
@@ -352,6 +354,15 @@ def run(
         ``"dots"`` as dot products, which win under ``vmap`` (a batched dot beats the broadcast):
         pass it when you ``vmap`` the run, as :mod:`jaxnav.sweep` does.  Models without
         structured prediction factors always use their dense product.
+    p0_reduced : for a model with a reduced covariance block (``model.structured().reduced``):
+        whether P0 is zero outside that block, so that the run carries the block alone from its
+        first step (one step body compiled instead of two: about half the compile time of a run,
+        and of its gradient).  ``None`` (default): checked when P0 is a concrete array; a traced P0
+        (under ``jit``/``vmap``/``grad``) gets its first step on the full matrix, exact for any P0.
+        ``True``: the caller vouches for it (a P0 from ``model.init``, or a previous run's carry);
+        a P0 with entries outside the block then marks step 0 unhealthy (``Estimates.healthy``)
+        instead of losing them silently.  ``False``: always the full first step.  Estimates equal
+        to rounding either way.  Ignored for models without the block.
 
     Returns
     -------
@@ -359,6 +370,8 @@ def run(
     """
     if products not in PRODUCTS:
         raise ValueError(f"products must be one of {PRODUCTS} (got {products!r})")
+    if p0_reduced is None:
+        p0_reduced = _concretely_reduced(model, P0)
     return _run(
         model,
         params,
@@ -372,7 +385,29 @@ def run(
         return_carry=return_carry,
         unroll=unroll,
         fused=products == "fused",
+        p0_reduced=bool(p0_reduced),
     )
+
+
+def _reduced_block(model: Model, T: int):
+    """The model's :class:`~jaxnav.models.base.ReducedCov` where the engine carries it (exact for a
+    model without an error-state reset, whose reset is the injection), else None."""
+    st = model.structured()
+    return st.reduced if st is not None and model.reset_jac is None and T >= 2 else None
+
+
+def _off_block(red, P0: Array) -> Array:
+    """Largest |entry| of P0 outside the reduced block (0 for a P0 in reduced form)."""
+    return jnp.max(jnp.abs(P0 - red.expand_cov(red.take_cov(P0))))
+
+
+def _concretely_reduced(model: Model, P0) -> bool:
+    """Whether a concrete P0 is in the model's reduced form (False for a traced P0, or a model
+    without the block)."""
+    st = model.structured()
+    if st is None or st.reduced is None or isinstance(P0, jax.core.Tracer):
+        return False
+    return bool(_off_block(st.reduced, jnp.asarray(P0)) == 0)
 
 
 class _Step(NamedTuple):
@@ -394,8 +429,13 @@ class _Report(NamedTuple):
     ok: Array
 
 
-@partial(jax.jit, static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "fused"))
-def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, fused):
+@partial(
+    jax.jit,
+    static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "fused", "p0_reduced"),
+)
+def _run(
+    model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, fused, p0_reduced
+):
     """:func:`run`, jitted; ``fused`` (static) is its ``products == "fused"``."""
     dtype = x0.dtype
     if t_next is None:
@@ -509,12 +549,12 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
         return jax.checkpoint(step, policy=_STEP_REMAT)
 
     since0 = jnp.zeros((), dtype) if since0 is None else jnp.asarray(since0, dtype)
-    st = model.structured()
-    # the reduced block is exact for a model without an error-state reset (its reset is the injection)
-    red = st.reduced if st is not None and model.reset_jac is None and T >= 2 else None
+    red = _reduced_block(model, T)
     tm = jax.tree_util.tree_map
     carry, pieces = (x0, P0, since0), []
-    if red is not None:
+    if red is not None and p0_reduced:
+        carry = (x0, red.take_cov(P0), since0)
+    elif red is not None:
         # the first step on the full P0 (any P0); its prediction leaves P in reduced form, and the
         # other steps carry the reduced block only (exact: P is zero outside it)
         (x1, P1, s1), out0 = make_step(None)(carry, tm(lambda a: a[0], xs))
@@ -523,6 +563,8 @@ def _run(model, params, flight, x0, P0, full_cov, store_predictions, since0, t_n
     carry, out = jax.lax.scan(make_step(red), carry, xs, unroll=unroll)
     pieces.append(out)
     out = pieces[0] if len(pieces) == 1 else tm(lambda *a: jnp.concatenate(a), *pieces)
+    if red is not None and p0_reduced:  # a P0 vouched for but not in reduced form: step 0 unsound
+        out["healthy"] = out["healthy"].at[0].set(out["healthy"][0] & (_off_block(red, P0) == 0))
     if red is not None:
         carry = (carry[0], red.expand_cov(carry[1]), carry[2])
     return (Estimates(**out), carry) if return_carry else Estimates(**out)

@@ -575,7 +575,8 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
     for i, name in enumerate(names):
         params = set_param(params, name, values[i])
     x0, P0 = initial(model, base_dim, bias, params, start)
-    est = kf.run(model, params, flight, x0, P0, products="dots")  # vmapped: batched dots
+    # vmapped: batched dots; P0 from model.init is in reduced form (one step body compiled)
+    est = kf.run(model, params, flight, x0, P0, products="dots", p0_reduced=True)
     return reduce_stats(step_stats(est, flight, cap, params))
 
 

@@ -98,15 +98,18 @@ def blocked_stats(
     block: int | None = None,
     cap: float = 16.0,
     checkpoint: bool = True,
+    p0_reduced: bool | None = None,
 ) -> dict:
     """Totals of :func:`jaxnav.sweep.step_stats` over the flight, computed block by block with
     ``jax.checkpoint`` (see the module docstring).  ``block`` steps per block (default ≈ √T);
     ``block=0`` is the plain single run (no blocks); ``checkpoint=False`` keeps the blocks but
     stores every step for reverse mode (for comparisons).  ``flight`` must have its optional leaves
-    filled (:func:`jaxnav.sweep.pad_flight` does it)."""
+    filled (:func:`jaxnav.sweep.pad_flight` does it).  ``p0_reduced`` as in
+    :func:`jaxnav.filter.run` (a P0 from ``model.init`` may pass True: each block then compiles one
+    step body, not two; the blocks after the first start from a carry, in reduced form)."""
     T = flight.t.shape[0]
     if block == 0:  # the plain single run (reverse mode then stores every step)
-        est = kf.run(model, params, flight, x0, P0)
+        est = kf.run(model, params, flight, x0, P0, p0_reduced=p0_reduced)
         s = step_stats(est, flight, cap, params)
         return {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
     L = block_length(T) if block is None else min(int(block), T)
@@ -116,7 +119,7 @@ def blocked_stats(
         x, P, since = carry
         tn = blk.pop("t_next")
         f = blocks._replace(**blk)
-        est, carry = kf.run(model, params, f, x, P, since0=since, t_next=tn, return_carry=True)
+        est, carry = kf.run(model, params, f, x, P, since0=since, t_next=tn, return_carry=True, p0_reduced=p0_reduced)
         s = step_stats(est, f, cap, params)
         tot = {k: (jnp.all(v) if k == "healthy" else jnp.sum(v)) for k, v in s.items()}
         return carry, tot
@@ -189,8 +192,9 @@ def objective(
         fl = jax.tree_util.tree_map(lambda a: a[f], flights)
         p = apply_theta(jax.tree_util.tree_map(lambda a: a[f], params), names, theta)
         st = jax.tree_util.tree_map(lambda a: a[f], starts)
-        x0, P0 = initial(model, base_dim, bias, p, st)
-        vals.append(objective_value(blocked_stats(model, p, fl, x0, P0, block, cap, checkpoint), objective))
+        x0, P0 = initial(model, base_dim, bias, p, st)  # P0 from model.init: in reduced form
+        stats = blocked_stats(model, p, fl, x0, P0, block, cap, checkpoint, p0_reduced=True)
+        vals.append(objective_value(stats, objective))
     return sum(vals) / F
 
 

@@ -255,6 +255,67 @@ def test_reduced_covariance_run_equals_full_run(sim, name):
     assert _rel(blk.P, b.P[:, :6, :6]) < 1e-12
 
 
+def test_every_reduced_model_initialises_in_reduced_form():
+    """``model.init`` gives P0 zero outside the reduced block (what the sweeps and the tuning
+    start the engine from on the block), for random initial uncertainties and attitudes."""
+    rng = np.random.default_rng(11)
+    names = [n for n, m in MODELS.items() if m.structured() is not None and m.structured().reduced is not None]
+    assert {"two_level", "two_level_paper"} <= set(names)
+    for name in names:
+        model = MODELS[name]
+        p = default_params()
+        for _ in range(3):
+            s = p.init
+            p = p._replace(
+                init=s._replace(**{f: jnp.asarray(rng.uniform(0.01, 2.0, np.shape(v))) for f, v in zip(s._fields, s)})
+            )
+            q0 = rng.normal(size=4)
+            x0, P0 = model.init(p, jnp.asarray(rng.normal(size=3)), jnp.zeros(3), jnp.asarray(q0 / np.linalg.norm(q0)))
+            assert kf._concretely_reduced(model, P0), name
+            assert float(jnp.max(jnp.abs(P0))) > 0
+
+
+def test_a_p0_in_reduced_form_is_carried_reduced_from_the_first_step(sim):
+    """A P0 in reduced form (from ``model.init``) runs on the block from step 0: the same estimates
+    as the full-covariance engine and as the full first step, with one step body compiled instead
+    of two; a traced P0 keeps the full first step unless vouched for, and a P0 vouched for but not
+    in that form marks step 0 unhealthy.  (The same runs as the test above: shared programs.)"""
+    flight, prep = sim
+    model = MODELS["two_level"]
+    full = model._replace(structure=model.structure._replace(reduced=None))
+    x0, P0 = sw.initial(model, model.dim, "none", prep.params, prep.start)
+    p = prep.params._replace(gate=jnp.asarray(9.0), recover_after=jnp.asarray(0.3))
+    kw = dict(full_cov=True, store_predictions=True, return_carry=True)
+    ref, c_ref = kf.run(full, p, flight, x0, P0, **kw)
+    assert kf._concretely_reduced(model, P0)
+    for p0_reduced in (None, False):  # None: checked, so carried reduced
+        est, carry = kf.run(model, p, flight, x0, P0, p0_reduced=p0_reduced, **kw)
+        assert bool(jnp.all(est.healthy))
+        np.testing.assert_array_equal(est.accepted, ref.accepted)
+        for f in ("x", "P_diag", "P", "nis", "x_pred", "P_pred", "F"):
+            assert _rel(getattr(est, f), getattr(ref, f)) < 1e-12, (p0_reduced, f)
+        for u, v in zip(carry, c_ref):
+            assert _rel(u, v) < 1e-12, p0_reduced
+
+    def traced_is_reduced(P):
+        assert not kf._concretely_reduced(model, P)  # unknown under a trace: the full first step
+        return P
+
+    jax.make_jaxpr(traced_is_reduced)(P0)
+
+    def lines(p0_reduced):
+        fn = jax.jit(lambda P: kf.run(model, p, flight, x0, P, p0_reduced=p0_reduced).x)
+        return fn.lower(P0).as_text().count("\n")
+
+    assert lines(True) < 0.75 * lines(False)  # the full first step is a second copy of the step
+    bad = P0.at[10:13, 10:13].add(0.01 * jnp.eye(3))  # δp variance: outside the block
+    assert not kf._concretely_reduced(model, bad)
+    vouched = kf.run(model, p, flight, x0, bad, p0_reduced=True, **kw)[0]
+    assert not bool(vouched.healthy[0]) and bool(jnp.all(vouched.healthy[1:]))
+    auto, checked = kf.run(model, p, flight, x0, bad, **kw)[0], kf.run(full, p, flight, x0, bad, **kw)[0]
+    assert bool(jnp.all(auto.healthy)) and _rel(auto.x, checked.x) < 1e-12
+
+
 @pytest.mark.parametrize("name", ["two_level", "two_level_paper"])
 def test_reduced_prediction_equals_dense_block(name):
     """The reduced prediction (Φ's p, v, q rows and diagonal bias rows, Γ Q Γᵀ from its blocks)

@@ -387,6 +387,9 @@ class ReducedCov(NamedTuple):
     factors(x, u, dt, params) -> (top, phi, GQG) : optional, the prediction's factors, with
     ``predict_cov(x, u, dt, params, core) == predict_split(top, phi, core, GQG)`` (for the fused
     products of a single run).
+
+    A model with this block gives its ``init`` covariance in reduced form: the sweeps and the
+    tuning start the engine from it on the block (``p0_reduced`` of :func:`jaxnav.filter.run`).
     """
 
     dim: int
