@@ -123,7 +123,7 @@ def test_tuning_the_nlos_model_by_nll_recovers_the_simulators(nlos60):
     def nll(theta):
         p = tn.apply_theta(p0, ("nlos_prob", "nlos_mean"), theta)
         x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, p, st)
-        return tn.objective_value(tn.blocked_stats(batch.model, p, short, x0, P0), "nll")
+        return tn.objective_value(tn.blocked_stats(batch.model, p, short, x0, P0, p0_reduced=True), "nll")
 
     theta = jnp.array([0.7, 0.5])
     g = np.asarray(jax.jit(jax.grad(nll))(theta))
@@ -231,7 +231,7 @@ def test_gradients_match_central_finite_differences(sim30):
     def both(theta, block=None):
         p = tn.apply_theta(p0, names, theta)
         x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, p, st)
-        s = tn.blocked_stats(batch.model, p, fl, x0, P0, block)
+        s = tn.blocked_stats(batch.model, p, fl, x0, P0, block, p0_reduced=True)  # as tune.objective
         return jnp.stack([tn.objective_value(s, "nll"), tn.objective_value(s, "truth")])
 
     theta = jnp.array([0.3, -0.4, 0.2])
