@@ -173,7 +173,24 @@ def test_ml_white_noise_only_is_negligible():
 def test_cli_method_both_json_is_a_noise_file(tmp_path, capsys, monkeypatch):
     from jaxnav.io.imu_csv import write_imu_csv
 
+    import jaxnav.noise as noise_mod
+    import jaxnav.noise_ml as ml_mod
+
     monkeypatch.setattr(cli, "COMMANDS", ("allan",))
+    # the two calls print one identification two ways: it is computed once (the first call), and
+    # the text call goes through the same command with its result
+    done: dict = {}
+
+    def once(name, fn):
+        def call(*a, **k):
+            if name not in done:
+                done[name] = fn(*a, **k)
+            return done[name]
+
+        return call
+
+    monkeypatch.setattr(noise_mod, "identify_imu", once("allan", noise_mod.identify_imu))
+    monkeypatch.setattr(ml_mod, "identify_imu_ml", once("ml", ml_mod.identify_imu_ml))
     n = N_SIM
     y = six_axes(64, SW, np.r_[SB[:3], 0.0, 0.0, 0.0], TB)  # gyro without bias
     csv = tmp_path / "static.csv"
@@ -196,3 +213,4 @@ def test_cli_method_both_json_is_a_noise_file(tmp_path, capsys, monkeypatch):
     rc = cli.main(["allan", str(csv), "--method", "both"])
     out = capsys.readouterr()
     assert rc == 0 and "+-" in out.out and "tau_b_allan" in out.out
+    assert set(done) == {"allan", "ml"}
