@@ -114,20 +114,11 @@ def test_tuning_the_nlos_model_by_nll_recovers_the_simulators(nlos60):
     th = np.asarray(res.theta)
     np.testing.assert_allclose(res.final["nlos_prob"], 1 / (1 + 19 * np.exp(-th[0])), rtol=1e-12)
     np.testing.assert_allclose(res.final["nlos_mean"], 0.5 * np.exp(th[1]), rtol=1e-12)
-    # the gradient through the logit parameter and the mixture update: central finite differences
-    p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
-    fl = jax.tree_util.tree_map(lambda a: a[0], batch.flights)
-    st = jax.tree_util.tree_map(lambda a: a[0], batch.starts)
-    short = fl._replace(**{k: getattr(fl, k)[:1500] for k in sw.time_leaves(fl)})
-
-    def nll(theta):
-        p = tn.apply_theta(p0, ("nlos_prob", "nlos_mean"), theta)
-        x0, P0 = sw.initial(batch.model, batch.base_dim, batch.bias, p, st)
-        return tn.objective_value(tn.blocked_stats(batch.model, p, short, x0, P0, p0_reduced=True), "nll")
-
-    theta = jnp.array([0.7, 0.5])
-    g = np.asarray(jax.jit(jax.grad(nll))(theta))
-    f, h = jax.jit(nll), 1e-5
+    # the gradient through the logit parameter and the mixture update, as the tuning computed it
+    # (the same objective and program): central finite differences
+    f, f_and_grad = tn.make_objective(batch, ("nlos_prob", "nlos_mean"), "nll")
+    theta, h = jnp.array([0.7, 0.5]), 1e-5
+    g = np.asarray(f_and_grad(theta)[1])
     fd = np.array([(float(f(theta + h * e)) - float(f(theta - h * e))) / (2 * h) for e in np.eye(2)])
     assert np.all(np.abs(g) > 0)
     np.testing.assert_allclose(g, fd, rtol=1e-4, atol=0)

@@ -171,10 +171,9 @@ def test_ml_white_noise_only_is_negligible():
 
 
 def test_cli_method_both_json_is_a_noise_file(tmp_path, capsys, monkeypatch):
-    from jaxnav.io.imu_csv import write_imu_csv
-
     import jaxnav.noise as noise_mod
     import jaxnav.noise_ml as ml_mod
+    from jaxnav.io.imu_csv import write_imu_csv
 
     monkeypatch.setattr(cli, "COMMANDS", ("allan",))
     # the two calls print one identification two ways: it is computed once (the first call), and
