@@ -22,7 +22,7 @@ from jaxnav import sweep as sw
 from jaxnav import tune as tn
 from jaxnav.measurements import RANGE, observe
 from jaxnav.models import MODELS
-from jaxnav.models.augment import with_range_bias
+from jaxnav.models.augment import with_latency, with_range_bias, with_range_gm
 from jaxnav.models.base import default_params, predict_split
 from jaxnav.models.two_level import _reset_jac
 from jaxnav.sim import SimConfig, simulate
@@ -68,6 +68,8 @@ def _models():
         out[name + "+shared_bias"] = with_range_bias(MODELS[name], 4, shared=True)
         out[name + "+common_bias"] = with_range_bias(MODELS[name], 4, common_only=True)
     out["two_level+bias+bias"] = with_range_bias(with_range_bias(MODELS["two_level"], 4), 2)
+    out["eskf+shared_bias+latency"] = with_latency(with_range_bias(MODELS["eskf"], 4, shared=True), height=(0.0, 0.05))
+    out["eskf+range_gm"] = with_range_gm(MODELS["eskf"], jnp.full(4, 0.05), 2.0)
     return out
 
 
@@ -150,9 +152,12 @@ def test_hooks_of_a_base_are_not_used_on_a_model_with_extra_states():
     assert copied.structured() is None
     assert with_range_bias(base, 4).structured() is not None  # composed there
     assert with_range_bias(base._replace(structure=None), 4).structured() is None
-    # the base's factors and reduced block do not describe the new states
+    # the base's reduced block does not describe the new states; its factors are extended (the
+    # two-level models have them on their reduced block only, eskf on the whole)
     st = with_range_bias(base, 4).structured()
     assert st.factors is None and st.reduced is None
+    for m in (with_range_bias(MODELS["eskf"], 4), with_latency(with_range_bias(MODELS["eskf"], 4, shared=True))):
+        assert m.structured().factors is not None and m.structured().reduced is None
 
 
 @pytest.mark.parametrize("name", ["eskf", "eskf+shared_bias"])
@@ -345,6 +350,9 @@ def test_prediction_factors_give_the_prediction(name):
     u = jnp.asarray(np.concatenate([rng.normal(size=3) + [0, 0, 9.8], 0.5 * rng.normal(size=3)]))
     P = _rand_cov(rng, model.n_err)
     ref, _ = kf.predict_cov_dense(model, params, x, P, u, 0.01)
+    st = model.structured()
+    if name.startswith("eskf"):  # eskf's factors, composed by every combinator
+        assert st is not None and st.factors is not None
     top, phi, GQG = kf.prediction_factors(model, params)(x, u, 0.01)
     for fused in (False, True):
         assert _rel(predict_split(top, phi, P, GQG, fused=fused), ref) < 1e-12, fused

@@ -166,9 +166,24 @@ def _append_states(
             P1 = jnp.block([[P0, Fb], [Fb.T, f[:, None] * P[ne:, ne:] * f[None, :] + jnp.diag(q(dt, P.dtype, params))]])
             return P1, None if C is None else jnp.concatenate([FC[:, B:], f[:, None] * C[ne:]])
 
-        # the base's reset_block stays valid (J = I on the new states); its factors and reduced
-        # block do not describe the new states
-        structure = Structure((n + B, ne + B), pcov, reset_block=base.reset_block)
+        factors = None
+        if base.factors is not None:
+            base_factors = base.factors
+
+            def factors(x, u, dt, params):
+                """The base's prediction factors with the new states: Φ's coupled rows gain zero
+                columns, its diagonal rows the new states' φ, and G Q Gᵀ their q (the form of
+                :func:`~jaxnav.models.base.predict_split`, so a single run keeps its fused products)."""
+                top0, phi0, gqg0 = base_factors(x[:n], u, dt, params)
+                dtype = top0.dtype
+                top = jnp.concatenate([top0, jnp.zeros((top0.shape[0], B), dtype)], axis=1)
+                f = jnp.broadcast_to(phi(dt, dtype), (B,))
+                gqg = jnp.zeros((ne + B, ne + B), dtype).at[:ne, :ne].set(gqg0)
+                return top, jnp.concatenate([phi0, f]), gqg.at[ne:, ne:].set(jnp.diag(q(dt, dtype, params)))
+
+        # the base's reset_block stays valid (J = I on the new states); its reduced block does not
+        # describe the new states
+        structure = Structure((n + B, ne + B), pcov, reset_block=base.reset_block, factors=factors)
 
     return model._replace(
         name=name,
