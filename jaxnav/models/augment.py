@@ -81,6 +81,11 @@ def with_range_bias(
     )
 
 
+def _mm(A, B):
+    """``A @ B`` as a multiply-reduce (fused into a loop kernel, unlike a dot)."""
+    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+
 def _append_states(
     model: Model,
     B: int,
@@ -127,7 +132,10 @@ def _append_states(
     def inject(x, P):
         xb, P0 = model.inject(x[:n], P[:ne, :ne])
         J = model.inject_jac(x[:n])
-        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(J @ P[:ne, ne:]).at[ne:, :ne].set(P[ne:, :ne] @ J.T)
+        # the cross blocks as multiply-reduces: a dot would keep XLA from compiling a single run's
+        # step loop into one kernel (``products`` of jaxnav.filter.run)
+        top, left = _mm(J, P[:ne, ne:]), _mm(P[ne:, :ne], J.T)
+        P = P.at[:ne, :ne].set(P0).at[:ne, ne:].set(top).at[ne:, :ne].set(left)
         return jnp.concatenate([xb, x[n:]]), P
 
     def inject_jac(x):
