@@ -9,13 +9,15 @@ import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
-# Pin XLA's loop-kernel threshold at its default (1 kB) for every worker: the in-process command-line
-# tests would otherwise raise it (jaxnav.runtime.set_cpu_loop_kernels) in whichever worker they
-# happen to start JAX in, and change that worker's compiler for the rest of the suite.  The
+# Compile every worker's programs with the loop kernels that the commands use
+# (jaxnav.runtime.set_cpu_loop_kernels, LOOP_KERNEL_BYTES): the tests then run the compiler
+# configuration a user's `jaxnav run` gets, and the in-process command-line tests, which set it
+# too, change nothing in whichever worker they start JAX in.  A single run's step loop is then
+# one kernel, which also shortens the suite (two heavy modules, cold: 333 s -> 244 s).  The
 # setting itself is tested in fresh interpreters (tests/test_runtime.py).
 from jaxnav import runtime as _runtime  # noqa: E402
 
-_runtime.set_cpu_loop_kernels(1024, warn=False)
+_runtime.set_cpu_loop_kernels(_runtime.LOOP_KERNEL_BYTES, warn=False)
 # Share compiled XLA programs between the xdist workers, the notebook kernel, the subprocess tests
 # and later runs: the suite compiles the same scans many times over, and compilation dominates its
 # run time.  Every program is kept (no minimum compile time): after the per-module clear below,
