@@ -13,8 +13,9 @@ jax.config.update("jax_enable_x64", True)
 # (jaxnav.runtime.set_cpu_loop_kernels, LOOP_KERNEL_BYTES): the tests then run the compiler
 # configuration a user's `jaxnav run` gets, and the in-process command-line tests, which set it
 # too, change nothing in whichever worker they start JAX in.  A single run's step loop is then
-# one kernel, which also shortens the suite (two heavy modules, cold: 333 s -> 244 s).  The
-# setting itself is tested in fresh interpreters (tests/test_runtime.py).
+# one kernel (test_eskf and test_faults, cold, one process: 333 s -> 244 s; the whole suite's
+# gain is within its run-to-run spread).  The setting itself is tested in fresh interpreters
+# (tests/test_runtime.py).
 from jaxnav import runtime as _runtime  # noqa: E402
 
 _runtime.set_cpu_loop_kernels(_runtime.LOOP_KERNEL_BYTES, warn=False)
