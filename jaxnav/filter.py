@@ -22,7 +22,8 @@ Per step ``k`` of the flight's grid (times ``t_k``), with the carry holding the 
    range; when it exceeds ``recover_after`` at a step whose present ranges were all rejected, the
    position–velocity block of P is inflated by ``recover_inflate`` (variance factor) and the clock
    restarts, so a filter that has lost lock re-acquires within a few ``recover_after``.
-3. **record** the posterior at ``t_k``.
+3. **record** the posterior at ``t_k`` (or, with ``fold``, reduce it into an accumulator carried
+   through the scan, :class:`Fold`).
 4. **predict** to ``t_{k+1}`` with the IMU sample ``u_k`` (eqs 58–59, Algorithm 1 steps 1–3):
    ``x ← f(x, u_k)``, ``P ← F P Fᵀ + G Q Gᵀ``, symmetrised; through the model's structured
    ``predict_cov`` where it has one (same matrix, fewer flops), else densely (:func:`predict`).
@@ -40,7 +41,7 @@ and ``jax.grad`` through :func:`run` work unchanged.
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -325,6 +326,7 @@ def run(
     unroll: int = 1,
     products: str = "fused",
     p0_reduced: bool | None = None,
+    fold: Fold | None = None,
 ):
     """Run the EKF of ``model`` over a whole flight in one ``lax.scan``.
 
@@ -363,10 +365,15 @@ def run(
         a P0 with entries outside the block then marks step 0 unhealthy (``Estimates.healthy``)
         instead of losing them silently.  ``False``: always the full first step.  Estimates equal
         to rounding either way.  Ignored for models without the block.
+    fold : a :class:`Fold`: reduce the estimates step by step into an accumulator carried through
+        the scan instead of stacking them (memory O(1) in T instead of O(T); for a sweep's metrics,
+        :func:`jaxnav.sweep.run_metrics`).  The run then returns the final accumulator in place of
+        the :class:`Estimates`.
 
     Returns
     -------
-    :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``.
+    :class:`Estimates`, or ``(Estimates, carry)`` with ``return_carry``; with ``fold`` the
+    accumulator in place of the Estimates.
     """
     if products not in PRODUCTS:
         raise ValueError(f"products must be one of {PRODUCTS} (got {products!r})")
@@ -386,6 +393,9 @@ def run(
         unroll=unroll,
         fused=products == "fused",
         p0_reduced=bool(p0_reduced),
+        fold_fn=None if fold is None else fold.fn,
+        fold_init=None if fold is None else fold.init,
+        fold_xs=None if fold is None else fold.xs,
     )
 
 
@@ -410,6 +420,23 @@ def _concretely_reduced(model: Model, P0) -> bool:
     return bool(_off_block(st.reduced, jnp.asarray(P0)) == 0)
 
 
+class Fold(NamedTuple):
+    """A step-by-step reduction of a run's estimates (``fold`` of :func:`run`).
+
+    fn : ``(params, acc, est_k, extra_k) -> acc`` (static: hashable and compared by value, e.g.
+        a module-level function or a frozen dataclass instance; a new ``functools.partial``
+        compiles anew), where ``est_k`` is one step's row of the
+        :class:`Estimates` (the fields a run stores, each without its time axis) and ``extra_k``
+        the step's row of ``xs``.
+    init : the accumulator before the first step (a pytree of arrays).
+    xs : a pytree of (T, ...) arrays, read one row per step (e.g. the truth).
+    """
+
+    fn: Callable
+    init: Any
+    xs: Any
+
+
 class _Step(NamedTuple):
     """One step's inputs of the scan (time-indexed leaves of the flight, cast to the run's dtype)."""
 
@@ -431,12 +458,37 @@ class _Report(NamedTuple):
 
 @partial(
     jax.jit,
-    static_argnames=("model", "full_cov", "store_predictions", "return_carry", "unroll", "fused", "p0_reduced"),
+    static_argnames=(
+        "model",
+        "full_cov",
+        "store_predictions",
+        "return_carry",
+        "unroll",
+        "fused",
+        "p0_reduced",
+        "fold_fn",
+    ),
 )
 def _run(
-    model, params, flight, x0, P0, full_cov, store_predictions, since0, t_next, return_carry, unroll, fused, p0_reduced
+    model,
+    params,
+    flight,
+    x0,
+    P0,
+    full_cov,
+    store_predictions,
+    since0,
+    t_next,
+    return_carry,
+    unroll,
+    fused,
+    p0_reduced,
+    fold_fn=None,
+    fold_init=None,
+    fold_xs=None,
 ):
-    """:func:`run`, jitted; ``fused`` (static) is its ``products == "fused"``."""
+    """:func:`run`, jitted; ``fused`` (static) is its ``products == "fused"``, ``fold_*`` its
+    ``fold`` (the function static, the accumulator and its inputs traced)."""
     dtype = x0.dtype
     if t_next is None:
         dt = step_lengths(flight.t).astype(dtype)
@@ -455,6 +507,9 @@ def _run(
         held=flight.imu_held.astype(dtype) if held else jnp.zeros((T, 0), dtype),
         readings=tuple(r for _, r, _ in kinds),
     )
+    folding = fold_fn is not None
+    if folding:  # the fold's per-step inputs travel with the step's inputs
+        xs = (xs, fold_xs)
 
     def correct(red, x, P, since, k: _Step):
         """Steps 1–2 at one step: ``(x, P, since, reports)``, one :class:`_Report` per kind."""
@@ -536,12 +591,20 @@ def _run(
 
     def make_step(red):  # red: the ReducedCov when P is carried as its reduced block, else None
         def step(carry, k: _Step):
+            if folding:
+                (carry, acc), (k, extra) = carry, k  # type: ignore[misc]
             x, P, since = carry
             x, P, since, reps = correct(red, x, P, since, k)
             # a held IMU sample (a step bridging a gap in the log) is no measurement: its white
             # noise densities are raised to those of the unknown motion (Flight.imu_held)
             xp, Pp, F = predict_step(red, x, P, k.u, k.dt, held_params(params, k.held) if held else params)
-            return (xp, Pp, since), outputs(red, x, P, reps, xp, Pp, F)
+            out = outputs(red, x, P, reps, xp, Pp, F)
+            if folding:  # reduced now; nothing is stacked
+                extra, is_first = extra
+                est = Estimates(**out)
+                est = est._replace(healthy=est.healthy & (vouched | ~is_first))
+                return ((xp, Pp, since), fold_fn(params, acc, est, extra)), None
+            return (xp, Pp, since), out
 
         # reverse mode: rematerialise each step's intermediates from its carry (saving only the
         # small dots) instead of stacking them for the whole scan.  No effect on a forward run;
@@ -552,22 +615,33 @@ def _run(
     red = _reduced_block(model, T)
     tm = jax.tree_util.tree_map
     carry, pieces = (x0, P0, since0), []
+    # a P0 vouched for as reduced but not in reduced form leaves step 0 unsound (healthy False)
+    vouched = jnp.asarray(True) if red is None or not p0_reduced else _off_block(red, P0) == 0
     if red is not None and p0_reduced:
         carry = (x0, red.take_cov(P0), since0)
-    elif red is not None:
+    if folding:  # the soundness of P0 enters through the accumulator's first step
+        carry = (carry, fold_init)
+        xs = (xs[0], (xs[1], jnp.arange(T) == 0))
+    if red is not None and not p0_reduced:
         # the first step on the full P0 (any P0); its prediction leaves P in reduced form, and the
         # other steps carry the reduced block only (exact: P is zero outside it)
-        (x1, P1, s1), out0 = make_step(None)(carry, tm(lambda a: a[0], xs))
-        pieces.append(tm(lambda a: a[None], out0))
-        carry, xs = (x1, red.take_cov(P1), s1), tm(lambda a: a[1:], xs)
+        c1, out0 = make_step(None)(carry, tm(lambda a: a[0], xs))
+        if not folding:
+            pieces.append(tm(lambda a: a[None], out0))
+        take = lambda c: (c[0], red.take_cov(c[1]), c[2])  # noqa: E731
+        carry, xs = ((take(c1[0]), c1[1]) if folding else take(c1)), tm(lambda a: a[1:], xs)
     carry, out = jax.lax.scan(make_step(red), carry, xs, unroll=unroll)
-    pieces.append(out)
-    out = pieces[0] if len(pieces) == 1 else tm(lambda *a: jnp.concatenate(a), *pieces)
-    if red is not None and p0_reduced:  # a P0 vouched for but not in reduced form: step 0 unsound
-        out["healthy"] = out["healthy"].at[0].set(out["healthy"][0] & (_off_block(red, P0) == 0))
+    if folding:
+        carry, out = carry
+    else:
+        pieces.append(out)
+        out = pieces[0] if len(pieces) == 1 else tm(lambda *a: jnp.concatenate(a), *pieces)
+        if red is not None and p0_reduced:
+            out["healthy"] = out["healthy"].at[0].set(out["healthy"][0] & vouched)
+        out = Estimates(**out)
     if red is not None:
         carry = (carry[0], red.expand_cov(carry[1]), carry[2])
-    return (Estimates(**out), carry) if return_carry else Estimates(**out)
+    return (out, carry) if return_carry else out
 
 
 def _any_of(flags: list) -> Array:

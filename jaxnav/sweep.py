@@ -82,6 +82,7 @@ compiles once.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import sys
@@ -91,6 +92,7 @@ from typing import Any, NamedTuple, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import Array
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxnav import filter as kf
@@ -570,14 +572,52 @@ def reduce_stats(s: dict) -> dict:
     )
 
 
+class _StepTruth(NamedTuple):
+    """The fields of a flight that :func:`step_stats` reads, one row per step."""
+
+    truth_valid: Array
+    truth_pos: Array
+    imu_step: Array | None
+    range_mask: Array
+
+
+@dataclasses.dataclass(frozen=True)
+class _AddStats:
+    """One step's :func:`step_stats` added to the totals ``acc`` (``fn`` of a
+    :class:`~jaxnav.filter.Fold`; a frozen dataclass, so equal caps compile once)."""
+
+    cap: float
+
+    def __call__(self, params, acc: dict, est: kf.Estimates, row: _StepTruth) -> dict:
+        s = step_stats(est, row, self.cap, params)  # type: ignore[arg-type]
+        return {k: (acc[k] & s[k]) if k == "healthy" else acc[k] + s[k] for k in acc}
+
+
+def stats_fold(flight: Flight, dtype, cap: float = 16.0) -> kf.Fold:
+    """The :class:`~jaxnav.filter.Fold` that sums :func:`step_stats` over a run step by step: the
+    totals of :func:`reduce_stats`'s input without storing the (T, ...) estimates.  ``flight``
+    padded (:func:`pad_flight`)."""
+    assert flight.truth_valid is not None and flight.truth_pos is not None, "stats_fold needs a padded flight"
+    z = jnp.zeros((), dtype)
+    init = dict(err=z, n_truth=z, nll=z, n_ranges=z, healthy=jnp.asarray(True))
+    rows = _StepTruth(flight.truth_valid, flight.truth_pos, flight.imu_step, flight.range_mask)
+    return kf.Fold(_AddStats(float(cap)), init, rows)
+
+
 def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap=16.0) -> dict:
-    """Set the named parameters to ``values`` (K,), run the engine, reduce to metrics."""
+    """Set the named parameters to ``values`` (K,), run the engine, reduce to metrics.
+
+    The run folds the per-step terms into totals as it goes (:func:`stats_fold`): a sweep's memory
+    does not grow with the flight's length, and each chunk's step loop stays small enough for XLA
+    to compile into one kernel."""
     for i, name in enumerate(names):
         params = set_param(params, name, values[i])
     x0, P0 = initial(model, base_dim, bias, params, start)
     # vmapped: batched dots; P0 from model.init is in reduced form (one step body compiled)
-    est = kf.run(model, params, flight, x0, P0, products="dots", p0_reduced=True)
-    return reduce_stats(step_stats(est, flight, cap, params))
+    tot = kf.run(
+        model, params, flight, x0, P0, products="dots", p0_reduced=True, fold=stats_fold(flight, x0.dtype, cap)
+    )
+    return reduce_stats(tot)
 
 
 @partial(jax.jit, static_argnames=("model", "base_dim", "bias", "names", "cap", "inner"))

@@ -174,6 +174,41 @@ def test_padded_run_equals_unpadded_on_the_common_prefix(sim30):
         np.testing.assert_allclose(res.metrics[k][0, 1], float(single[k]), rtol=1e-12, err_msg=k)
 
 
+def _sum_position(params, acc, est, row):
+    """A fold that totals the positions where the row's flag is set and counts unhealthy steps."""
+    return (acc[0] + jnp.where(row, est.position, 0.0), acc[1] + (~est.healthy).astype(jnp.int32))
+
+
+def test_folded_run_equals_the_stacked_estimates_reduced(sim30):
+    """``fold`` reduces step by step what a run would stack: the same totals (to rounding) for the
+    reduced-block model from a reduced or a full P0, the same carry, and a P0 vouched for as
+    reduced that is not marks the run unhealthy as the stacked run's step 0 does."""
+    fl = sw.pad_flight(_head(sim30, 300), 300)
+    prep = sw.prepare(fl, "two_level_raw")
+    model, p = sw.make_batch([prep]).model, prep.params
+    x0, P0 = sw.initial(model, model.dim, "none", p, prep.start)
+    flags = jnp.arange(300) % 3 == 0
+    fold = kf.Fold(_sum_position, (jnp.zeros(3), jnp.zeros((), jnp.int32)), flags)
+    for reduced in (True, False):
+        est, c_ref = kf.run(model, p, fl, x0, P0, p0_reduced=reduced, return_carry=True)
+        (tot, bad), c = kf.run(model, p, fl, x0, P0, p0_reduced=reduced, return_carry=True, fold=fold)
+        ref = jnp.sum(jnp.where(flags[:, None], est.position, 0.0), axis=0)
+        np.testing.assert_allclose(np.asarray(tot), np.asarray(ref), rtol=1e-13, atol=0)
+        assert int(bad) == 0
+        for a, b in zip(c, c_ref):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-18)
+        stats = sw.stats_fold(fl, x0.dtype)
+        folded = sw.reduce_stats(kf.run(model, p, fl, x0, P0, p0_reduced=reduced, products="dots", fold=stats))
+        stacked = sw.reduce_stats(sw.step_stats(est, fl, 16.0, p))
+        for k in ("mean_error_m", "nll", "n_truth", "n_ranges"):
+            np.testing.assert_allclose(float(folded[k]), float(stacked[k]), rtol=1e-11, err_msg=k)
+        assert bool(folded["healthy"])
+    bad_P0 = P0.at[12, 12].set(1.0)  # outside the reduced block
+    est = kf.run(model, p, fl, x0, bad_P0, p0_reduced=True)
+    _, bad = kf.run(model, p, fl, x0, bad_P0, p0_reduced=True, fold=fold)
+    assert not bool(est.healthy[0]) and int(bad) == int(jnp.sum(~est.healthy)) == 1
+
+
 _SHARD_SCRIPT = textwrap.dedent("""
     import jax
     jax.config.update("jax_enable_x64", True)
