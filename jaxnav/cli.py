@@ -53,6 +53,14 @@ def build_parser() -> argparse.ArgumentParser:
         "Default: 1000000, about 3x faster single runs; a threshold already in "
         "XLA_FLAGS wins",
     )
+    parser.add_argument(
+        "--library-fusions",
+        default=None,
+        metavar="TYPES",
+        help="operations XLA's CPU compiler may hand to its YNNPACK library, comma-separated "
+        "(jaxnav.runtime.set_cpu_library_fusions; 'xla': XLA's default).  Default: 'dot' (batched "
+        "sweeps about 1.3-1.8x faster); a choice already in XLA_FLAGS wins",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"jaxnav.commands.{name}").add_parser(sub)
@@ -62,7 +70,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels, set_cpu_threads, use_compilation_cache
+    from jaxnav.runtime import (
+        LIBRARY_FUSIONS,
+        LOOP_KERNEL_BYTES,
+        set_cpu_library_fusions,
+        set_cpu_loop_kernels,
+        set_cpu_threads,
+        use_compilation_cache,
+    )
 
     threads = args.threads if args.threads is not None else default_threads(args.command)
     if threads < 0:
@@ -73,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     # both before any sub-command starts JAX
     set_cpu_threads(threads, warn=args.threads is not None)
     set_cpu_loop_kernels(loop_bytes, warn=args.loop_kernels is not None)
+    lib = LIBRARY_FUSIONS if args.library_fusions is None else args.library_fusions
+    set_cpu_library_fusions(None if lib == "xla" else lib, warn=args.library_fusions is not None)
     use_compilation_cache()
     try:
         return int(args.func(args) or 0)

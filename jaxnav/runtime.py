@@ -23,6 +23,15 @@ Loops that hold operations XLA cannot put in such a kernel (dots handed to its Y
 in the vmapped batches; scatters; sorts) run as before.  The ``jaxnav`` command line sets it
 (``--loop-kernels``).
 
+**Library fusions.**  XLA's CPU compiler hands some operations to its YNNPACK library (the
+option ``xla_cpu_experimental_ynn_fusion_type``).  For dots that pays; for the small reductions
+of a filter step under ``vmap`` (``P Hᵀ``, 3 × 3 and 4 × 4 rotation products, one per run) each
+library call costs more than the reduction, and it keeps the reduction out of XLA's own fused
+loops.  :func:`set_cpu_library_fusions` limits the library to dots for this process
+(:data:`LIBRARY_FUSIONS`): batched sweeps run about 1.3× (float64) to 1.8× (float32) faster
+(``benchmarks/throughput.py``); single runs, whose step loop is one kernel, do not change.  The
+``jaxnav`` command line sets it (``--library-fusions``); a jaxlib without the option is left alone.
+
 **Compiled programs kept between runs.**  Compiling a filter program takes seconds, running it
 on a flight of a few thousand steps a fraction of one.  :func:`use_compilation_cache` keeps XLA's
 compiled programs on disk (JAX's persistent compilation cache), so that a second run of the same
@@ -45,6 +54,11 @@ LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 #: the loop-kernel threshold jaxnav asks for [bytes]: its single runs' step loops and their
 #: reverse passes fit (1e5 is enough for the forward run, not for the gradient)
 LOOP_KERNEL_BYTES = 1_000_000
+
+
+LIBRARY_OPTION = "xla_cpu_experimental_ynn_fusion_type"
+#: the operations jaxnav lets XLA hand to its YNNPACK library: dots only (see the module docstring)
+LIBRARY_FUSIONS = "dot"
 
 
 def backend_started() -> bool:
@@ -146,6 +160,68 @@ def set_cpu_loop_kernels(max_bytes: int | None = LOOP_KERNEL_BYTES, warn: bool =
     else:
         flags.append(f"--xla_backend_extra_options={opt}")
     os.environ[XLA_ENV] = " ".join(flags)
+    return True
+
+
+def jaxlib_knows(option: str) -> bool:
+    """Whether the installed jaxlib's XLA has the debug option ``option`` (its name is in one of
+    jaxlib's shared libraries; XLA aborts on an unknown option in ``XLA_FLAGS``)."""
+    import glob
+    import mmap
+
+    try:
+        import jaxlib
+    except ImportError:  # pragma: no cover - jax always brings jaxlib
+        return False
+    needle = option.encode()
+    for lib in sorted(glob.glob(os.path.join(os.path.dirname(jaxlib.__file__), "*.so"))):
+        try:
+            with open(lib, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
+                if m.find(needle) >= 0:
+                    return True
+        except (OSError, ValueError):
+            continue
+    return False
+
+
+def cpu_library_fusions() -> str | None:
+    """The YNNPACK fusion types that ``XLA_FLAGS`` asks for (None: XLA's default)."""
+    import re
+
+    m = re.search("--" + LIBRARY_OPTION + r"=(\S*)", os.environ.get(XLA_ENV, ""))
+    return m.group(1) if m else None
+
+
+def set_cpu_library_fusions(types: str | None = LIBRARY_FUSIONS, warn: bool = True) -> bool:
+    """Limit the operations XLA's CPU compiler hands to its YNNPACK library, for this process
+    (adds ``--xla_cpu_experimental_ynn_fusion_type=TYPES`` to ``XLA_FLAGS``).
+
+    Parameters
+    ----------
+    types : comma-separated fusion types (``"dot"``, ``"dot,reduce"``, ``""`` for none); None
+        leaves XLA's default.
+    warn : warn when it comes too late (as :func:`set_cpu_threads`).
+
+    Returns True if the setting will take effect, False if JAX's backend had already started (a
+    warning then says so), if ``XLA_FLAGS`` already holds another choice (never overridden), or
+    if the installed jaxlib does not have the option (nothing is set).
+    """
+    if types is None:
+        return True
+    have = cpu_library_fusions()
+    if have is not None:
+        return have == types
+    if not jaxlib_knows(LIBRARY_OPTION):
+        return False
+    if backend_started():
+        if warn:
+            warnings.warn(
+                f"jaxnav: JAX's backend has already started; the library-fusion setting would take "
+                f"effect only in a new process (set XLA_FLAGS=--{LIBRARY_OPTION}={types} before running Python)",
+                stacklevel=2,
+            )
+        return False
+    os.environ[XLA_ENV] = (os.environ.get(XLA_ENV, "") + f" --{LIBRARY_OPTION}={types}").strip()
     return True
 
 

@@ -1,5 +1,5 @@
-"""The XLA CPU thread and loop-kernel settings (jaxnav.runtime, ``jaxnav --threads``,
-``--loop-kernels``): applied only before JAX starts, never overriding the environment, and speed
+"""The XLA CPU thread, loop-kernel and library-fusion settings (jaxnav.runtime, ``jaxnav --threads``,
+``--loop-kernels``, ``--library-fusions``): applied only before JAX starts, never overriding the environment, and speed
 knobs only (the same estimates).
 
 Each case runs in a fresh interpreter: the pool size is fixed once per process."""
@@ -175,10 +175,71 @@ cli.main(sys.argv[1:])
         return _python(code, extra, argv).strip().split(" ", 1)[-1]
 
     opt = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
-    assert flags_seen("check-jacobians") == opt + "1000000"
-    assert flags_seen("--loop-kernels", "5000", "check-jacobians") == opt + "5000"
-    assert flags_seen("--loop-kernels", "0", "check-jacobians") == "None"
-    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": opt + "77"}) == opt + "77"
+    lib = "--xla_cpu_experimental_ynn_fusion_type=dot"
+    assert flags_seen("check-jacobians") == f"{opt}1000000 {lib}"
+    assert flags_seen("--loop-kernels", "5000", "check-jacobians") == f"{opt}5000 {lib}"
+    assert flags_seen("--loop-kernels", "0", "--library-fusions", "xla", "check-jacobians") == "None"
+    assert flags_seen("--library-fusions", "dot,reduce", "check-jacobians").endswith("ynn_fusion_type=dot,reduce")
+    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": opt + "77"}) == f"{opt}77 {lib}"
+    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": lib + "x"}) == f"{lib}x {opt}1000000"
+
+
+#: a vmapped small reduction, as in a batched filter step: does XLA hand it to YNNPACK?
+_REDUCE = """
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+f = jax.jit(jax.vmap(lambda P, h: jnp.sum(P * h[None, :], axis=1)))
+print("library" if "__ynn_fusion" in f.lower(jnp.ones((64, 16, 16)), jnp.ones((64, 16))).compile().as_text() else "xla")
+"""
+
+#: a vmapped sweep of four points, its metrics as JSON
+_SWEEP = """
+import json
+import jax, jax.numpy as jnp
+jax.config.update("jax_enable_x64", True)
+from jaxnav import sweep as sw
+from jaxnav.sim import SimConfig, simulate
+flight, _ = simulate(jax.random.PRNGKey(3), SimConfig(duration=4.0))
+b = sw.make_batch([sw.prepare(flight, "two_level_raw")])
+v = jnp.asarray([[0.05], [0.1], [0.2], [0.4]])
+m = sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), v, b.params, b.flights, b.starts)
+print(json.dumps({k: jnp.asarray(a, float).ravel().tolist() for k, a in m.items()}))
+"""
+
+
+def test_library_fusions_take_effect_and_give_the_same_metrics():
+    """Limited to dots, XLA keeps a vmapped reduction out of YNNPACK, and a batched sweep gives the
+    same metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
+    from jaxnav import runtime
+
+    if not runtime.jaxlib_knows(runtime.LIBRARY_OPTION):
+        pytest.fail(f"the installed jaxlib has no {runtime.LIBRARY_OPTION}; jaxnav's setting is then inert")
+    setting = "from jaxnav import runtime; assert runtime.set_cpu_library_fusions()\n"
+    plain = _python(_REDUCE).strip()
+    assert _python(setting + _REDUCE).strip() == "xla"
+    assert plain in ("library", "xla")  # XLA's own default (library on this jaxlib, seen)
+    a = json.loads(_python(_SWEEP).strip().splitlines()[-1])
+    b = json.loads(_python(setting + _SWEEP).strip().splitlines()[-1])
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-11, atol=1e-13, err_msg=k)
+    code = """
+import os, warnings
+from jaxnav import runtime
+os.environ["XLA_FLAGS"] = "--xla_cpu_experimental_ynn_fusion_type=dot,reduce"
+assert runtime.cpu_library_fusions() == "dot,reduce"
+assert runtime.set_cpu_library_fusions("dot,reduce") and not runtime.set_cpu_library_fusions("dot")
+assert runtime.set_cpu_library_fusions(None)  # XLA's default: nothing to do
+del os.environ["XLA_FLAGS"]
+import jax
+jax.devices()
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    assert runtime.set_cpu_library_fusions() is False
+assert len(w) == 1 and "new process" in str(w[0].message)
+assert "XLA_FLAGS" not in os.environ
+print("ok")
+"""
+    assert _python(code).strip().endswith("ok")
 
 
 def test_one_thread_gives_the_same_estimates(plain):
