@@ -44,7 +44,8 @@ Implementations (every one runs the same model and the same numbers):
   model with ``structure=None`` (its dense prediction), ``jaxnav_fullcov_f64`` on the model's
   ``Structure`` without its reduced block (structured prediction on the full 26 × 26 P);
   and batched through :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around
-  0.1 m; B > 128 as a ``lax.map`` over vmapped chunks of 128 points, ``INNER_CHUNK``);
+  0.1 m; B > 64 as a ``lax.map`` over vmapped chunks of 64 points, ``INNER_CHUNK``, the chunk
+  of :func:`jaxnav.sweep.sweep`);
 * gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
   log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
   blocks), against the forward run ``jaxnav_f64`` (``grad_over_forward``, the same engine path);
@@ -74,8 +75,8 @@ its position difference from the NumPy reference.  What each rung changes is in
 :data:`ABLATION`.
 
 ``--grid`` runs the whole benchmark once per XLA setting of :data:`GRID` (threads 1 or one per
-core × loop kernels on (``LOOP_KERNEL_BYTES``) or off (XLA's 1 kB)), each in a fresh process
-(4× the run time), and writes one JSON whose headline figures take each implementation's best
+core × loop kernels on (``LOOP_KERNEL_BYTES``) or off (XLA's 1 kB) × library fusions dots only or
+XLA's default), each in a fresh process (8× the run time), and writes one JSON whose headline figures take each implementation's best
 setting (``best_setting``); every setting's whole result is under ``grid``.  Ratios between two
 implementations whose best settings differ are the ratio of their medians (``paired: false``,
 the range from the extremes), the ablation stays in the default setting (its rounds paired).
@@ -83,7 +84,7 @@ the range from the extremes), the ablation stays in the default setting (its rou
 Usage::
 
     python benchmarks/throughput.py [--json] [--out FILE.json] [--quick] [--repeat 3] [--threads 1]
-                                    [--loop-kernels 1000000] [--grid]
+                                    [--loop-kernels 1000000] [--library-fusions dot] [--grid]
 
 The JSON object (every timing, all repeats under ``timings_s``, the machine and its load average)
 is written to ``--out``, by default ``benchmarks/results/throughput.json``, the file BENCHMARKS.md
@@ -95,8 +96,10 @@ same pool; 1 (the default, what the ``jaxnav`` command line uses) or 0 for XLA's
 thread per core.  An explicit ``PJRT_NPROC`` in the environment wins.  ``--loop-kernels BYTES``
 likewise sets XLA's loop-kernel threshold for the whole process
 (:func:`jaxnav.runtime.set_cpu_loop_kernels`, the ``jaxnav`` command line's default of 1 000 000;
-0 leaves XLA's 1 kB): every JAX peer runs under the same setting.  A threshold already in
-``XLA_FLAGS`` wins.
+0 leaves XLA's 1 kB): every JAX peer runs under the same setting.  ``--library-fusions TYPES``
+(:func:`jaxnav.runtime.set_cpu_library_fusions`, the command line's default ``dot``; ``xla``
+leaves XLA's default) chooses what XLA hands to YNNPACK, again for every JAX implementation.  A
+setting already in ``XLA_FLAGS`` wins.
 
 ``--quick`` (a smoke run): a 5 s flight for the single runs, 10-step runs for the batches, batch
 sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
@@ -114,17 +117,19 @@ import time
 from pathlib import Path
 
 if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX starts its backend: first
-    from jaxnav.runtime import LOOP_KERNEL_BYTES, set_cpu_loop_kernels
+    from jaxnav.runtime import LIBRARY_FUSIONS, LOOP_KERNEL_BYTES, set_cpu_library_fusions, set_cpu_loop_kernels
 
     _pre = argparse.ArgumentParser(add_help=False)
     _pre.add_argument("--threads", type=int, default=1)
     _pre.add_argument("--loop-kernels", type=int, default=LOOP_KERNEL_BYTES)
+    _pre.add_argument("--library-fusions", default=LIBRARY_FUSIONS)
     _pre.add_argument("--grid", action="store_true")
     _pa = _pre.parse_known_args()[0]
     if not _pa.grid:  # --grid sets them per subprocess
         if _pa.threads > 0:
             os.environ.setdefault("PJRT_NPROC", str(_pa.threads))
         set_cpu_loop_kernels(_pa.loop_kernels)
+        set_cpu_library_fusions(None if _pa.library_fusions == "xla" else _pa.library_fusions)
 
 import jax  # noqa: E402
 
@@ -138,7 +143,7 @@ from jaxnav import sweep as sw  # noqa: E402
 from jaxnav import tune as tn  # noqa: E402
 from jaxnav.flight import with_dtype  # noqa: E402
 from jaxnav.models import MODELS  # noqa: E402
-from jaxnav.runtime import LOOP_KERNEL_BYTES  # noqa: E402
+from jaxnav.runtime import LIBRARY_FUSIONS, LOOP_KERNEL_BYTES  # noqa: E402
 from jaxnav.sim import SimConfig, simulate  # noqa: E402
 
 # ------------------------------------------------------------------------------------------------
@@ -719,7 +724,7 @@ def dynamax_run_fn(fns):
 
 COMPILE_S: dict = {}
 #: jaxnav batches above this many points run as a lax.map over vmapped chunks of it (sweep.py)
-INNER_CHUNK = 128
+INNER_CHUNK = 64
 
 
 def warm(name, fn):
@@ -788,20 +793,21 @@ def machine_info():
     }
 
 
-#: the XLA settings of ``--grid``: (name, threads, loop-kernel bytes); threads 0 is XLA's default
-#: pool of one thread per core, loop kernels 0 XLA's default 1 kB threshold
-GRID = (
-    ("threads=1,loop_kernels=on", 1, LOOP_KERNEL_BYTES),
-    ("threads=1,loop_kernels=off", 1, 0),
-    ("threads=per_core,loop_kernels=on", 0, LOOP_KERNEL_BYTES),
-    ("threads=per_core,loop_kernels=off", 0, 0),
+#: the XLA settings of ``--grid``: (name, threads, loop-kernel bytes, library fusions); threads 0
+#: is XLA's default pool of one thread per core, loop kernels 0 XLA's default 1 kB threshold,
+#: library fusions "xla" XLA's default set of YNNPACK fusions
+GRID = tuple(
+    (f"threads={tn},loop_kernels={ln},library_fusions={fn}", t, lk, f)
+    for tn, t in (("1", 1), ("per_core", 0))
+    for ln, lk in (("on", LOOP_KERNEL_BYTES), ("off", 0))
+    for fn, f in (("dot", LIBRARY_FUSIONS), ("xla", "xla"))
 )
 
 
 def _clean_env(threads: int, loop_bytes: int) -> dict:
-    """The environment of one grid subprocess: this process's, with the pool size and the
-    loop-kernel threshold replaced by the setting's."""
-    from jaxnav.runtime import ENV, LOOP_OPTION, XLA_ENV
+    """The environment of one grid subprocess: this process's, with the pool size, the
+    loop-kernel threshold and the library fusions removed (the subprocess sets its own)."""
+    from jaxnav.runtime import ENV, LIBRARY_OPTION, LOOP_OPTION, XLA_ENV
 
     env = dict(os.environ)
     env.pop(ENV, None)
@@ -814,7 +820,8 @@ def _clean_env(threads: int, loop_bytes: int) -> dict:
             if not opts:
                 continue
             f = "--xla_backend_extra_options=" + ",".join(opts)
-        flags.append(f)
+        if not f.startswith(f"--{LIBRARY_OPTION}="):
+            flags.append(f)
     env[XLA_ENV] = " ".join(flags)
     return env
 
@@ -843,9 +850,10 @@ def run_grid(args) -> int:
     t_start = time.perf_counter()
     runs: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, threads, lk in GRID:
+        for name, threads, lk, lib in GRID:
             out = Path(tmp) / f"{name}.json"
             cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(threads), "--loop-kernels", str(lk)]
+            cmd += ["--library-fusions", lib]
             cmd += ["--out", str(out)]
             for flag, v in (
                 ("--repeat", args.repeat),
@@ -1000,6 +1008,13 @@ def main(argv=None):
         metavar="BYTES",
         help="XLA's loop-kernel threshold for every JAX implementation (jaxnav.runtime."
         "set_cpu_loop_kernels; 0: XLA's default of 1 kB; default 1000000)",
+    )
+    ap.add_argument(
+        "--library-fusions",
+        default=LIBRARY_FUSIONS,
+        metavar="TYPES",
+        help="the operations XLA may hand to YNNPACK, for every JAX implementation (jaxnav.runtime."
+        "set_cpu_library_fusions; 'xla': XLA's default; default 'dot')",
     )
     ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 5)")
     ap.add_argument(
