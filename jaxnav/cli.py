@@ -58,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="TYPES",
         help="operations XLA's CPU compiler may hand to its YNNPACK library, comma-separated "
-        "(jaxnav.runtime.set_cpu_library_fusions; 'xla': XLA's default).  Default: 'dot' (batched "
-        "sweeps about 1.3-1.8x faster); a choice already in XLA_FLAGS wins",
+        "(jaxnav.runtime.set_cpu_library_fusions; 'xla': XLA's default).  Default: 'dot' (faster "
+        "batched sweeps); a choice already in XLA_FLAGS wins",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:

@@ -28,8 +28,9 @@ option ``xla_cpu_experimental_ynn_fusion_type``).  For dots that pays; for the s
 of a filter step under ``vmap`` (``P Hᵀ``, 3 × 3 and 4 × 4 rotation products, one per run) each
 library call costs more than the reduction, and it keeps the reduction out of XLA's own fused
 loops.  :func:`set_cpu_library_fusions` limits the library to dots for this process
-(:data:`LIBRARY_FUSIONS`): batched sweeps run about 1.3× (float64) to 1.8× (float32) faster
-(``benchmarks/throughput.py``); single runs, whose step loop is one kernel, do not change.  The
+(:data:`LIBRARY_FUSIONS`): the B = 1024 sweep kernel ran 1.2× (float64) and 1.3–1.9× (float32)
+faster, measured in separate processes (docs/design_notes.md); single runs, whose step loop is
+one kernel, do not change.  The
 ``jaxnav`` command line sets it (``--library-fusions``); a jaxlib without the option is left alone.
 
 **Compiled programs kept between runs.**  Compiling a filter program takes seconds, running it
