@@ -423,12 +423,13 @@ def _concretely_reduced(model: Model, P0) -> bool:
 class Fold(NamedTuple):
     """A step-by-step reduction of a run's estimates (``fold`` of :func:`run`).
 
-    fn : ``(params, acc, est_k, extra_k) -> acc`` (static: hashable and compared by value, e.g.
-        a module-level function or a frozen dataclass instance; a new ``functools.partial``
-        compiles anew), where ``est_k`` is one step's row of the
-        :class:`Estimates` (the fields a run stores, each without its time axis) and ``extra_k``
-        the step's row of ``xs``.
+    fn : ``(params, acc, est_k, extra_k) -> acc``, static: hashable and compared by value
+        (a module-level function or a frozen dataclass instance; a new ``functools.partial``
+        compiles anew).  ``est_k`` is one step's row of the :class:`Estimates` (the fields a
+        run stores, each without its time axis), ``extra_k`` the step's row of ``xs``.
+
     init : the accumulator before the first step (a pytree of arrays).
+
     xs : a pytree of (T, ...) arrays, read one row per step (e.g. the truth).
     """
 
