@@ -608,8 +608,7 @@ def run_metrics(model, base_dim, bias, names, values, params, flight, start, cap
     """Set the named parameters to ``values`` (K,), run the engine, reduce to metrics.
 
     The run folds the per-step terms into totals as it goes (:func:`stats_fold`): a sweep's memory
-    does not grow with the flight's length, and each chunk's step loop stays small enough for XLA
-    to compile into one kernel."""
+    does not grow with the flight's length."""
     for i, name in enumerate(names):
         params = set_param(params, name, values[i])
     x0, P0 = initial(model, base_dim, bias, params, start)
