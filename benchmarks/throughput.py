@@ -76,10 +76,11 @@ its position difference from the NumPy reference.  What each rung changes is in
 
 ``--grid`` runs the whole benchmark once per XLA setting of :data:`GRID` (threads 1 or one per
 core × loop kernels on (``LOOP_KERNEL_BYTES``) or off (XLA's 1 kB) × library fusions dots only or
-XLA's default), each in a fresh process (8× the run time), and writes one JSON whose headline figures take each implementation's best
-setting (``best_setting``); every setting's whole result is under ``grid``.  Ratios between two
-implementations whose best settings differ are the ratio of their medians (``paired: false``,
-the range from the extremes), the ablation stays in the default setting (its rounds paired).
+XLA's default), each in a fresh process (8× the run time), and writes one JSON whose headline
+figures take each implementation's best setting (``best_setting``); every setting's whole result
+is under ``grid``.  Ratios between two implementations whose best settings differ are the ratio
+of their medians (``paired: false``, the range from the extremes), the ablation stays in the
+default setting (its rounds paired).
 
 Usage::
 

@@ -30,8 +30,8 @@ library call costs more than the reduction, and it keeps the reduction out of XL
 loops.  :func:`set_cpu_library_fusions` limits the library to dots for this process
 (:data:`LIBRARY_FUSIONS`): the B = 1024 sweep kernel ran 1.2× (float64) and 1.3–1.9× (float32)
 faster, measured in separate processes (docs/design_notes.md); single runs, whose step loop is
-one kernel, do not change.  The
-``jaxnav`` command line sets it (``--library-fusions``); a jaxlib without the option is left alone.
+one kernel, do not change.  The ``jaxnav`` command line sets it (``--library-fusions``); a jaxlib
+without the option is left alone.
 
 **Compiled programs kept between runs.**  Compiling a filter program takes seconds, running it
 on a flight of a few thousand steps a fraction of one.  :func:`use_compilation_cache` keeps XLA's
