@@ -99,8 +99,10 @@ likewise sets XLA's loop-kernel threshold for the whole process
 (:func:`jaxnav.runtime.set_cpu_loop_kernels`, the ``jaxnav`` command line's default of 1 000 000;
 0 leaves XLA's 1 kB): every JAX peer runs under the same setting.  ``--library-fusions TYPES``
 (:func:`jaxnav.runtime.set_cpu_library_fusions`, the command line's default ``dot``; ``xla``
-leaves XLA's default) chooses what XLA hands to YNNPACK, again for every JAX implementation.  A
-setting already in ``XLA_FLAGS`` wins.
+leaves XLA's default) chooses what XLA hands to YNNPACK, again for every JAX implementation, and
+``--fusion-emitters elemental|mlir|xla`` (:func:`jaxnav.runtime.set_cpu_fusion_emitters`, the
+command line's default ``elemental``) the code generator of XLA's fused loops.  A setting already
+in ``XLA_FLAGS`` wins.
 
 ``--quick`` (a smoke run): a 5 s flight for the single runs, 10-step runs for the batches, batch
 sizes 1 and 1024 in float64 only (the float32 batches and B = 16, 128 are reported as null);
@@ -118,12 +120,19 @@ import time
 from pathlib import Path
 
 if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX starts its backend: first
-    from jaxnav.runtime import LIBRARY_FUSIONS, LOOP_KERNEL_BYTES, set_cpu_library_fusions, set_cpu_loop_kernels
+    from jaxnav.runtime import (
+        LIBRARY_FUSIONS,
+        LOOP_KERNEL_BYTES,
+        set_cpu_fusion_emitters,
+        set_cpu_library_fusions,
+        set_cpu_loop_kernels,
+    )
 
     _pre = argparse.ArgumentParser(add_help=False)
     _pre.add_argument("--threads", type=int, default=1)
     _pre.add_argument("--loop-kernels", type=int, default=LOOP_KERNEL_BYTES)
     _pre.add_argument("--library-fusions", default=LIBRARY_FUSIONS)
+    _pre.add_argument("--fusion-emitters", default="elemental")
     _pre.add_argument("--grid", action="store_true")
     _pa = _pre.parse_known_args()[0]
     if not _pa.grid:  # --grid sets them per subprocess
@@ -131,6 +140,7 @@ if __name__ == "__main__":  # pool size and loop kernels are read once, when JAX
             os.environ.setdefault("PJRT_NPROC", str(_pa.threads))
         set_cpu_loop_kernels(_pa.loop_kernels)
         set_cpu_library_fusions(None if _pa.library_fusions == "xla" else _pa.library_fusions)
+        set_cpu_fusion_emitters({"elemental": False, "mlir": True}.get(_pa.fusion_emitters))
 
 import jax  # noqa: E402
 
@@ -807,8 +817,9 @@ GRID = tuple(
 
 def _clean_env(threads: int, loop_bytes: int) -> dict:
     """The environment of one grid subprocess: this process's, with the pool size, the
-    loop-kernel threshold and the library fusions removed (the subprocess sets its own)."""
-    from jaxnav.runtime import ENV, LIBRARY_OPTION, LOOP_OPTION, XLA_ENV
+    loop-kernel threshold, the library fusions and the fusion emitters removed (the subprocess
+    sets its own)."""
+    from jaxnav.runtime import EMITTER_OPTION, ENV, LIBRARY_OPTION, LOOP_OPTION, XLA_ENV
 
     env = dict(os.environ)
     env.pop(ENV, None)
@@ -821,7 +832,7 @@ def _clean_env(threads: int, loop_bytes: int) -> dict:
             if not opts:
                 continue
             f = "--xla_backend_extra_options=" + ",".join(opts)
-        if not f.startswith(f"--{LIBRARY_OPTION}="):
+        if not f.startswith((f"--{LIBRARY_OPTION}=", f"--{EMITTER_OPTION}=")):
             flags.append(f)
     env[XLA_ENV] = " ".join(flags)
     return env
@@ -854,7 +865,7 @@ def run_grid(args) -> int:
         for name, threads, lk, lib in GRID:
             out = Path(tmp) / f"{name}.json"
             cmd = [sys.executable, str(Path(__file__).resolve()), "--threads", str(threads), "--loop-kernels", str(lk)]
-            cmd += ["--library-fusions", lib]
+            cmd += ["--library-fusions", lib, "--fusion-emitters", args.fusion_emitters]
             cmd += ["--out", str(out)]
             for flag, v in (
                 ("--repeat", args.repeat),
@@ -1016,6 +1027,13 @@ def main(argv=None):
         metavar="TYPES",
         help="the operations XLA may hand to YNNPACK, for every JAX implementation (jaxnav.runtime."
         "set_cpu_library_fusions; 'xla': XLA's default; default 'dot')",
+    )
+    ap.add_argument(
+        "--fusion-emitters",
+        choices=("elemental", "mlir", "xla"),
+        default="elemental",
+        help="the code generator of XLA's fused loops, for every JAX implementation (jaxnav.runtime."
+        "set_cpu_fusion_emitters; 'xla': XLA's default, 'mlir'; default 'elemental')",
     )
     ap.add_argument("--duration", type=float, default=None, help="flight length [s] (default 120, quick 5)")
     ap.add_argument(

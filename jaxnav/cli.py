@@ -61,6 +61,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(jaxnav.runtime.set_cpu_library_fusions; 'xla': XLA's default).  Default: 'dot' (faster "
         "batched sweeps); a choice already in XLA_FLAGS wins",
     )
+    parser.add_argument(
+        "--fusion-emitters",
+        choices=("elemental", "mlir", "xla"),
+        default=None,
+        help="code generator of XLA's CPU fusions (jaxnav.runtime.set_cpu_fusion_emitters; "
+        "'xla': XLA's default, which is 'mlir').  Default: 'elemental' (faster to compile and "
+        "to run here); a choice already in XLA_FLAGS wins",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         importlib.import_module(f"jaxnav.commands.{name}").add_parser(sub)
@@ -71,8 +79,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from jaxnav.runtime import (
+        FUSION_EMITTERS,
         LIBRARY_FUSIONS,
         LOOP_KERNEL_BYTES,
+        set_cpu_fusion_emitters,
         set_cpu_library_fusions,
         set_cpu_loop_kernels,
         set_cpu_threads,
@@ -85,11 +95,13 @@ def main(argv: list[str] | None = None) -> int:
     loop_bytes = args.loop_kernels if args.loop_kernels is not None else LOOP_KERNEL_BYTES
     if loop_bytes < 0:
         parser.error(f"--loop-kernels must be >= 0 (got {loop_bytes})")
-    # both before any sub-command starts JAX
+    # all before any sub-command starts JAX
     set_cpu_threads(threads, warn=args.threads is not None)
     set_cpu_loop_kernels(loop_bytes, warn=args.loop_kernels is not None)
     lib = LIBRARY_FUSIONS if args.library_fusions is None else args.library_fusions
     set_cpu_library_fusions(None if lib == "xla" else lib, warn=args.library_fusions is not None)
+    emit = {"elemental": False, "mlir": True, "xla": None, None: FUSION_EMITTERS}[args.fusion_emitters]
+    set_cpu_fusion_emitters(emit, warn=args.fusion_emitters is not None)
     use_compilation_cache()
     try:
         return int(args.func(args) or 0)

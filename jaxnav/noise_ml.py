@@ -216,7 +216,12 @@ def _pad(y: Array, chunk: int) -> tuple[Array, Array]:
 
 
 def neg_log_likelihood(
-    logp: Array, y: Array, dt: float, chunk: int = CHUNK, riccati_steps: int = RICCATI_STEPS, p0_rw: float | None = None
+    logp: Array,
+    y: Array,
+    dt: float | Array,
+    chunk: int = CHUNK,
+    riccati_steps: int = RICCATI_STEPS,
+    p0_rw: float | None = None,
 ) -> Array:
     """Exact −log L of one axis' zero-mean record under white + GM (+ RW) noise.
 
@@ -230,7 +235,8 @@ def neg_log_likelihood(
 
     Returns
     -------
-    Scalar −log L [nats].  Differentiable in ``logp``; jit with ``dt``, ``chunk`` static.
+    Scalar −log L [nats].  Differentiable in ``logp``; jit with ``chunk`` and ``riccati_steps``
+    static (``dt`` may be traced).
     """
     t = y.shape[0]
     chunk = int(min(chunk, -(-t // 32) * 32))  # a multiple of linear_recurrence's block
@@ -261,15 +267,17 @@ def neg_log_likelihood(
 # ----------------------------------------------------------------------------------------------
 # maximisation over the axes
 # ----------------------------------------------------------------------------------------------
-@partial(jax.jit, static_argnames=("dt", "chunk"))
-def _nll_axes(logp: Array, y: Array, dt: float, chunk: int = CHUNK) -> Array:
-    """(A,) −log L of A axes; ``logp`` (A, P), ``y`` (A, T)."""
+@partial(jax.jit, static_argnames=("chunk",))
+def _nll_axes(logp: Array, y: Array, dt: Array, chunk: int = CHUNK) -> Array:
+    """(A,) −log L of A axes; ``logp`` (A, P), ``y`` (A, T), ``dt`` () traced (records of one
+    length share the program whatever their rate)."""
     return jax.vmap(lambda lp, yy: neg_log_likelihood(lp, yy, dt, chunk))(logp, y)
 
 
-@partial(jax.jit, static_argnames=("dt", "chunk"))
-def _nll_grad_hess_axes(logp: Array, y: Array, dt: float, chunk: int = CHUNK) -> tuple[Array, Array, Array]:
-    """(A,) −log L, (A, P) gradient and (A, P, P) Hessian in the log-parameters.
+@partial(jax.jit, static_argnames=("chunk",))
+def _nll_grad_hess_axes(logp: Array, y: Array, dt: Array, chunk: int = CHUNK) -> tuple[Array, Array, Array]:
+    """(A,) −log L, (A, P) gradient and (A, P, P) Hessian in the log-parameters (``dt`` traced, as
+    :func:`_nll_axes`).
 
     Forward-mode derivatives (``jax.jacfwd`` twice) keep no trajectory, so memory stays
     O(chunk · P²) per axis whatever the record length.
@@ -318,6 +326,7 @@ def maximize_likelihood(
     """
     dt = 1.0 / float(rate_hz)
     yj = jnp.asarray(y, dtype=jnp.float64)
+    dtj = jnp.asarray(dt, dtype=jnp.float64)
     a_n, t = yj.shape
     x = np.array(start, dtype=float)
     scale = np.exp(x[:, 0])
@@ -326,7 +335,7 @@ def maximize_likelihood(
     lam = np.full(a_n, 1e-3)
     done = np.zeros(a_n, bool)
     its = np.zeros(a_n, int)
-    f, g, h = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dt, chunk))
+    f, g, h = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dtj, chunk))
     for _ in range(max_iter):
         if done.all():
             break
@@ -346,14 +355,14 @@ def maximize_likelihood(
             step[i] = np.clip(x[i] + s, lo[i], hi[i]) - x[i]
         pred = -np.einsum("ap,ap->a", g, step) - 0.5 * np.einsum("ap,apq,aq->a", step, h, step)
         trial = x + step
-        f_new = np.asarray(_nll_axes(jnp.asarray(trial), yj, dt, chunk))
+        f_new = np.asarray(_nll_axes(jnp.asarray(trial), yj, dtj, chunk))
         ok = (f_new <= f + 1e-9 * np.abs(f)) & ~done
         finished = ~done & ((np.abs(pred) < tol) | (np.abs(f - f_new) < tol) & ok)
         lam = np.where(ok, np.maximum(lam / 10.0, 1e-9), lam * 10.0)
         x = np.where(ok[:, None], trial, x)
         done |= finished
         if ok.any():
-            f2, g2, h2 = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dt, chunk))
+            f2, g2, h2 = (np.asarray(v) for v in _nll_grad_hess_axes(jnp.asarray(x), yj, dtj, chunk))
             f, g, h = (
                 np.where(ok.reshape((-1,) + (1,) * (v.ndim - 1)), v2, v) for v, v2 in ((f, f2), (g, g2), (h, h2))
             )

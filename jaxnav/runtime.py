@@ -33,6 +33,16 @@ faster, measured in separate processes (docs/design_notes.md); single runs, whos
 one kernel, do not change.  The ``jaxnav`` command line sets it (``--library-fusions``); a jaxlib
 without the option is left alone.
 
+**Fusion emitters.**  XLA's CPU compiler generates the code of its fused loops with MLIR
+"fusion emitters" by default (the option ``xla_cpu_use_fusion_emitters``); its older elemental
+emitters give the same results to rounding.  For jaxnav's programs the older ones compile faster
+and run faster: a 60 s two-level run compiled in 1.5–2.1 s against 1.9–2.8 s, the simulator in
+1.7–2.4 s against 2.2–3.4 s, a 256-point batched sweep ran 1.2–1.4× faster (float64 and
+float32), and the test suite took 585 s against 755–931 s from cold (docs/design_notes.md).
+:func:`set_cpu_fusion_emitters` chooses them for this process (:data:`FUSION_EMITTERS`); the
+``jaxnav`` command line sets it (``--fusion-emitters``); a jaxlib without the option is left
+alone.
+
 **Compiled programs kept between runs.**  Compiling a filter program takes seconds, running it
 on a flight of a few thousand steps a fraction of one.  :func:`use_compilation_cache` keeps XLA's
 compiled programs on disk (JAX's persistent compilation cache), so that a second run of the same
@@ -60,6 +70,10 @@ LOOP_KERNEL_BYTES = 1_000_000
 LIBRARY_OPTION = "xla_cpu_experimental_ynn_fusion_type"
 #: the operations jaxnav lets XLA hand to its YNNPACK library: dots only (see the module docstring)
 LIBRARY_FUSIONS = "dot"
+
+EMITTER_OPTION = "xla_cpu_use_fusion_emitters"
+#: whether jaxnav asks for XLA's MLIR fusion emitters: no (see the module docstring)
+FUSION_EMITTERS = False
 
 
 def backend_started() -> bool:
@@ -185,12 +199,38 @@ def jaxlib_knows(option: str) -> bool:
     return False
 
 
-def cpu_library_fusions() -> str | None:
-    """The YNNPACK fusion types that ``XLA_FLAGS`` asks for (None: XLA's default)."""
+def _xla_flag(option: str) -> str | None:
+    """The value that ``XLA_FLAGS`` gives ``--option`` (None: not there)."""
     import re
 
-    m = re.search("--" + LIBRARY_OPTION + r"=(\S*)", os.environ.get(XLA_ENV, ""))
+    m = re.search("--" + option + r"=(\S*)", os.environ.get(XLA_ENV, ""))
     return m.group(1) if m else None
+
+
+def _set_xla_flag(option: str, value: str, what: str, warn: bool) -> bool:
+    """Append ``--option=value`` to ``XLA_FLAGS`` unless it holds the option already (True only if
+    with the same value), jaxlib lacks it, or the backend has started (False; a warning naming
+    ``what`` if ``warn``)."""
+    have = _xla_flag(option)
+    if have is not None:
+        return have == value
+    if not jaxlib_knows(option):
+        return False
+    if backend_started():
+        if warn:
+            warnings.warn(
+                f"jaxnav: JAX's backend has already started; the {what} setting would take "
+                f"effect only in a new process (set XLA_FLAGS=--{option}={value} before running Python)",
+                stacklevel=3,
+            )
+        return False
+    os.environ[XLA_ENV] = (os.environ.get(XLA_ENV, "") + f" --{option}={value}").strip()
+    return True
+
+
+def cpu_library_fusions() -> str | None:
+    """The YNNPACK fusion types that ``XLA_FLAGS`` asks for (None: XLA's default)."""
+    return _xla_flag(LIBRARY_OPTION)
 
 
 def set_cpu_library_fusions(types: str | None = LIBRARY_FUSIONS, warn: bool = True) -> bool:
@@ -209,21 +249,30 @@ def set_cpu_library_fusions(types: str | None = LIBRARY_FUSIONS, warn: bool = Tr
     """
     if types is None:
         return True
-    have = cpu_library_fusions()
-    if have is not None:
-        return have == types
-    if not jaxlib_knows(LIBRARY_OPTION):
-        return False
-    if backend_started():
-        if warn:
-            warnings.warn(
-                f"jaxnav: JAX's backend has already started; the library-fusion setting would take "
-                f"effect only in a new process (set XLA_FLAGS=--{LIBRARY_OPTION}={types} before running Python)",
-                stacklevel=2,
-            )
-        return False
-    os.environ[XLA_ENV] = (os.environ.get(XLA_ENV, "") + f" --{LIBRARY_OPTION}={types}").strip()
-    return True
+    return _set_xla_flag(LIBRARY_OPTION, types, "library-fusion", warn)
+
+
+def cpu_fusion_emitters() -> bool | None:
+    """Whether ``XLA_FLAGS`` asks for XLA's MLIR fusion emitters (None: XLA's default, on)."""
+    v = _xla_flag(EMITTER_OPTION)
+    return None if v is None else v.lower() in ("true", "1")
+
+
+def set_cpu_fusion_emitters(use: bool | None = FUSION_EMITTERS, warn: bool = True) -> bool:
+    """Choose the code generator of XLA's CPU fusions for this process (adds
+    ``--xla_cpu_use_fusion_emitters=true|false`` to ``XLA_FLAGS``).
+
+    Parameters
+    ----------
+    use : False (jaxnav's default, :data:`FUSION_EMITTERS`) for XLA's elemental emitters, True for
+        its MLIR fusion emitters; None leaves XLA's default (the MLIR ones).
+    warn : warn when it comes too late (as :func:`set_cpu_threads`).
+
+    Returns True if the setting will take effect; False as :func:`set_cpu_library_fusions`.
+    """
+    if use is None:
+        return True
+    return _set_xla_flag(EMITTER_OPTION, "true" if use else "false", "fusion-emitter", warn)
 
 
 #: the environment variable naming the folder of jaxnav's compilation cache ("off": none)

@@ -9,8 +9,9 @@ import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)
-# Compile every worker's programs with the loop kernels and library fusions that the commands use
-# (jaxnav.runtime.set_cpu_loop_kernels, LOOP_KERNEL_BYTES; set_cpu_library_fusions): the tests then run the compiler
+# Compile every worker's programs with the loop kernels, library fusions and fusion emitters that the
+# commands use (jaxnav.runtime.set_cpu_loop_kernels, LOOP_KERNEL_BYTES; set_cpu_library_fusions;
+# set_cpu_fusion_emitters): the tests then run the compiler
 # configuration a user's `jaxnav run` gets, and the in-process command-line tests, which set it
 # too, change nothing in whichever worker they start JAX in.  A single run's step loop is then
 # one kernel (test_eskf and test_faults, cold, one process: 333 s -> 244 s; the whole suite's
@@ -20,6 +21,7 @@ from jaxnav import runtime as _runtime  # noqa: E402
 
 _runtime.set_cpu_loop_kernels(_runtime.LOOP_KERNEL_BYTES, warn=False)
 _runtime.set_cpu_library_fusions(_runtime.LIBRARY_FUSIONS, warn=False)
+_runtime.set_cpu_fusion_emitters(_runtime.FUSION_EMITTERS, warn=False)
 # Share compiled XLA programs between the xdist workers, the notebook kernel, the subprocess tests
 # and later runs: the suite compiles the same scans many times over, and compilation dominates its
 # run time.  Every program is kept (no minimum compile time): after the per-module clear below,

@@ -78,28 +78,47 @@ def test_explicit_environment_wins():
     assert _python(code, {"PJRT_NPROC": "2"}).split() == ["False", "2"]
 
 
-def test_command_line_default_and_option():
-    """``jaxnav`` sets the pool before the sub-command runs: 1 by default, ``--threads N`` if given."""
-    code = """
-import os, sys
+#: ``jaxnav`` with every sub-command replaced by a report of one environment variable (argv[1]);
+#: each case of argv[2] (a JSON list of ``[argv, extra environment]``) starts from the environment
+#: without any thread or device setting, plus its extra.  The stubs never start JAX's backend (the
+#: script checks), so each case sees the process as a fresh interpreter would.
+_CLI_CASES = """
+import importlib, json, os, sys
 import jaxnav.cli as cli
-import importlib
-for name in cli.COMMANDS:  # every sub-command only reports the pool it was given (add_parser registers run)
-    importlib.import_module("jaxnav.commands." + name).run = (
-        lambda args: print("PJRT_NPROC", os.environ.get("PJRT_NPROC")) or 0)
-cli.main(sys.argv[1:])
+from jaxnav import runtime
+var = sys.argv[1]
+for name in cli.COMMANDS:
+    importlib.import_module("jaxnav.commands." + name).run = lambda args: print("SEEN", os.environ.get(var)) or 0
+for argv, extra in json.loads(sys.argv[2]):
+    for k in ("PJRT_NPROC", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES"):
+        os.environ.pop(k, None)
+    os.environ.update(extra)
+    cli.main(argv)
+assert not runtime.backend_started()
 """
 
-    def env_seen(*argv, extra=None):
-        return _python(code, extra, argv).split()[-1]
 
-    assert env_seen("check-jacobians") == "1"
-    assert env_seen("--threads", "3", "check-jacobians") == "3"
-    assert env_seen("--threads", "0", "check-jacobians") == "None"  # XLA's default
-    # several CPU devices (sharded sweeps): their shards need the pool, so the default leaves it
-    assert env_seen("sweep", "demo", extra={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}) == "None"
-    assert env_seen("check-jacobians", extra={"JAX_NUM_CPU_DEVICES": "2"}) == "None"
-    assert env_seen("tune", "demo") == "None"  # the reverse pass gains from the pool
+def _cli_seen(var, cases):
+    """What each ``jaxnav`` case of ``cases`` (``(argv, extra env)`` pairs) set ``var`` to, in one
+    interpreter (see :data:`_CLI_CASES`)."""
+    out = _python(_CLI_CASES, argv=(var, json.dumps([[list(a), e or {}] for a, e in cases])))
+    seen = [ln.split(" ", 1)[1] for ln in out.splitlines() if ln.startswith("SEEN ")]
+    assert len(seen) == len(cases), out
+    return seen
+
+
+def test_command_line_default_and_option():
+    """``jaxnav`` sets the pool before the sub-command runs: 1 by default, ``--threads N`` if given."""
+    cases = [
+        (("check-jacobians",), None, "1"),
+        (("--threads", "3", "check-jacobians"), None, "3"),
+        (("--threads", "0", "check-jacobians"), None, "None"),  # XLA's default
+        # several CPU devices (sharded sweeps): their shards need the pool, so the default leaves it
+        (("sweep", "demo"), {"XLA_FLAGS": "--xla_force_host_platform_device_count=2"}, "None"),
+        (("check-jacobians",), {"JAX_NUM_CPU_DEVICES": "2"}, "None"),
+        (("tune", "demo"), None, "None"),  # the reverse pass gains from the pool
+    ]
+    assert _cli_seen("PJRT_NPROC", [(a, e) for a, e, _ in cases]) == [want for *_, want in cases]
 
 
 def test_set_cpu_loop_kernels_merges_and_respects_the_environment():
@@ -162,26 +181,28 @@ def test_loop_kernels_take_effect_and_give_the_same_estimates(plain):
 def test_command_line_sets_loop_kernels():
     """``jaxnav`` asks for loop kernels of up to 1 MB by default; ``--loop-kernels N`` changes it,
     0 leaves XLA's default, and a threshold already in ``XLA_FLAGS`` wins."""
-    code = """
-import os, sys
-import jaxnav.cli as cli
-import importlib
-for name in cli.COMMANDS:
-    importlib.import_module("jaxnav.commands." + name).run = lambda args: print("XLA_FLAGS", os.environ.get("XLA_FLAGS")) or 0
-cli.main(sys.argv[1:])
-"""
-
-    def flags_seen(*argv, extra=None):
-        return _python(code, extra, argv).strip().split(" ", 1)[-1]
-
     opt = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold="
     lib = "--xla_cpu_experimental_ynn_fusion_type=dot"
-    assert flags_seen("check-jacobians") == f"{opt}1000000 {lib}"
-    assert flags_seen("--loop-kernels", "5000", "check-jacobians") == f"{opt}5000 {lib}"
-    assert flags_seen("--loop-kernels", "0", "--library-fusions", "xla", "check-jacobians") == "None"
-    assert flags_seen("--library-fusions", "dot,reduce", "check-jacobians").endswith("ynn_fusion_type=dot,reduce")
-    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": opt + "77"}) == f"{opt}77 {lib}"
-    assert flags_seen("check-jacobians", extra={"XLA_FLAGS": lib + "x"}) == f"{lib}x {opt}1000000"
+    emit = "--xla_cpu_use_fusion_emitters=false"
+    cases = [
+        (("check-jacobians",), None),
+        (("--loop-kernels", "5000", "check-jacobians"), None),
+        (("--loop-kernels", "0", "--library-fusions", "xla", "--fusion-emitters", "xla", "check-jacobians"), None),
+        (("--library-fusions", "dot,reduce", "check-jacobians"), None),
+        (("check-jacobians",), {"XLA_FLAGS": opt + "77"}),
+        (("check-jacobians",), {"XLA_FLAGS": lib + "x"}),
+        (("--fusion-emitters", "mlir", "check-jacobians"), None),
+        (("--fusion-emitters", "elemental", "check-jacobians"), {"XLA_FLAGS": "--xla_cpu_use_fusion_emitters=true"}),
+    ]
+    seen = _cli_seen("XLA_FLAGS", cases)
+    assert seen[0] == f"{opt}1000000 {lib} {emit}"
+    assert seen[1] == f"{opt}5000 {lib} {emit}"
+    assert seen[2] == "None"
+    assert seen[3] == f"{opt}1000000 {lib},reduce {emit}"
+    assert seen[4] == f"{opt}77 {lib} {emit}"
+    assert seen[5] == f"{lib}x {opt}1000000 {emit}"
+    assert seen[6] == f"{opt}1000000 {lib} --xla_cpu_use_fusion_emitters=true"
+    assert seen[7] == f"--xla_cpu_use_fusion_emitters=true {opt}1000000 {lib}"  # the environment's choice stays
 
 
 #: a vmapped small reduction, as in a batched filter step: does XLA hand it to YNNPACK?
@@ -248,3 +269,41 @@ def test_one_thread_gives_the_same_estimates(plain):
     assert one["env"] == "1" and pool["env"] is None
     np.testing.assert_allclose(one["pos"], pool["pos"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one["P"], pool["P"], rtol=1e-12, atol=0)
+
+
+def test_fusion_emitters_give_the_same_estimates_and_respect_the_environment(plain):
+    """XLA's elemental fusion emitters give a filter run's estimates and a batched sweep's
+    metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
+    from jaxnav import runtime
+
+    if not runtime.jaxlib_knows(runtime.EMITTER_OPTION):
+        pytest.fail(f"the installed jaxlib has no {runtime.EMITTER_OPTION}; jaxnav's setting is then inert")
+    setting = "from jaxnav import runtime; assert runtime.set_cpu_fusion_emitters(False)\n"
+    run = json.loads(_python(setting + _RUN).strip().splitlines()[-1])
+    np.testing.assert_allclose(run["pos"], plain[1]["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run["P"], plain[1]["P"], rtol=1e-10, atol=0)
+    a = json.loads(_python(_SWEEP).strip().splitlines()[-1])
+    b = json.loads(_python(setting + _SWEEP).strip().splitlines()[-1])
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-11, atol=1e-13, err_msg=k)
+    code = """
+import os, warnings
+from jaxnav import runtime
+assert runtime.cpu_fusion_emitters() is None
+assert runtime.set_cpu_fusion_emitters(None) and "XLA_FLAGS" not in os.environ  # XLA's default
+os.environ["XLA_FLAGS"] = "--xla_cpu_use_fusion_emitters=true"
+assert runtime.cpu_fusion_emitters() is True
+assert runtime.set_cpu_fusion_emitters(True) and not runtime.set_cpu_fusion_emitters(False)
+del os.environ["XLA_FLAGS"]
+assert runtime.set_cpu_fusion_emitters(False) and runtime.cpu_fusion_emitters() is False
+del os.environ["XLA_FLAGS"]
+import jax
+jax.devices()
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    assert runtime.set_cpu_fusion_emitters(False) is False
+assert len(w) == 1 and "new process" in str(w[0].message)
+assert "XLA_FLAGS" not in os.environ
+print("ok")
+"""
+    assert _python(code).strip().endswith("ok")
