@@ -64,7 +64,7 @@ RICCATI_STEPS = 65536
 # ----------------------------------------------------------------------------------------------
 # parameters
 # ----------------------------------------------------------------------------------------------
-def _params(logp: Array, dt: float) -> tuple[Array, Array, Array, Array]:
+def _params(logp: Array, dt: float | Array) -> tuple[Array, Array, Array, Array]:
     """(φ, Q, R, Q_rw) from log-parameters (log σ_w, log σ_b, log τ_b [, log K])."""
     sw, sb, tb = jnp.exp(logp[0]), jnp.exp(logp[1]), jnp.exp(logp[2])
     phi = 1.0 - dt / tb
@@ -86,7 +86,7 @@ def _affine_combine(a, b):
 # ----------------------------------------------------------------------------------------------
 # one-state model: white + Gauss–Markov
 # ----------------------------------------------------------------------------------------------
-def riccati_gm(logp: Array, k: Array, dt: float) -> Array:
+def riccati_gm(logp: Array, k: Array, dt: float | Array) -> Array:
     """Closed-form predicted bias variance P_k (k = 0, 1, …) of the white + GM model.
 
     Parameters
@@ -144,7 +144,7 @@ def linear_recurrence(a: Array, u: Array, x0: Array, block: int = 32) -> tuple[A
     return x.reshape(n), cm[-1] * x0 + cu[-1]
 
 
-def _nll_gm_chunk(logp: Array, dt: float, x_in: Array, y: Array, k: Array, mask: Array) -> tuple[Array, Array]:
+def _nll_gm_chunk(logp: Array, dt: float | Array, x_in: Array, y: Array, k: Array, mask: Array) -> tuple[Array, Array]:
     """−log L of one chunk of the one-state model.
 
     ``y`` (C,) data at time indices ``k`` (C,), ``mask`` (C,) marks real (unpadded) samples,
@@ -185,7 +185,7 @@ def _riccati_2(logp, dt, p0, n_steps):
     return ps, change
 
 
-def _nll_rw_chunk(logp: Array, dt: float, x_in: Array, y: Array, pk: Array, mask: Array) -> tuple[Array, Array]:
+def _nll_rw_chunk(logp: Array, dt: float | Array, x_in: Array, y: Array, pk: Array, mask: Array) -> tuple[Array, Array]:
     """−log L of one chunk of the two-state model; ``pk`` (C, 2, 2) predicted covariances, ``x_in`` (2,)."""
     phi, _, r, _ = _params(logp, dt)
     f = jnp.diag(jnp.stack([phi, jnp.ones_like(phi)]))
