@@ -264,11 +264,16 @@ def set_cpu_fusion_emitters(use: bool | None = FUSION_EMITTERS, warn: bool = Tru
 
     Parameters
     ----------
-    use : False (jaxnav's default, :data:`FUSION_EMITTERS`) for XLA's elemental emitters, True for
+    use : bool or None
+        False (jaxnav's default, :data:`FUSION_EMITTERS`) for XLA's elemental emitters, True for
         its MLIR fusion emitters; None leaves XLA's default (the MLIR ones).
-    warn : warn when it comes too late (as :func:`set_cpu_threads`).
+    warn : bool
+        Warn when it comes too late (as :func:`set_cpu_threads`).
 
-    Returns True if the setting will take effect; False as :func:`set_cpu_library_fusions`.
+    Returns
+    -------
+    bool
+        True if the setting will take effect; False as for :func:`set_cpu_library_fusions`.
     """
     if use is None:
         return True
