@@ -38,7 +38,7 @@ without the option is left alone.
 emitters give the same results to rounding.  For jaxnav's programs the older ones compile faster
 and run faster: a 60 s two-level run compiled in 1.5–2.1 s against 1.9–2.8 s, the simulator in
 1.7–2.4 s against 2.2–3.4 s, a 256-point batched sweep ran 1.2–1.4× faster (float64 and
-float32), and the test suite took 585 s against 755–931 s from cold (docs/design_notes.md).
+float32), and the test suite took 585–684 s against 755–931 s from cold (docs/design_notes.md).
 :func:`set_cpu_fusion_emitters` chooses them for this process (:data:`FUSION_EMITTERS`); the
 ``jaxnav`` command line sets it (``--fusion-emitters``); a jaxlib without the option is left
 alone.
