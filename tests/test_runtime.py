@@ -2,7 +2,8 @@
 ``--loop-kernels``, ``--library-fusions``): applied only before JAX starts, never overriding the environment, and speed
 knobs only (the same estimates).
 
-Each case runs in a fresh interpreter: the pool size is fixed once per process."""
+Each case runs in a fresh interpreter: the pool size is fixed once per process.  The interpreters
+load one simulated flight from a file, and the cases without a setting share one interpreter."""
 
 import json
 import os
@@ -12,20 +13,32 @@ import sys
 import numpy as np
 import pytest
 
-_RUN = """
-import json, os, sys
+#: loads the flight of :func:`flight_file` (each interpreter would otherwise compile the simulator
+#: under its own settings)
+_FLIGHT = """
+import os
+import numpy as np
 import jax
 jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+from jaxnav.flight import Flight
+with np.load(os.environ["JAXNAV_TEST_FLIGHT"]) as z:
+    flight = Flight(**{k: jnp.asarray(z[k]) for k in z.files})
+"""
+
+_RUN = (
+    _FLIGHT
+    + """
+import json
 from jaxnav import filter as kf, sweep as sw
 from jaxnav.models import MODELS
-from jaxnav.sim import SimConfig, simulate
-flight, _ = simulate(jax.random.PRNGKey(3), SimConfig(duration=4.0))
 prep = sw.prepare(flight, "two_level_raw")
 m = MODELS["two_level"]
 x0, P0 = sw.initial(m, m.dim, "none", prep.params, prep.start)
 est = kf.run(m, prep.params, prep.flight, x0, P0)
 print(json.dumps({"env": os.environ.get("PJRT_NPROC"), "pos": est.position.tolist(), "P": est.P_diag.tolist()}))
 """
+)
 
 #: a loop whose buffers (a 64 × 64 float64 carry, 32 kB) exceed XLA's default of 1 kB (no dot:
 #: XLA hands dots to YNNPACK, which keeps a loop out of one kernel at any threshold)
@@ -154,28 +167,49 @@ print("ok")
 
 
 @pytest.fixture(scope="module")
-def plain():
-    """The loop and the filter run in a fresh interpreter without any setting: (loop, run)."""
-    out = _python(_LOOP + _RUN).strip().splitlines()
-    return out[0], json.loads(out[-1])
+def flight_file(tmp_path_factory):
+    """A 4 s simulated flight saved for the fresh interpreters: the environment that points them
+    at it (``JAXNAV_TEST_FLIGHT``, read by :data:`_FLIGHT`)."""
+    import jax
+
+    from jaxnav.sim import SimConfig, simulate
+
+    flight, _ = simulate(jax.random.PRNGKey(3), SimConfig(duration=4.0))
+    path = tmp_path_factory.mktemp("runtime") / "flight.npz"
+    np.savez(path, **{k: np.asarray(v) for k, v in flight._asdict().items() if v is not None})
+    return {"JAXNAV_TEST_FLIGHT": str(path)}
 
 
-def test_loop_kernels_take_effect_and_give_the_same_estimates(plain):
+def _outputs(out):
+    """The lines of a script of :data:`_LOOP`, :data:`_REDUCE`, :data:`_RUN` and :data:`_SWEEP`
+    pieces: the loop's and the reduction's word, the run's and the sweep's JSON, in order."""
+    return [json.loads(ln) if ln.startswith("{") else ln for ln in out.strip().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def plain(flight_file):
+    """The loop, the reduction, the filter run and the sweep in one fresh interpreter without any
+    setting: ``{"loop": …, "reduce": …, "run": …, "sweep": …}``."""
+    return dict(
+        zip(("loop", "reduce", "run", "sweep"), _outputs(_python(_LOOP + _REDUCE + _RUN + _SWEEP, flight_file)))
+    )
+
+
+def test_loop_kernels_take_effect_and_give_the_same_estimates(plain, flight_file):
     """With the setting a 32 kB loop compiles into one kernel (without it, into thunks), and a
     filter run gives the same estimates to rounding."""
     setting = "from jaxnav import runtime; assert runtime.set_cpu_loop_kernels(10**6)\n"
-    assert plain[0] == "thunks"
-    out = _python(setting + _LOOP + _RUN).strip().splitlines()
-    assert out[0] == "one kernel"
+    assert plain["loop"] == "thunks"
+    loop, fused = _outputs(_python(setting + _LOOP + _RUN, flight_file))
+    assert loop == "one kernel"
     assert (
         _python(
             _LOOP, {"XLA_FLAGS": "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=2000000"}
         ).strip()
         == "one kernel"
     )
-    fused = json.loads(out[-1])
-    np.testing.assert_allclose(fused["pos"], plain[1]["pos"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(fused["P"], plain[1]["P"], rtol=1e-10, atol=0)
+    np.testing.assert_allclose(fused["pos"], plain["run"]["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fused["P"], plain["run"]["P"], rtol=1e-10, atol=0)
 
 
 def test_command_line_sets_loop_kernels():
@@ -214,21 +248,20 @@ print("library" if "__ynn_fusion" in f.lower(jnp.ones((64, 16, 16)), jnp.ones((6
 """
 
 #: a vmapped sweep of four points, its metrics as JSON
-_SWEEP = """
+_SWEEP = (
+    _FLIGHT
+    + """
 import json
-import jax, jax.numpy as jnp
-jax.config.update("jax_enable_x64", True)
 from jaxnav import sweep as sw
-from jaxnav.sim import SimConfig, simulate
-flight, _ = simulate(jax.random.PRNGKey(3), SimConfig(duration=4.0))
 b = sw.make_batch([sw.prepare(flight, "two_level_raw")])
 v = jnp.asarray([[0.05], [0.1], [0.2], [0.4]])
 m = sw._batch_metrics(b.model, b.base_dim, b.bias, ("sigma_r",), v, b.params, b.flights, b.starts)
 print(json.dumps({k: jnp.asarray(a, float).ravel().tolist() for k, a in m.items()}))
 """
+)
 
 
-def test_library_fusions_take_effect_and_give_the_same_metrics():
+def test_library_fusions_take_effect_and_give_the_same_metrics(plain, flight_file):
     """Limited to dots, XLA keeps a vmapped reduction out of YNNPACK, and a batched sweep gives the
     same metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
     from jaxnav import runtime
@@ -236,11 +269,10 @@ def test_library_fusions_take_effect_and_give_the_same_metrics():
     if not runtime.jaxlib_knows(runtime.LIBRARY_OPTION):
         pytest.fail(f"the installed jaxlib has no {runtime.LIBRARY_OPTION}; jaxnav's setting is then inert")
     setting = "from jaxnav import runtime; assert runtime.set_cpu_library_fusions()\n"
-    plain = _python(_REDUCE).strip()
-    assert _python(setting + _REDUCE).strip() == "xla"
-    assert plain in ("library", "xla")  # XLA's own default (library on this jaxlib, seen)
-    a = json.loads(_python(_SWEEP).strip().splitlines()[-1])
-    b = json.loads(_python(setting + _SWEEP).strip().splitlines()[-1])
+    reduce, b = _outputs(_python(setting + _REDUCE + _SWEEP, flight_file))
+    assert reduce == "xla"
+    assert plain["reduce"] in ("library", "xla")  # XLA's own default (library on this jaxlib, seen)
+    a = plain["sweep"]
     for k in a:
         np.testing.assert_allclose(b[k], a[k], rtol=1e-11, atol=1e-13, err_msg=k)
     code = """
@@ -263,15 +295,15 @@ print("ok")
     assert _python(code).strip().endswith("ok")
 
 
-def test_one_thread_gives_the_same_estimates(plain):
-    one = json.loads(_python(_RUN, {"PJRT_NPROC": "1"}).strip().splitlines()[-1])
-    pool = plain[1]
+def test_one_thread_gives_the_same_estimates(plain, flight_file):
+    (one,) = _outputs(_python(_RUN, {**flight_file, "PJRT_NPROC": "1"}))
+    pool = plain["run"]
     assert one["env"] == "1" and pool["env"] is None
     np.testing.assert_allclose(one["pos"], pool["pos"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(one["P"], pool["P"], rtol=1e-12, atol=0)
 
 
-def test_fusion_emitters_give_the_same_estimates_and_respect_the_environment(plain):
+def test_fusion_emitters_give_the_same_estimates_and_respect_the_environment(plain, flight_file):
     """XLA's elemental fusion emitters give a filter run's estimates and a batched sweep's
     metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
     from jaxnav import runtime
@@ -279,11 +311,10 @@ def test_fusion_emitters_give_the_same_estimates_and_respect_the_environment(pla
     if not runtime.jaxlib_knows(runtime.EMITTER_OPTION):
         pytest.fail(f"the installed jaxlib has no {runtime.EMITTER_OPTION}; jaxnav's setting is then inert")
     setting = "from jaxnav import runtime; assert runtime.set_cpu_fusion_emitters(False)\n"
-    run = json.loads(_python(setting + _RUN).strip().splitlines()[-1])
-    np.testing.assert_allclose(run["pos"], plain[1]["pos"], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(run["P"], plain[1]["P"], rtol=1e-10, atol=0)
-    a = json.loads(_python(_SWEEP).strip().splitlines()[-1])
-    b = json.loads(_python(setting + _SWEEP).strip().splitlines()[-1])
+    run, b = _outputs(_python(setting + _RUN + _SWEEP, flight_file))
+    np.testing.assert_allclose(run["pos"], plain["run"]["pos"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(run["P"], plain["run"]["P"], rtol=1e-10, atol=0)
+    a = plain["sweep"]
     for k in a:
         np.testing.assert_allclose(b[k], a[k], rtol=1e-11, atol=1e-13, err_msg=k)
     code = """
