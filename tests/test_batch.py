@@ -97,6 +97,7 @@ def test_sweep_of_a_mixture_filter_scores_the_mixture_likelihood_and_finds_the_s
     np.testing.assert_allclose(float(r_off.metrics["nll"][0, 0]), float(s["nll"]), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_tuning_the_nlos_model_by_nll_recovers_the_simulators(nlos60):
     # From a wrong NLOS model (π 0.05 instead of 0.2, excess mean 0.5 instead of 1.25 m), Adam on the
     # mixture likelihood (no truth) recovers both within 30 %.  The probability moves on the logit
@@ -297,6 +298,7 @@ def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong():
     assert res.history[-1] < res.history[0]
 
 
+@pytest.mark.slow
 def test_tuning_sigma_r_col_by_nll_learns_each_anchors_noise():
     # 30 s simulated flight whose 4 anchors range with σ_r = 0.05, 0.1, 0.2, 0.3 m, filtered from
     # one σ_r = 0.1 m for all: one multiplier per range column, tuned by the innovation likelihood

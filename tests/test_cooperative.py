@@ -203,6 +203,7 @@ def test_miluv_peer_ranges_leave_out_a_bad_row_and_say_where(miluv, tmp_path):
 
 
 @pytest.mark.usefixtures("fresh_memory")
+@pytest.mark.slow
 def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_path):
     """The robot-to-robot ranges add information: with them (κ = 2; the NLL picks 1 or 2 on these
     flights, docs/real_data.md), each robot's filter error against mocap is lower than alone.
@@ -249,6 +250,7 @@ def test_peer_pass_lowers_every_miluv_robots_filter_error(miluv, capsys, tmp_pat
 
 
 @pytest.mark.usefixtures("fresh_memory")
+@pytest.mark.slow
 def test_the_anchor_likelihood_keeps_the_peer_pass_only_where_it_helps(miluv):
     """With the gate alone (no mixture) ifo003's solo track is 6 m off and the peer pass helps
     ifo003 but hurts the other two (docs/real_data.md).  The pass kept per robot — the one with

@@ -263,6 +263,7 @@ def test_smoother_needs_stored_predictions():
         )
 
 
+@pytest.mark.slow
 def test_smoother_beats_filter_and_the_other_models():
     """Same 8 simulated 30 s flights (Table 1 IMU with turn-on biases) for every estimator."""
     flights, truth = _flights(8, 7, default_sim_params())
@@ -358,6 +359,7 @@ def test_gradient_through_filter_and_smoother_is_finite_and_right():
 MIXTURE = dict(nlos_prob=0.2, nlos_mean=1.25, nlos_sd=1.5 / np.sqrt(12.0))
 
 
+@pytest.mark.slow
 def test_nlos_outliers_gated_huber_and_ungated():
     """20 % NLOS ranges (+0.5…2 m): the 99 % χ²(1) gate keeps the error within 1.2× of the clean
     run; without it the error is much worse; Huber (k = 1.5) alone is in between; the LOS / NLOS

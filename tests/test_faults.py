@@ -248,6 +248,7 @@ def test_gyro_unit_likelihood_prefers_the_true_unit(sim):
     assert nll["rad/s"] < nll["deg/s"] - 0.5, nll
 
 
+@pytest.mark.slow
 def test_a_recording_without_a_preset_beats_the_ranges_alone(shared_data, tmp_path, capsys):
     """A Crazyflie flight whose meta.json names no sensor kind runs as ``generic``: the error-state
     filter must still be at least 30 % better than UWB-only multilateration on the same flight."""

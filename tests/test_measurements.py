@@ -160,6 +160,7 @@ def test_padding_keeps_the_readings_inert(flight):
     np.testing.assert_allclose(np.asarray(b.x)[:800], np.asarray(a.x), rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_uwb_system_positions_fused_from_a_recording():
     """``to_flight(..., positions_sd=σ)`` fuses a recording's uwb_positions.csv (here truth plus
     σ = 3 cm noise at 10 Hz, off the IMU grid): eskf gets more accurate than on ranges alone;

@@ -170,6 +170,7 @@ def async_flight():
     return simulate_async(jax.random.PRNGKey(0), AsyncSimConfig(duration=24.0))
 
 
+@pytest.mark.slow
 def test_async_uwb_own_time_beats_nearest(async_flight):
     """On a 20 Hz IMU with 8 × 50 Hz asynchronous ranges, the nearest-step placement uses about
     2 of every 5 ranges, each up to 25 ms off its time; the stamp placement uses all of them at

@@ -968,6 +968,7 @@ def small_datasets(draw):
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(small_datasets())
+@pytest.mark.slow
 def test_no_silent_nan_from_any_accepted_dataset(data):
     from jaxnav.pipeline import run_methods
 

@@ -195,6 +195,7 @@ def plain(flight_file):
     )
 
 
+@pytest.mark.slow
 def test_loop_kernels_take_effect_and_give_the_same_estimates(plain, flight_file):
     """With the setting a 32 kB loop compiles into one kernel (without it, into thunks), and a
     filter run gives the same estimates to rounding."""
@@ -261,6 +262,7 @@ print(json.dumps({k: jnp.asarray(a, float).ravel().tolist() for k, a in m.items(
 )
 
 
+@pytest.mark.slow
 def test_library_fusions_take_effect_and_give_the_same_metrics(plain, flight_file):
     """Limited to dots, XLA keeps a vmapped reduction out of YNNPACK, and a batched sweep gives the
     same metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
@@ -295,6 +297,7 @@ print("ok")
     assert _python(code).strip().endswith("ok")
 
 
+@pytest.mark.slow
 def test_one_thread_gives_the_same_estimates(plain, flight_file):
     (one,) = _outputs(_python(_RUN, {**flight_file, "PJRT_NPROC": "1"}))
     pool = plain["run"]
@@ -303,6 +306,7 @@ def test_one_thread_gives_the_same_estimates(plain, flight_file):
     np.testing.assert_allclose(one["P"], pool["P"], rtol=1e-12, atol=0)
 
 
+@pytest.mark.slow
 def test_fusion_emitters_give_the_same_estimates_and_respect_the_environment(plain, flight_file):
     """XLA's elemental fusion emitters give a filter run's estimates and a batched sweep's
     metrics to rounding; the setting respects ``XLA_FLAGS`` and comes too late once JAX runs."""
