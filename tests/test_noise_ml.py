@@ -147,7 +147,6 @@ def ml_fits():
     return identify_axes_ml(six_axes(61, SW, SB, TB), 100.0, start)
 
 
-@pytest.mark.slow
 def test_ml_recovers_parameters_within_reported_uncertainty(ml_fits):
     t = N_SIM * DT
     for i, d in enumerate(ml_fits):
