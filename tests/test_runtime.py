@@ -191,7 +191,11 @@ def plain(flight_file):
     """The loop, the reduction, the filter run and the sweep in one fresh interpreter without any
     setting: ``{"loop": …, "reduce": …, "run": …, "sweep": …}``."""
     return dict(
-        zip(("loop", "reduce", "run", "sweep"), _outputs(_python(_LOOP + _REDUCE + _RUN + _SWEEP, flight_file)))
+        zip(
+            ("loop", "reduce", "run", "sweep"),
+            _outputs(_python(_LOOP + _REDUCE + _RUN + _SWEEP, flight_file)),
+            strict=True,
+        )
     )
 
 
