@@ -21,6 +21,7 @@ reported beside it.
 Usage::
 
     python benchmarks/noise_id.py [--records 20] [--hours 3] [--seed 0] [--json PATH]
+    python benchmarks/noise_id.py --summarize      # the summary and table again from the JSON's rows
 """
 
 from __future__ import annotations
@@ -114,6 +115,30 @@ def run(records: int, hours: float, seed: int) -> dict:
     }
 
 
+def ideal_bound(rows: list[dict], records: int, hours: float, tol: float = 0.5) -> dict:
+    """What an ideal τ_b estimator can promise on these axes: the chance of a |relative error| ≤ ``tol``.
+
+    The bias observed alone (no white noise), sampled far faster than τ_b, bounds the spread of any
+    unbiased estimator of its log correlation time by sd(ln τ̂_b) ≥ √(2τ_b/T) (the Cramér–Rao bound
+    of an Ornstein–Uhlenbeck rate over T seconds).  With ln τ̂_b Gaussian at that bound, per axis
+    P = Φ(ln(1 + tol)/sd) − Φ(ln(1 − tol)/sd), taken at every axis's true τ_b.
+    """
+    t = hours * 3600.0
+    phi = lambda z: 0.5 * (1.0 + math.erf(z / math.sqrt(2.0)))  # noqa: E731
+    p_axis = {}
+    for r in rows:
+        sd = math.sqrt(2.0 * r["true"]["tau_b"] / t)
+        p_axis[(r["record"], r["axis"])] = phi(math.log1p(tol) / sd) - phi(math.log1p(-tol) / sd)
+    p_rec = [math.prod(v for (rec, _), v in p_axis.items() if rec == k) for k in range(records)]
+    return {
+        "tolerance": tol,
+        "axis_within_mean": float(np.mean(list(p_axis.values()))),
+        "record_within_mean": float(np.mean(p_rec)),
+        "all_records_within": float(math.prod(p_rec)),
+        "expected_records_outside": float(sum(1.0 - p for p in p_rec)),
+    }
+
+
 def summarize(res: dict) -> dict:
     """Median absolute relative errors, ML coverage and the Allan fit's per-record worst τ_b error."""
     rows = res["rows"]
@@ -149,6 +174,7 @@ def summarize(res: dict) -> dict:
             "per_record": [float(w) for w in worst],
             "records_within_50pct": int(np.sum(np.asarray(worst) <= 0.5)),
         }
+    out["ideal_bound"] = ideal_bound(rows, res["records"], res["hours"])
     out["ml"]["converged"] = int(sum(r["ml_converged"] for r in rows))
     out["negligible"] = {
         "allan": int(sum(r["allan_negligible"] for r in rows)),
@@ -174,8 +200,14 @@ def to_markdown(res: dict, s: dict) -> str:
         )
     wa, ww, wm = (s[e]["worst_axis_tau_b"] for e in ("allan", "allan_wls", "ml"))
     cell = lambda x: f"{x['median']:.1%} ({x['max']:.0%}); {x['records_within_50pct']}/{res['records']}"  # noqa: E731
+    ib = s["ideal_bound"]
     lines += [
         f"| worst axis τ_b per record: median (max); records ≤ 50 % | {cell(wa)} | {cell(ww)} | {cell(wm)} | | |",
+        "",
+        f"an unbiased τ_b estimator at the Cramér–Rao bound of the bias alone, sd(ln τ̂_b) = √(2τ_b/T), on "
+        f"these axes: within 50 % on {ib['axis_within_mean']:.1%} of the axes and {ib['record_within_mean']:.1%} "
+        f"of the records; all {res['records']} records within with probability {ib['all_records_within']:.2f} "
+        f"({ib['expected_records_outside']:.1f} records expected outside)",
         "",
         f"GLS χ²/dof of the Allan fit, mean over axes: {s['allan']['gls_chi2_per_dof_mean']:.2f}",
         "",
@@ -193,8 +225,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hours", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "noise_id.json"))
+    ap.add_argument(
+        "--summarize", action="store_true", help="recompute the summary of the existing --json file's rows (no new run)"
+    )
     a = ap.parse_args(argv)
-    res = run(a.records, a.hours, a.seed)
+    res = json.loads(Path(a.json).read_text()) if a.summarize else run(a.records, a.hours, a.seed)
     s = summarize(res)
     res["summary"] = s
     Path(a.json).parent.mkdir(parents=True, exist_ok=True)
