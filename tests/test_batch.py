@@ -16,6 +16,7 @@ from jaxnav import filter as kf
 from jaxnav import sweep as sw
 from jaxnav import tune as tn
 from jaxnav.cli import main
+from jaxnav.errors import InputError
 from jaxnav.sim import SimConfig, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -264,12 +265,32 @@ def test_gradients_match_central_finite_differences(sim30):
     theta = jnp.array([0.3, -0.4, 0.2])
     f = jax.jit(both)
     J = np.asarray(jax.jit(jax.jacrev(both))(theta))
+    # forward mode (tune's choice for small θ) through the same blocks: the same Jacobian
+    np.testing.assert_allclose(np.asarray(jax.jit(jax.jacfwd(both))(theta)), J, rtol=1e-10, atol=0)
     # blocks (⌈√300⌉ = 18 steps) reproduce the single run
     np.testing.assert_allclose(np.asarray(f(theta)), np.asarray(jax.jit(lambda t: both(t, 0))(theta)), rtol=1e-12)
     h = 1e-5
     fd = np.stack([(np.asarray(f(theta + h * e)) - np.asarray(f(theta - h * e))) / (2 * h) for e in np.eye(3)], axis=1)
     assert np.all(np.abs(J) > 0)
     np.testing.assert_allclose(J, fd, rtol=1e-4, atol=0)
+
+
+def test_forward_mode_gradient_equals_finite_differences_and_is_the_choice_for_small_theta(sim30):
+    # tune's gradient for θ of ≤ FORWARD_MODE_MAX entries: one tangent per entry through the same
+    # objective program; central differences of that objective are the independent reference
+    assert (tn.grad_mode(1), tn.grad_mode(2), tn.grad_mode(3)) == ("forward", "forward", "reverse")
+    assert tn.grad_mode(5, "forward") == "forward" and tn.grad_mode(1, "reverse") == "reverse"
+    with pytest.raises(InputError, match="gradient mode"):
+        tn.grad_mode(2, "backward")
+    batch = sw.make_batch([sw.prepare(_head(sim30, 300), "two_level_raw")])
+    names = ("sigma_r", "sigma_w_acc")
+    f, f_and_grad = tn.make_objective(batch, names, "nll", grad="auto")
+    theta, h = jnp.array([0.3, -0.4]), 1e-5
+    v, g = (np.asarray(a) for a in f_and_grad(theta))
+    np.testing.assert_allclose(v, float(f(theta)), rtol=1e-12)
+    fd = np.array([(float(f(theta + h * e)) - float(f(theta - h * e))) / (2 * h) for e in np.eye(2)])
+    assert g.shape == (2,) and np.all(np.abs(g) > 0)
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=0)
 
 
 @pytest.mark.slow
@@ -292,6 +313,7 @@ def test_tuning_by_nll_recovers_sigma_r_and_sigma_w_acc_from_10x_wrong():
     true = {n: np.asarray(sw.get_param(prep.params, n)) for n in names}
     batch = tn.prepare_batch([prep], {n: 10 * float(np.mean(true[n])) for n in names})
     res = tn.tune(batch, names, "nll", steps=16)
+    assert res.grad == "forward"  # two entries: grad="auto" takes forward mode
     for n in names:
         ratio = np.mean(res.final[n]) / np.mean(true[n])
         assert 0.7 < ratio < 1.3, (n, ratio)
@@ -395,6 +417,7 @@ def test_cli_sweep_and_tune_json(capsys, tmp_path):
     assert rc == 0
     obj = _one_json(capsys)
     assert obj["steps"] == 2 and len(obj["history"]) == 3 and obj["train"][0]["after"]["mean_error_m"] > 0
+    assert obj["grad"] == "forward"  # one tuned entry
 
 
 @pytest.mark.parametrize(

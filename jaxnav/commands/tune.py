@@ -54,6 +54,14 @@ def add_parser(sub):
     p.add_argument(
         "--block", type=int, default=None, help="steps per checkpointed block (default ≈ √T; 0: no checkpointing)"
     )
+    p.add_argument(
+        "--grad",
+        choices=("auto", "forward", "reverse"),
+        default="auto",
+        help="gradient mode: forward (one tangent per tuned entry; cheaper for 1-2 entries, no "
+        "rematerialisation), reverse (√T-checkpointed; cost independent of the number of entries), "
+        "auto (forward for up to 2 entries; default)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--kind", default=None, help="sensor kind preset (default: from meta.json; demo: sim)")
     p.add_argument("--seed", type=int, default=0, help="seed of the demo flight (default 0; --eval demo uses seed+1)")
@@ -103,7 +111,16 @@ def run(args) -> int:
 
     train = load(args.flights, args.seed)
     batch = tn.prepare_batch(train, start)
-    res = tn.tune(batch, names, args.objective, steps=args.steps, lr=args.lr, block=args.block, progress=not args.json)
+    res = tn.tune(
+        batch,
+        names,
+        args.objective,
+        steps=args.steps,
+        lr=args.lr,
+        block=args.block,
+        progress=not args.json,
+        grad=args.grad,
+    )
     p0 = jax.tree_util.tree_map(lambda a: a[0], batch.params)
     obj = {
         "objective": args.objective,
@@ -122,6 +139,7 @@ def run(args) -> int:
         "objective_final": res.history[-1],
         "history": res.history,
         "seconds": res.seconds,
+        "grad": res.grad,
         "flights": list(batch.names),
     }
 
@@ -138,7 +156,8 @@ def run(args) -> int:
     else:
         print(
             f"tuned {', '.join(names)} by {args.objective} on {', '.join(batch.names)} "
-            f"({obj['steps']} Adam steps, {res.seconds:.1f} s): {res.history[0]:.4f} → {res.history[-1]:.4f}"
+            f"({obj['steps']} Adam steps, {res.grad}-mode gradient, {res.seconds:.1f} s): "
+            f"{res.history[0]:.4f} → {res.history[-1]:.4f}"
         )
         for n in names:
             a, b = res.start[n], res.final[n]
