@@ -155,12 +155,38 @@ def throughput(path: Path) -> str:
     g = r.get("grad_temp_mb_1h") or {}
     gs = r.get("grad_over_forward_spread")
     spread = f" ({gs[0]:.2f}–{gs[1]:.2f} over the rounds)" if gs else ""
+    bm = r.get("grad_over_forward_by_mode")
+    if bm:  # both modes timed in the same rounds; the headline is tune's choice for two entries
+        other = "reverse" if r["grad_mode"] == "forward" else "forward"
+        o = bm[other]
+        grad_line = (
+            f"Gradient (value and gradient of the mean position error w.r.t. two noise scales, "
+            f"{r['grad_mode']} mode, `tune`'s choice for two entries): {r['grad_seconds']:.3f} s, "
+            f"{r['grad_over_forward']:.2f}× the objective alone{spread}; {other} mode "
+            f"(√T checkpointed) {o['median']:.2f}× ({o['min']:.2f}–{o['max']:.2f}); the two gradients differ by "
+            f"{r['grad_max_abs_diff_modes']:.1e}.  Reverse-mode XLA temporaries {r['grad_temp_mb']:.1f} MB"
+            + (
+                f", for a 1 h, 100 Hz flight {g['checkpointed']:.0f} MB (unchecked {g['unchecked']:.0f} MB)"
+                if g
+                else ""
+            )
+            + f"; forward mode's {r['grad_forward_mode_temp_mb']:.1f} MB"
+            + (f" (1 h flight: {g['forward_mode']:.0f} MB)." if g.get("forward_mode") is not None else ".")
+        )
+    else:  # an older result: reverse mode only
+        grad_line = (
+            f"Gradient (`value_and_grad` of the mean position error w.r.t. two noise scales, √T checkpointed): "
+            f"{r['grad_seconds']:.3f} s, {r['grad_over_forward']:.2f}× the forward of the same program{spread}; "
+            f"XLA temporaries {r['grad_temp_mb']:.1f} MB"
+            + (
+                f", for a 1 h, 100 Hz flight {g['checkpointed']:.0f} MB (unchecked {g['unchecked']:.0f} MB)."
+                if g
+                else "."
+            )
+        )
     rows += [
         "",
-        f"Gradient (`value_and_grad` of the mean position error w.r.t. two noise scales, √T checkpointed): "
-        f"{r['grad_seconds']:.3f} s, {r['grad_over_forward']:.2f}× the forward of the same program{spread}; "
-        f"XLA temporaries {r['grad_temp_mb']:.1f} MB"
-        + (f", for a 1 h, 100 Hz flight {g['checkpointed']:.0f} MB (unchecked {g['unchecked']:.0f} MB)." if g else "."),
+        grad_line,
         "",
         f"Machine: {m['cpu']}, {m['cores']} cores, {m['platform']}, Python {m['python']}, "
         + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v)

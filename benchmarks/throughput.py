@@ -46,12 +46,16 @@ Implementations (every one runs the same model and the same numbers):
   and batched through :func:`jaxnav.sweep.sweep`'s vmapped kernel (points = σ_r values around
   0.1 m; B > 64 as a ``lax.map`` over vmapped chunks of 64 points, ``INNER_CHUNK``, the chunk
   of :func:`jaxnav.sweep.sweep`);
-* gradient       — ``value_and_grad`` of the truth objective (mean position error) with respect to
-  log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune` (√T checkpointed
-  blocks), against the forward run ``jaxnav_f64`` (``grad_over_forward``, the same engine path);
-  ``grad_temp_mb`` is XLA's temporary buffer size of that
-  compiled function (and, for comparison, of the plain un-checkpointed gradient);
-  ``grad_temp_mb_1h`` the same two for a 1 h, 100 Hz flight (compiled, not run).
+* gradient       — value and gradient of the truth objective (mean position error) with respect
+  to log-multipliers of ``sigma_r`` and ``sigma_w_acc`` through :mod:`jaxnav.tune`, against the
+  objective alone (the same program without its derivative), in both modes
+  (``grad_over_forward_by_mode``): reverse (``jax.value_and_grad`` through the √T checkpointed
+  blocks) and forward (:func:`jaxnav.tune.value_and_grad_fwd`, one tangent per entry).
+  ``grad_over_forward`` is the mode that ``tune`` takes for these two entries (``grad_mode``,
+  :func:`jaxnav.tune.grad_mode`); ``grad_max_abs_diff_modes`` compares the two gradients.
+  ``grad_temp_mb`` is XLA's temporary buffer size of the reverse-mode function (and, for
+  comparison, of the plain un-checkpointed gradient; ``grad_forward_mode_temp_mb`` of the forward
+  mode's); ``grad_temp_mb_1h`` the same three for a 1 h, 100 Hz flight (compiled, not run).
 
 Timings exclude compilation (each jitted function is run once first).  Every figure is the
 median of ``--repeat`` interleaved rounds (A B C … A B C …, the Python loops included), so that
@@ -975,10 +979,18 @@ def combine_grid(runs: dict) -> dict:
     # the gradient: the setting where value_and_grad is fastest
     n = min(names, key=lambda n: runs[n]["grad_seconds"])
     best["grad"] = n
-    for k in ("grad_over_forward", "grad_over_forward_spread", "grad_seconds", "grad_temp_mb"):
+    for k in (
+        "grad_over_forward",
+        "grad_over_forward_spread",
+        "grad_seconds",
+        "grad_temp_mb",
+        "grad_mode",
+        "grad_over_forward_by_mode",
+    ):
         res[k] = runs[n].get(k)
-    for k in ("grad/forward", "grad/value_and_grad"):
-        times[k] = runs[n]["timings_s"][k]
+    for k in ("grad/forward", "grad/value_and_grad", "grad/value_and_grad_forward_mode"):
+        if k in runs[n]["timings_s"]:
+            times[k] = runs[n]["timings_s"][k]
 
     # the ablation stays within one setting (its rounds are paired); each rung's best setting is
     # added to it
@@ -1000,8 +1012,10 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument(
         "--out",
-        default=str(Path(__file__).resolve().parent / "results" / "throughput.json"),
-        help="write the JSON object to this file (default benchmarks/results/throughput.json; '-': none)",
+        default=None,
+        help="write the JSON object to this file (default benchmarks/results/throughput.json, with "
+        "--quick benchmarks/results/throughput_quick.json, so that a smoke run leaves the committed "
+        "result alone; '-': none)",
     )
     ap.add_argument(
         "--quick", action="store_true", help="short problem sizes (a smoke run: its time is mostly compilation)"
@@ -1250,19 +1264,45 @@ def main(argv=None):
         lambda th_, p_, fl_, st_: tn.objective(th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_)
     )
     warm("objective", lambda: fwd(th, bt.params, bt.flights, bt.starts))
-    gmed, _ = interleaved(
+    # forward mode, tune's choice for these two entries (tune.grad_mode): one tangent per entry
+    vgf = jax.jit(
+        tn.value_and_grad_fwd(
+            lambda th_, p_, fl_, st_: tn.objective(
+                th_, bt.model, bt.base_dim, bt.bias, names, "truth", p_, fl_, st_, checkpoint=False
+            )
+        )
+    )
+    t0 = time.perf_counter()
+    vgf_c = vgf.lower(th, bt.params, bt.flights, bt.starts).compile()
+    COMPILE_S["value_and_grad_forward_mode"] = time.perf_counter() - t0
+    memf = vgf_c.memory_analysis()
+    gmed, gout = interleaved(
         {
             "forward": lambda: fwd(th, bt.params, bt.flights, bt.starts),
             "value_and_grad": lambda: vg_c(th, bt.params, bt.flights, bt.starts),
+            "value_and_grad_forward_mode": lambda: vgf_c(th, bt.params, bt.flights, bt.starts),
         },
         repeat,
         "grad",
     )
-    # the same program with and without its reverse pass, round by round
-    g = np.asarray(TIMES["grad/value_and_grad"]) / np.asarray(TIMES["grad/forward"])
-    res["grad_over_forward"] = float(np.median(g))
-    res["grad_over_forward_spread"] = [float(g.min()), float(g.max())]
-    res["grad_seconds"] = gmed["value_and_grad"]
+    # the same objective with and without its derivative, round by round
+    fwd_t = np.asarray(TIMES["grad/forward"])
+    g = np.asarray(TIMES["grad/value_and_grad"]) / fwd_t
+    gf = np.asarray(TIMES["grad/value_and_grad_forward_mode"]) / fwd_t
+    res["grad_mode"] = tn.grad_mode(len(names))
+    res["grad_over_forward_by_mode"] = {
+        "reverse": {"median": float(np.median(g)), "min": float(g.min()), "max": float(g.max())},
+        "forward": {"median": float(np.median(gf)), "min": float(gf.min()), "max": float(gf.max())},
+    }
+    res["grad_max_abs_diff_modes"] = float(
+        np.max(np.abs(np.asarray(gout["value_and_grad"][1]) - np.asarray(gout["value_and_grad_forward_mode"][1])))
+    )
+    res["grad_forward_mode_temp_mb"] = None if memf is None else memf.temp_size_in_bytes / 2**20
+    # the headline: the gradient tune computes for this θ (grad="auto")
+    gm = gf if res["grad_mode"] == "forward" else g
+    res["grad_over_forward"] = float(np.median(gm))
+    res["grad_over_forward_spread"] = [float(gm.min()), float(gm.max())]
+    res["grad_seconds"] = gmed["value_and_grad_forward_mode" if res["grad_mode"] == "forward" else "value_and_grad"]
     res["grad_temp_mb"] = None if mem is None else mem.temp_size_in_bytes / 2**20
     if not quick:
         vg0 = jax.jit(
@@ -1289,6 +1329,15 @@ def main(argv=None):
             )
             m1h = vgh.lower(th, b1h.params, b1h.flights, b1h.starts).compile().memory_analysis()
             res["grad_temp_mb_1h"][key] = None if m1h is None else m1h.temp_size_in_bytes / 2**20
+        vgh = jax.jit(
+            tn.value_and_grad_fwd(
+                lambda th_, p_, fl_, st_: tn.objective(
+                    th_, b1h.model, b1h.base_dim, b1h.bias, names, "truth", p_, fl_, st_, checkpoint=False
+                )
+            )
+        )
+        m1h = vgh.lower(th, b1h.params, b1h.flights, b1h.starts).compile().memory_analysis()
+        res["grad_temp_mb_1h"]["forward_mode"] = None if m1h is None else m1h.temp_size_in_bytes / 2**20
     res["compile_s"] = dict(COMPILE_S)
     res["timings_s"] = dict(TIMES)
     res["command"] = "python benchmarks/throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -1300,6 +1349,9 @@ def main(argv=None):
 def emit(res: dict, args) -> int:
     """Write the result to ``--out`` (unless ``-``) and print it: one JSON object with ``--json``,
     else the summary."""
+    if args.out is None:
+        name = "throughput_quick.json" if getattr(args, "quick", False) else "throughput.json"
+        args.out = str(Path(__file__).resolve().parent / "results" / name)
     if args.out != "-":
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(res, indent=1) + "\n")
@@ -1334,8 +1386,15 @@ def print_summary(res: dict) -> None:
     print("batched (total steps/s):")
     for k, d in batch_total.items():
         print(f"  {k:<16}" + "  ".join(f"B={b}: " + ("n/a" if v is None else f"{v:.4g}") for b, v in d.items()))
+    if "grad_over_forward_by_mode" in res:
+        bm = res["grad_over_forward_by_mode"]
+        print(
+            f"value and gradient / objective alone: forward mode {bm['forward']['median']:.2f}, "
+            f"reverse mode {bm['reverse']['median']:.2f} (tune takes {res['grad_mode']} mode here)"
+        )
     print(
-        f"value_and_grad / forward: {res['grad_over_forward']:.2f}   grad temp: {res['grad_temp_mb']:.1f} MB"
+        f"gradient / objective alone: {res['grad_over_forward']:.2f}   reverse-mode grad temp: "
+        f"{res['grad_temp_mb']:.1f} MB"
         + (f" (unchecked: {res['grad_temp_mb_unchecked']:.1f} MB)" if "grad_temp_mb_unchecked" in res else "")
     )
     if "grad_temp_mb_1h" in res:
