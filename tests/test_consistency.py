@@ -80,7 +80,8 @@ def test_two_level_is_consistent_on_its_own_model():
     assert np.sqrt(np.mean(da_err**2)) < 0.2 * float(INIT.acc_bias[0])
 
 
-@pytest.mark.parametrize("trajectory", [pytest.param("circle", marks=pytest.mark.slow), "figure8"])
+@pytest.mark.slow
+@pytest.mark.parametrize("trajectory", ["circle", "figure8"])
 def test_two_level_beats_basic_as_in_figure_9(trajectory):
     """With IMU biases (turn-on + Gauss–Markov), the two-level model beats the basic EKF by far
     and beats UWB-only multilateration; both filters see the same flights.

@@ -38,6 +38,7 @@ def test_checker_detects_a_wrong_jacobian():
     assert worst(rep)[1] > 1e-4
 
 
+@pytest.mark.slow
 def test_cli_check_jacobians_json(capsys):
     from jaxnav.cli import main
 

@@ -117,6 +117,7 @@ def test_recovers_identifiable_parameters(case):
         assert r["tau_b_fit_sd"] / r["tau_b_fit"] < 0.15, (i, r["tau_b_fit_sd"])
 
 
+@pytest.mark.slow
 def test_table1_accelerometer_12h():
     nz = table1_mpu6000()  # τ_b = 100 s (the library's stated assumption; Table 1 prints none)
     sw, sb, tb = (tuple(np.asarray(v).tolist()) for v in (nz.sigma_w_acc, nz.sigma_b_acc, nz.tau_b_acc))

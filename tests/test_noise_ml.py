@@ -170,6 +170,7 @@ def test_ml_white_noise_only_is_negligible():
         json.dumps(d, allow_nan=False)
 
 
+@pytest.mark.slow
 def test_cli_method_both_json_is_a_noise_file(tmp_path, capsys, monkeypatch):
     import jaxnav.noise as noise_mod
     import jaxnav.noise_ml as ml_mod
