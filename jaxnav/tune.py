@@ -34,10 +34,11 @@ The gradient of a scalar objective costs about the same in reverse mode whatever
 entries of θ: on the 120 s, 100 Hz benchmark flight ``value_and_grad`` took 4.5× the objective
 alone for P = 1, 3 and 6.  Forward mode (one ``jax.jvp`` per entry of θ, vmapped over the basis
 so that the primal run is shared) costs about 1 + 1.4·P times the objective — 2.6× for P = 1,
-3.9× for P = 2, 5.4× for P = 3 — keeps no residuals for a reverse pass (its memory is that of the
-objective's own blocks, no rematerialisation) and compiled in 3.5–4.8 s against 10–14 s.  ``grad="auto"``, the default,
-takes forward mode for θ of at most :data:`FORWARD_MODE_MAX` entries and reverse mode above.
-Both give the same gradient to rounding (``tests/test_batch.py``).
+3.9× for P = 2, 5.4× for P = 3 — keeps no residuals for a reverse pass (its memory is that of
+the objective's own blocks, no rematerialisation) and compiled in 3.5–4.8 s against 10–14 s.
+``grad="auto"``, the default, takes forward mode for θ of at most :data:`FORWARD_MODE_MAX`
+entries and reverse mode above.  Both give the same gradient to rounding
+(``tests/test_batch.py``).
 
 How the carry crosses a block boundary: each block is one call of :func:`jaxnav.filter.run`
 with ``return_carry=True``, started from the previous block's final carry — the prior
